@@ -1,0 +1,305 @@
+//! Pure geometry of the simulated world: axis-aligned boxes and vertical cylinders, their ray
+//! intersections and point distances. All coordinates are world NED metres (see [`crate::sim`]).
+
+use nalgebra::Vector3;
+
+/// Rays start this far in front of their origin so that a surface the origin lies on is not hit.
+pub const RAY_EPSILON: f64 = 1e-9;
+
+/// A ray `origin + t * dir`. `dir` need not be unit length; `t` is then measured in units of
+/// `dir` (the renderer uses this to get the optical-axis depth directly).
+#[derive(Debug, Clone, Copy)]
+pub struct Ray {
+    pub origin: Vector3<f64>,
+    pub dir: Vector3<f64>,
+    /// Component-wise reciprocal of `dir` (infinite where a component is zero).
+    pub inv_dir: Vector3<f64>,
+}
+
+impl Ray {
+    pub fn new(origin: Vector3<f64>, dir: Vector3<f64>) -> Self {
+        Self {
+            origin,
+            dir,
+            inv_dir: Vector3::new(1.0 / dir.x, 1.0 / dir.y, 1.0 / dir.z),
+        }
+    }
+
+    pub fn at(&self, t: f64) -> Vector3<f64> {
+        self.origin + self.dir * t
+    }
+}
+
+/// The nearest intersection of a ray with a shape: ray parameter and outward unit normal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    pub t: f64,
+    pub normal: Vector3<f64>,
+}
+
+/// An axis-aligned box, `min` <= `max` component-wise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Aabb {
+    pub min: Vector3<f64>,
+    pub max: Vector3<f64>,
+}
+
+impl Aabb {
+    /// A box from two opposite corners in any order.
+    pub fn from_corners(a: Vector3<f64>, b: Vector3<f64>) -> Self {
+        Self {
+            min: a.inf(&b),
+            max: a.sup(&b),
+        }
+    }
+
+    /// Slab test. Returns the entry hit with `RAY_EPSILON < t < t_max`; a ray starting inside
+    /// the box sees nothing of it (a camera inside an obstacle is already a collision).
+    pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<Hit> {
+        let mut t_enter = f64::NEG_INFINITY;
+        let mut t_exit = f64::INFINITY;
+        let mut enter_axis = 0;
+        for axis in 0..3 {
+            let inv = ray.inv_dir[axis];
+            let o = ray.origin[axis];
+            if inv.is_infinite() {
+                // Parallel to this slab: inside it or never.
+                if o < self.min[axis] || o > self.max[axis] {
+                    return None;
+                }
+                continue;
+            }
+            let t0 = (self.min[axis] - o) * inv;
+            let t1 = (self.max[axis] - o) * inv;
+            let (near, far) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
+            if near > t_enter {
+                t_enter = near;
+                enter_axis = axis;
+            }
+            t_exit = t_exit.min(far);
+        }
+        if t_enter > t_exit || t_enter <= RAY_EPSILON || t_enter >= t_max {
+            return None;
+        }
+        let mut normal = Vector3::zeros();
+        normal[enter_axis] = -ray.dir[enter_axis].signum();
+        Some(Hit { t: t_enter, normal })
+    }
+
+    /// Euclidean distance from `p` to the box (0 inside).
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        let d = (self.min - p).sup(&(p - self.max)).sup(&Vector3::zeros());
+        d.norm()
+    }
+
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+}
+
+/// A vertical (z-axis) cylinder: circle of `radius` around (`cx`, `cy`), spanning
+/// `z_top <= z <= z_bottom` (NED: the top has the smaller z).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cylinder {
+    pub cx: f64,
+    pub cy: f64,
+    pub radius: f64,
+    pub z_top: f64,
+    pub z_bottom: f64,
+}
+
+impl Cylinder {
+    /// Nearest hit on the side or the caps with `RAY_EPSILON < t < t_max`.
+    pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<Hit> {
+        let mut best: Option<Hit> = None;
+        let ox = ray.origin.x - self.cx;
+        let oy = ray.origin.y - self.cy;
+        let (dx, dy) = (ray.dir.x, ray.dir.y);
+        let a = dx * dx + dy * dy;
+        if a > 1e-18 {
+            let b = 2.0 * (ox * dx + oy * dy);
+            let c = ox * ox + oy * oy - self.radius * self.radius;
+            let disc = b * b - 4.0 * a * c;
+            if disc >= 0.0 {
+                // Only the entry root: from inside the cylinder nothing is visible.
+                let t = (-b - disc.sqrt()) / (2.0 * a);
+                if t > RAY_EPSILON && t < t_max {
+                    let z = ray.origin.z + t * ray.dir.z;
+                    if z >= self.z_top && z <= self.z_bottom {
+                        let n = Vector3::new(ox + t * dx, oy + t * dy, 0.0) / self.radius;
+                        best = Some(Hit { t, normal: n });
+                    }
+                }
+            }
+        }
+        if ray.dir.z != 0.0 {
+            for (z_cap, nz) in [(self.z_top, -1.0), (self.z_bottom, 1.0)] {
+                // A cap is seen only from its outer side.
+                if (ray.origin.z - z_cap) * nz <= 0.0 {
+                    continue;
+                }
+                let t = (z_cap - ray.origin.z) * ray.inv_dir.z;
+                let limit = best.map_or(t_max, |h| h.t);
+                if t > RAY_EPSILON && t < limit {
+                    let px = ox + t * dx;
+                    let py = oy + t * dy;
+                    if px * px + py * py <= self.radius * self.radius {
+                        best = Some(Hit {
+                            t,
+                            normal: Vector3::new(0.0, 0.0, nz),
+                        });
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// Euclidean distance from `p` to the solid cylinder (0 inside).
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        let radial = ((p.x - self.cx).hypot(p.y - self.cy) - self.radius).max(0.0);
+        let vertical = (self.z_top - p.z).max(p.z - self.z_bottom).max(0.0);
+        radial.hypot(vertical)
+    }
+}
+
+/// A solid the world is made of.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    Box(Aabb),
+    Cylinder(Cylinder),
+}
+
+impl Shape {
+    pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<Hit> {
+        match self {
+            Shape::Box(b) => b.intersect(ray, t_max),
+            Shape::Cylinder(c) => c.intersect(ray, t_max),
+        }
+    }
+
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        match self {
+            Shape::Box(b) => b.distance(p),
+            Shape::Cylinder(c) => c.distance(p),
+        }
+    }
+
+    /// The bounding box (used for the acceleration grid and the top-down map).
+    pub fn bounds(&self) -> Aabb {
+        match self {
+            Shape::Box(b) => *b,
+            Shape::Cylinder(c) => Aabb {
+                min: Vector3::new(c.cx - c.radius, c.cy - c.radius, c.z_top),
+                max: Vector3::new(c.cx + c.radius, c.cy + c.radius, c.z_bottom),
+            },
+        }
+    }
+
+    /// Distance in the horizontal plane from (x, y) to the shape's footprint (0 inside).
+    pub fn footprint_distance(&self, x: f64, y: f64) -> f64 {
+        match self {
+            Shape::Box(b) => {
+                let dx = (b.min.x - x).max(x - b.max.x).max(0.0);
+                let dy = (b.min.y - y).max(y - b.max.y).max(0.0);
+                dx.hypot(dy)
+            }
+            Shape::Cylinder(c) => ((x - c.cx).hypot(y - c.cy) - c.radius).max(0.0),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit_box() -> Aabb {
+        Aabb::from_corners(Vector3::new(1.0, -1.0, -1.0), Vector3::new(3.0, 1.0, 1.0))
+    }
+
+    #[test]
+    fn ray_box_front_face_hit_distance_and_normal() {
+        let ray = Ray::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0));
+        let hit = unit_box().intersect(&ray, f64::INFINITY).expect("hit");
+        assert!((hit.t - 1.0).abs() < 1e-12);
+        assert_eq!(hit.normal, Vector3::new(-1.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn ray_box_oblique_hit_and_unnormalised_direction() {
+        // Direction of length 2: t is measured in units of the direction.
+        let ray = Ray::new(Vector3::new(0.0, 0.0, 0.0), Vector3::new(2.0, 1.0, 0.0));
+        let hit = unit_box().intersect(&ray, f64::INFINITY).expect("hit");
+        assert!((hit.t - 0.5).abs() < 1e-12);
+        let p = ray.at(hit.t);
+        assert!((p.x - 1.0).abs() < 1e-12 && (p.y - 0.5).abs() < 1e-12);
+        // From above-left it enters through the y = -1 face.
+        let ray = Ray::new(Vector3::new(2.0, -3.0, 0.0), Vector3::new(0.0, 1.0, 0.0));
+        let hit = unit_box().intersect(&ray, f64::INFINITY).expect("hit");
+        assert!((hit.t - 2.0).abs() < 1e-12);
+        assert_eq!(hit.normal, Vector3::new(0.0, -1.0, 0.0));
+    }
+
+    #[test]
+    fn ray_box_misses_behind_outside_and_beyond_t_max() {
+        let b = unit_box();
+        let away = Ray::new(Vector3::zeros(), Vector3::new(-1.0, 0.0, 0.0));
+        assert!(b.intersect(&away, f64::INFINITY).is_none());
+        let beside = Ray::new(Vector3::new(0.0, 1.5, 0.0), Vector3::new(1.0, 0.0, 0.0));
+        assert!(b.intersect(&beside, f64::INFINITY).is_none());
+        let toward = Ray::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0));
+        assert!(b.intersect(&toward, 0.99).is_none());
+        let inside = Ray::new(Vector3::new(2.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0));
+        assert!(b.intersect(&inside, f64::INFINITY).is_none());
+    }
+
+    #[test]
+    fn ray_cylinder_side_and_cap_hits() {
+        let c = Cylinder {
+            cx: 5.0,
+            cy: 0.0,
+            radius: 0.5,
+            z_top: -2.0,
+            z_bottom: 0.0,
+        };
+        let ray = Ray::new(Vector3::new(0.0, 0.0, -1.0), Vector3::new(1.0, 0.0, 0.0));
+        let hit = c.intersect(&ray, f64::INFINITY).expect("side hit");
+        assert!((hit.t - 4.5).abs() < 1e-12);
+        assert!((hit.normal - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+        // A grazing offset ray: hits where x^2 + 0.3^2 = 0.5^2 before the axis.
+        let ray = Ray::new(Vector3::new(0.0, 0.3, -1.0), Vector3::new(1.0, 0.0, 0.0));
+        let hit = c.intersect(&ray, f64::INFINITY).expect("offset hit");
+        assert!((hit.t - (5.0 - 0.4)).abs() < 1e-12);
+        // Straight down onto the top cap.
+        let ray = Ray::new(Vector3::new(5.1, 0.1, -5.0), Vector3::new(0.0, 0.0, 1.0));
+        let hit = c.intersect(&ray, f64::INFINITY).expect("cap hit");
+        assert!((hit.t - 3.0).abs() < 1e-12);
+        assert_eq!(hit.normal, Vector3::new(0.0, 0.0, -1.0));
+        // Over the top: misses.
+        let ray = Ray::new(Vector3::new(0.0, 0.0, -2.5), Vector3::new(1.0, 0.0, 0.0));
+        assert!(c.intersect(&ray, f64::INFINITY).is_none());
+        // Passing beside: misses.
+        let ray = Ray::new(Vector3::new(0.0, 0.6, -1.0), Vector3::new(1.0, 0.0, 0.0));
+        assert!(c.intersect(&ray, f64::INFINITY).is_none());
+    }
+
+    #[test]
+    fn distances_to_box_and_cylinder() {
+        let b = unit_box();
+        assert_eq!(b.distance(&Vector3::new(2.0, 0.0, 0.0)), 0.0);
+        assert!((b.distance(&Vector3::new(0.0, 0.0, 0.0)) - 1.0).abs() < 1e-12);
+        assert!((b.distance(&Vector3::new(4.0, 2.0, 0.0)) - 2f64.sqrt()).abs() < 1e-12);
+        let c = Cylinder {
+            cx: 0.0,
+            cy: 0.0,
+            radius: 1.0,
+            z_top: -1.0,
+            z_bottom: 0.0,
+        };
+        assert!((c.distance(&Vector3::new(3.0, 0.0, -0.5)) - 2.0).abs() < 1e-12);
+        assert!((c.distance(&Vector3::new(0.0, 0.0, -4.0)) - 3.0).abs() < 1e-12);
+        assert_eq!(c.distance(&Vector3::new(0.5, 0.0, -0.5)), 0.0);
+        let s = Shape::Cylinder(c);
+        assert!((s.footprint_distance(0.0, 2.5) - 1.5).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,77 @@
+//! The built-in simulator's pure pieces: a world, a camera renderer, a multicopter, voxel
+//! statistics and a top-down map. The protocol peers (simulated PX4 over MAVLink, the servo
+//! bus) build on these.
+//!
+//! # Frames and units
+//! - **World**: NED like PX4's LOCAL_NED, metres: x north, y east, z down. The floor is the
+//!   plane z = 0 and the ceiling z = -ceiling height, so flying altitudes have negative z
+//!   (start and goal sit at z = [`world::FLIGHT_Z`] = -1.5 m).
+//! - **Headings** (vehicle yaw, camera yaw): radians from north, positive toward east
+//!   (clockwise seen from above), as PX4's yaw.
+//! - **Vehicle body**: yaw-only FRD (x forward, y right, z down). Roll and pitch from
+//!   accelerating are reported ([`vehicle::Vehicle::attitude`]) but do not move the camera.
+//! - **Gimbal**: pan = yaw relative to the vehicle (positive right), tilt = pitch (positive up).
+//! - **Camera optical frame**: x right, y down, z forward (RealSense); depth is z in
+//!   millimetres (Z16), 0 = no data.
+//! - **Images**: row-major, top row first; pixel (u, v) has its centre at (u + 0.5, v + 0.5).
+
+pub mod geometry;
+pub mod render;
+pub mod rng;
+pub mod texture;
+pub mod topdown;
+pub mod vehicle;
+pub mod voxels;
+pub mod world;
+
+use std::path::PathBuf;
+
+pub use render::{CameraPose, Frame, GimbalMount, Intrinsics, RenderSettings, Renderer};
+pub use topdown::{render_topdown, save_topdown, TopDownLayers};
+pub use vehicle::{Vehicle, VehicleParams, VehicleState, VelocitySetpoint};
+pub use voxels::{HeatmapMask, HitSummary, VoxelGrid, VoxelStatistics, VoxelSummary};
+pub use world::{World, WorldBuilder, LAYOUTS};
+
+/// Errors of the simulator's building blocks, each naming the bad value and what was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("unknown world layout {name:?}; expected one of: {expected}")]
+    UnknownWorld { name: String, expected: String },
+    #[error("world {world:?} with seed {seed}: no collision-free path from start to goal after {attempts} attempts")]
+    NoFreePath {
+        world: String,
+        seed: u64,
+        attempts: u64,
+    },
+    #[error("camera resolution {width}x{height} is not supported; expected {expected}")]
+    BadResolution {
+        width: u32,
+        height: u32,
+        expected: String,
+    },
+    #[error("frame buffer is {}x{} but the renderer draws {}x{}", frame.0, frame.1, renderer.0, renderer.1)]
+    FrameMismatch {
+        frame: (u32, u32),
+        renderer: (u32, u32),
+    },
+    #[error("{name} = {value} is invalid; expected {expected}")]
+    BadParameter {
+        name: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+    #[error("setpoint velocity {velocity:?} m/s, yaw rate {yaw_rate} rad/s is not finite")]
+    BadSetpoint { velocity: [f64; 3], yaw_rate: f64 },
+    #[error("{what} has {len} values but is declared {width}x{height} (expected width * height > 0 values)")]
+    BufferSize {
+        what: &'static str,
+        len: usize,
+        width: u32,
+        height: u32,
+    },
+    #[error("cannot write image {path}: {source}")]
+    Image {
+        path: PathBuf,
+        source: image::ImageError,
+    },
+}

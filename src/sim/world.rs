@@ -1,0 +1,1110 @@
+//! Worlds: rooms and corridors built of axis-aligned wall boxes, box obstacles, poles, posters
+//! and brightly coloured objects, with a start and a goal.
+//!
+//! The floor is the plane z = 0 and the ceiling the plane z = `-ceiling_height` (NED, z down).
+//! Every layout is generated deterministically from its name and a seed, and generation only
+//! returns a world with a collision-free path from start to goal for the vehicle radius it was
+//! asked for ([`World::generate`]).
+
+use std::collections::VecDeque;
+
+use nalgebra::Vector3;
+
+use super::geometry::{Aabb, Cylinder, Ray, Shape};
+use super::rng::SplitMix64;
+use super::texture::{Pattern, Rgb};
+use super::SimError;
+
+/// Names accepted by [`World::generate`].
+pub const LAYOUTS: &[&str] = &["corridor", "office", "warehouse"];
+
+/// The vehicle radius layouts are generated for (a ~0.5 m quadrotor with guards).
+pub const DEFAULT_VEHICLE_RADIUS: f64 = 0.5;
+
+/// The altitude (NED z) start and goal are placed at.
+pub const FLIGHT_Z: f64 = -1.5;
+
+/// Surface ids in rendered frames: 0 = nothing hit, then floor, ceiling, then objects.
+pub const SURFACE_NONE: u16 = 0;
+pub const SURFACE_FLOOR: u16 = 1;
+pub const SURFACE_CEILING: u16 = 2;
+/// The surface id of object `i` is `SURFACE_FIRST_OBJECT + i`.
+pub const SURFACE_FIRST_OBJECT: u16 = 3;
+
+/// What a surface is, for statistics and the top-down map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SurfaceKind {
+    Floor,
+    Ceiling,
+    Wall,
+    Obstacle,
+    Pole,
+    /// A textured poster on a wall.
+    Poster,
+    /// A brightly coloured object.
+    Salient,
+}
+
+/// How a surface is coloured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Material {
+    Flat(Rgb),
+    Textured { pattern: Pattern, palette: [Rgb; 3] },
+}
+
+impl Material {
+    /// The colour that represents the material on a map (the first salient colour).
+    pub fn dominant_color(&self) -> Rgb {
+        match self {
+            Material::Flat(c) => *c,
+            Material::Textured { palette, .. } => palette[1],
+        }
+    }
+}
+
+/// One solid of the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Object {
+    pub shape: Shape,
+    pub kind: SurfaceKind,
+    pub material: Material,
+}
+
+/// The nearest surface along a ray.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceHit {
+    pub t: f64,
+    pub normal: Vector3<f64>,
+    /// See [`SURFACE_FLOOR`], [`SURFACE_CEILING`], [`SURFACE_FIRST_OBJECT`].
+    pub surface: u16,
+}
+
+/// Uniform 2D grid over the world's footprint listing the objects overlapping each cell, in
+/// compressed rows, so that a ray only tests the objects of the cells it crosses, nearest first.
+#[derive(Debug, Clone)]
+struct AccelGrid {
+    origin_x: f64,
+    origin_y: f64,
+    cell: f64,
+    nx: usize,
+    ny: usize,
+    cell_start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl AccelGrid {
+    fn build(bounds: &Aabb, objects: &[Object], cell: f64) -> Self {
+        let origin_x = bounds.min.x - cell;
+        let origin_y = bounds.min.y - cell;
+        let nx = (((bounds.max.x - origin_x) / cell).ceil() as usize + 1).max(1);
+        let ny = (((bounds.max.y - origin_y) / cell).ceil() as usize + 1).max(1);
+        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
+        for (index, object) in objects.iter().enumerate() {
+            let b = object.shape.bounds();
+            let clamp_x = |x: f64| (((x - origin_x) / cell).floor().max(0.0) as usize).min(nx - 1);
+            let clamp_y = |y: f64| (((y - origin_y) / cell).floor().max(0.0) as usize).min(ny - 1);
+            for j in clamp_y(b.min.y)..=clamp_y(b.max.y) {
+                for i in clamp_x(b.min.x)..=clamp_x(b.max.x) {
+                    lists[j * nx + i].push(index as u32);
+                }
+            }
+        }
+        let mut cell_start = Vec::with_capacity(nx * ny + 1);
+        let mut items = Vec::new();
+        cell_start.push(0);
+        for list in &lists {
+            items.extend_from_slice(list);
+            cell_start.push(items.len() as u32);
+        }
+        Self {
+            origin_x,
+            origin_y,
+            cell,
+            nx,
+            ny,
+            cell_start,
+            items,
+        }
+    }
+
+    fn cell_items(&self, i: usize, j: usize) -> &[u32] {
+        let c = j * self.nx + i;
+        &self.items[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
+    }
+}
+
+/// A complete world: geometry, materials, start and goal.
+#[derive(Debug, Clone)]
+pub struct World {
+    pub name: String,
+    pub seed: u64,
+    /// The interior the vehicle may fly in (x, y extents; z from ceiling to floor).
+    pub bounds: Aabb,
+    pub ceiling_height: f64,
+    pub objects: Vec<Object>,
+    pub start: Vector3<f64>,
+    /// Heading at the start (radians, 0 = north/+x, positive toward east/+y).
+    pub start_yaw: f64,
+    pub goal: Vector3<f64>,
+    pub floor_color: Rgb,
+    pub ceiling_color: Rgb,
+    grid: AccelGrid,
+}
+
+impl World {
+    /// Generates the layout `name` from `seed`, guaranteeing a free path for a vehicle of
+    /// [`DEFAULT_VEHICLE_RADIUS`] at [`FLIGHT_Z`].
+    pub fn generate(name: &str, seed: u64) -> Result<World, SimError> {
+        let build: fn(&mut SplitMix64) -> WorldBuilder = match name {
+            "corridor" => build_corridor,
+            "office" => build_office,
+            "warehouse" => build_warehouse,
+            other => {
+                return Err(SimError::UnknownWorld {
+                    name: other.to_string(),
+                    expected: LAYOUTS.join(", "),
+                })
+            }
+        };
+        // Random furniture can block a door; redraw (deterministically) until a path exists.
+        const ATTEMPTS: u64 = 64;
+        for attempt in 0..ATTEMPTS {
+            let mut rng = SplitMix64::new(seed ^ attempt.wrapping_mul(0xA076_1D64_78BD_642F));
+            let world = build(&mut rng).finish(name, seed);
+            if world
+                .free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, 0.1)
+                .is_some()
+            {
+                return Ok(world);
+            }
+        }
+        Err(SimError::NoFreePath {
+            world: name.to_string(),
+            seed,
+            attempts: ATTEMPTS,
+        })
+    }
+
+    /// The object behind a surface id, if it is one.
+    pub fn object(&self, surface: u16) -> Option<&Object> {
+        surface
+            .checked_sub(SURFACE_FIRST_OBJECT)
+            .and_then(|i| self.objects.get(usize::from(i)))
+    }
+
+    pub fn surface_kind(&self, surface: u16) -> Option<SurfaceKind> {
+        match surface {
+            SURFACE_FLOOR => Some(SurfaceKind::Floor),
+            SURFACE_CEILING => Some(SurfaceKind::Ceiling),
+            _ => self.object(surface).map(|o| o.kind),
+        }
+    }
+
+    /// Nearest surface along `ray` with t < `t_max`, through the acceleration grid.
+    pub fn cast(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
+        let mut best = self.cast_planes(ray, t_max);
+        let mut best_t = best.map_or(t_max, |h| h.t);
+        let g = &self.grid;
+        let (dx, dy) = (ray.dir.x, ray.dir.y);
+        // Enter the grid rectangle (the origin may lie outside it).
+        let gx1 = g.origin_x + g.cell * g.nx as f64;
+        let gy1 = g.origin_y + g.cell * g.ny as f64;
+        let mut t0: f64 = 0.0;
+        let mut t1 = best_t;
+        for (o, d, lo, hi) in [
+            (ray.origin.x, dx, g.origin_x, gx1),
+            (ray.origin.y, dy, g.origin_y, gy1),
+        ] {
+            if d == 0.0 {
+                if o < lo || o > hi {
+                    return best;
+                }
+            } else {
+                let (a, b) = ((lo - o) / d, (hi - o) / d);
+                t0 = t0.max(a.min(b));
+                t1 = t1.min(a.max(b));
+            }
+        }
+        if t0 > t1 {
+            return best;
+        }
+        let px = ray.origin.x + dx * t0;
+        let py = ray.origin.y + dy * t0;
+        let mut i = (((px - g.origin_x) / g.cell).floor().max(0.0) as usize).min(g.nx - 1);
+        let mut j = (((py - g.origin_y) / g.cell).floor().max(0.0) as usize).min(g.ny - 1);
+        // Amanatides-Woo: t at the next cell boundary along x and y, and the t per cell.
+        let step_x: isize = if dx > 0.0 { 1 } else { -1 };
+        let step_y: isize = if dy > 0.0 { 1 } else { -1 };
+        let next_boundary = |o: f64, d: f64, origin: f64, idx: usize| -> (f64, f64) {
+            if d == 0.0 {
+                return (f64::INFINITY, f64::INFINITY);
+            }
+            let edge = origin + g.cell * (idx as f64 + if d > 0.0 { 1.0 } else { 0.0 });
+            ((edge - o) / d, g.cell / d.abs())
+        };
+        let (mut t_next_x, dt_x) = next_boundary(ray.origin.x, dx, g.origin_x, i);
+        let (mut t_next_y, dt_y) = next_boundary(ray.origin.y, dy, g.origin_y, j);
+        loop {
+            for &index in g.cell_items(i, j) {
+                let object = &self.objects[index as usize];
+                if let Some(hit) = object.shape.intersect(ray, best_t) {
+                    best_t = hit.t;
+                    best = Some(SurfaceHit {
+                        t: hit.t,
+                        normal: hit.normal,
+                        surface: SURFACE_FIRST_OBJECT + index as u16,
+                    });
+                }
+            }
+            let t_cell_exit = t_next_x.min(t_next_y);
+            if best_t <= t_cell_exit || t_cell_exit > t1 {
+                return best;
+            }
+            if t_next_x < t_next_y {
+                let ni = i as isize + step_x;
+                if ni < 0 || ni as usize >= g.nx {
+                    return best;
+                }
+                i = ni as usize;
+                t_next_x += dt_x;
+            } else {
+                let nj = j as isize + step_y;
+                if nj < 0 || nj as usize >= g.ny {
+                    return best;
+                }
+                j = nj as usize;
+                t_next_y += dt_y;
+            }
+        }
+    }
+
+    /// The same query as [`World::cast`] by testing every object (a reference for tests).
+    pub fn cast_brute_force(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
+        let mut best = self.cast_planes(ray, t_max);
+        let mut best_t = best.map_or(t_max, |h| h.t);
+        for (index, object) in self.objects.iter().enumerate() {
+            if let Some(hit) = object.shape.intersect(ray, best_t) {
+                best_t = hit.t;
+                best = Some(SurfaceHit {
+                    t: hit.t,
+                    normal: hit.normal,
+                    surface: SURFACE_FIRST_OBJECT + index as u16,
+                });
+            }
+        }
+        best
+    }
+
+    fn cast_planes(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
+        let dz = ray.dir.z;
+        let (plane_z, normal_z, surface) = if dz > 0.0 {
+            (0.0, -1.0, SURFACE_FLOOR)
+        } else if dz < 0.0 {
+            (-self.ceiling_height, 1.0, SURFACE_CEILING)
+        } else {
+            return None;
+        };
+        let t = (plane_z - ray.origin.z) / dz;
+        (t > 0.0 && t < t_max).then(|| SurfaceHit {
+            t,
+            normal: Vector3::new(0.0, 0.0, normal_z),
+            surface,
+        })
+    }
+
+    /// Distance from `p` to the nearest object (walls included; floor and ceiling excluded).
+    pub fn distance_to_obstacles(&self, p: &Vector3<f64>) -> f64 {
+        self.objects
+            .iter()
+            .map(|o| o.shape.distance(p))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Whether a sphere of `radius` at `p` touches any object, the floor or the ceiling, or has
+    /// left the interior.
+    pub fn collides(&self, p: &Vector3<f64>, radius: f64) -> bool {
+        p.z + radius > 0.0
+            || p.z - radius < -self.ceiling_height
+            || p.x < self.bounds.min.x
+            || p.x > self.bounds.max.x
+            || p.y < self.bounds.min.y
+            || p.y > self.bounds.max.y
+            || self.distance_to_obstacles(p) < radius
+    }
+
+    /// A collision-free path (cell centres, start to goal) for a sphere of `radius` flying at
+    /// height `z`, found by breadth-first search on a `cell`-metre occupancy grid. Objects that
+    /// overlap the band `z ± radius` block their footprint inflated by `radius` plus half a
+    /// cell diagonal (so that moving between free cell centres is safe).
+    pub fn free_path(&self, radius: f64, z: f64, cell: f64) -> Option<Vec<[f64; 2]>> {
+        let b = &self.bounds;
+        let nx = ((b.max.x - b.min.x) / cell).ceil() as usize;
+        let ny = ((b.max.y - b.min.y) / cell).ceil() as usize;
+        if nx == 0 || ny == 0 || z + radius > 0.0 || z - radius < -self.ceiling_height {
+            return None;
+        }
+        let margin = radius + cell * std::f64::consts::FRAC_1_SQRT_2;
+        let blocking: Vec<&Object> = self
+            .objects
+            .iter()
+            .filter(|o| {
+                let ob = o.shape.bounds();
+                ob.min.z < z + radius && ob.max.z > z - radius
+            })
+            .collect();
+        let centre = |i: usize, j: usize| {
+            (
+                b.min.x + (i as f64 + 0.5) * cell,
+                b.min.y + (j as f64 + 0.5) * cell,
+            )
+        };
+        let mut free = vec![false; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let (x, y) = centre(i, j);
+                let inside = x - b.min.x >= margin
+                    && b.max.x - x >= margin
+                    && y - b.min.y >= margin
+                    && b.max.y - y >= margin;
+                free[j * nx + i] = inside
+                    && blocking
+                        .iter()
+                        .all(|o| o.shape.footprint_distance(x, y) > margin);
+            }
+        }
+        let to_cell = |p: &Vector3<f64>| {
+            let i = ((p.x - b.min.x) / cell).floor();
+            let j = ((p.y - b.min.y) / cell).floor();
+            (i >= 0.0 && j >= 0.0 && (i as usize) < nx && (j as usize) < ny)
+                .then_some((i as usize, j as usize))
+        };
+        let (si, sj) = to_cell(&self.start)?;
+        let (gi, gj) = to_cell(&self.goal)?;
+        let (start, goal) = (sj * nx + si, gj * nx + gi);
+        if !free[start] || !free[goal] {
+            return None;
+        }
+        let mut parent = vec![usize::MAX; nx * ny];
+        parent[start] = start;
+        let mut queue = VecDeque::from([start]);
+        while let Some(c) = queue.pop_front() {
+            if c == goal {
+                let mut path = Vec::new();
+                let mut k = goal;
+                loop {
+                    let (x, y) = centre(k % nx, k / nx);
+                    path.push([x, y]);
+                    if k == start {
+                        break;
+                    }
+                    k = parent[k];
+                }
+                path.reverse();
+                return Some(path);
+            }
+            let (ci, cj) = ((c % nx) as isize, (c / nx) as isize);
+            for (di, dj) in [
+                (1, 0),
+                (-1, 0),
+                (0, 1),
+                (0, -1),
+                (1, 1),
+                (1, -1),
+                (-1, 1),
+                (-1, -1),
+            ] {
+                let (ni, nj) = (ci + di, cj + dj);
+                if ni < 0 || nj < 0 || ni as usize >= nx || nj as usize >= ny {
+                    continue;
+                }
+                let n = nj as usize * nx + ni as usize;
+                // Diagonal moves must not cut a blocked corner.
+                let corner_ok = di == 0
+                    || dj == 0
+                    || (free[cj as usize * nx + ni as usize]
+                        && free[nj as usize * nx + ci as usize]);
+                if free[n] && parent[n] == usize::MAX && corner_ok {
+                    parent[n] = c;
+                    queue.push_back(n);
+                }
+            }
+        }
+        None
+    }
+}
+
+/// Builds worlds from walls, obstacles and decorations; public so that tests and tools can
+/// make hand-made worlds.
+#[derive(Debug, Clone)]
+pub struct WorldBuilder {
+    pub bounds: Aabb,
+    pub ceiling_height: f64,
+    pub objects: Vec<Object>,
+    pub start: Vector3<f64>,
+    pub start_yaw: f64,
+    pub goal: Vector3<f64>,
+    pub wall_color: Rgb,
+}
+
+/// Where a poster hangs: centred at (`along`, `z_centre`) on a wall face, `width` x `height`
+/// metres. `face` is the wall-face coordinate (x for a poster facing ±x, y for one facing ±y)
+/// and `normal` the unit direction the poster faces, as [x, y] with one non-zero entry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PosterPlacement {
+    pub normal: [i8; 2],
+    pub face: f64,
+    pub along: f64,
+    pub z_centre: f64,
+    pub width: f64,
+    pub height: f64,
+}
+
+/// Wall thickness: the outer walls sit just outside `bounds`.
+pub const WALL_THICKNESS: f64 = 0.2;
+const POSTER_THICKNESS: f64 = 0.03;
+
+const BRIGHT: [Rgb; 8] = [
+    [230, 30, 30],
+    [250, 200, 20],
+    [30, 120, 240],
+    [20, 190, 70],
+    [240, 100, 10],
+    [200, 30, 200],
+    [20, 200, 210],
+    [250, 250, 250],
+];
+
+impl WorldBuilder {
+    /// An empty rectangular room with outer walls, floor at z = 0 and the given ceiling.
+    pub fn room(x0: f64, y0: f64, x1: f64, y1: f64, ceiling_height: f64) -> Self {
+        let mut b = Self {
+            bounds: Aabb::from_corners(
+                Vector3::new(x0, y0, -ceiling_height),
+                Vector3::new(x1, y1, 0.0),
+            ),
+            ceiling_height,
+            objects: Vec::new(),
+            start: Vector3::new(x0 + 1.0, (y0 + y1) / 2.0, FLIGHT_Z),
+            start_yaw: 0.0,
+            goal: Vector3::new(x1 - 1.0, (y0 + y1) / 2.0, FLIGHT_Z),
+            wall_color: [150, 150, 150],
+        };
+        let t = WALL_THICKNESS;
+        b.wall_box(x0 - t, y0 - t, x1 + t, y0);
+        b.wall_box(x0 - t, y1, x1 + t, y1 + t);
+        b.wall_box(x0 - t, y0, x0, y1);
+        b.wall_box(x1, y0, x1 + t, y1);
+        b
+    }
+
+    pub fn push(&mut self, shape: Shape, kind: SurfaceKind, material: Material) {
+        self.objects.push(Object {
+            shape,
+            kind,
+            material,
+        });
+    }
+
+    /// A floor-to-ceiling wall occupying the rectangle [x0, x1] x [y0, y1].
+    pub fn wall_box(&mut self, x0: f64, y0: f64, x1: f64, y1: f64) {
+        let h = self.ceiling_height;
+        let c = self.wall_color;
+        self.push(
+            Shape::Box(Aabb::from_corners(
+                Vector3::new(x0, y0, -h),
+                Vector3::new(x1, y1, 0.0),
+            )),
+            SurfaceKind::Wall,
+            Material::Flat(c),
+        );
+    }
+
+    /// A wall along x at `y` from `x0` to `x1` (centred on y), with optional door openings
+    /// given as (centre x, width); a lintel above each door down to 2.2 m.
+    pub fn wall_x(&mut self, y: f64, x0: f64, x1: f64, doors: &[(f64, f64)]) {
+        let half = WALL_THICKNESS / 2.0;
+        let mut x = x0;
+        let mut sorted = doors.to_vec();
+        sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (centre, width) in sorted {
+            let (d0, d1) = (centre - width / 2.0, centre + width / 2.0);
+            if d0 > x {
+                self.wall_box(x, y - half, d0, y + half);
+            }
+            self.lintel(Aabb::from_corners(
+                Vector3::new(d0, y - half, -self.ceiling_height),
+                Vector3::new(d1, y + half, -2.2),
+            ));
+            x = d1;
+        }
+        if x1 > x {
+            self.wall_box(x, y - half, x1, y + half);
+        }
+    }
+
+    /// A wall along y at `x` from `y0` to `y1`, with door openings (centre y, width).
+    pub fn wall_y(&mut self, x: f64, y0: f64, y1: f64, doors: &[(f64, f64)]) {
+        let half = WALL_THICKNESS / 2.0;
+        let mut y = y0;
+        let mut sorted = doors.to_vec();
+        sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (centre, width) in sorted {
+            let (d0, d1) = (centre - width / 2.0, centre + width / 2.0);
+            if d0 > y {
+                self.wall_box(x - half, y, x + half, d0);
+            }
+            self.lintel(Aabb::from_corners(
+                Vector3::new(x - half, d0, -self.ceiling_height),
+                Vector3::new(x + half, d1, -2.2),
+            ));
+            y = d1;
+        }
+        if y1 > y {
+            self.wall_box(x - half, y, x + half, y1);
+        }
+    }
+
+    fn lintel(&mut self, b: Aabb) {
+        if b.min.z < b.max.z {
+            let c = self.wall_color;
+            self.push(Shape::Box(b), SurfaceKind::Wall, Material::Flat(c));
+        }
+    }
+
+    /// A floor-standing box obstacle.
+    pub fn crate_box(
+        &mut self,
+        x0: f64,
+        y0: f64,
+        x1: f64,
+        y1: f64,
+        height: f64,
+        material: Material,
+    ) {
+        let kind = match material {
+            Material::Flat(c) if is_grey(c) => SurfaceKind::Obstacle,
+            _ => SurfaceKind::Salient,
+        };
+        self.push(
+            Shape::Box(Aabb::from_corners(
+                Vector3::new(x0, y0, -height),
+                Vector3::new(x1, y1, 0.0),
+            )),
+            kind,
+            material,
+        );
+    }
+
+    /// A floor-to-ceiling pole.
+    pub fn pole(&mut self, x: f64, y: f64, radius: f64, color: Rgb) {
+        let kind = if is_grey(color) {
+            SurfaceKind::Pole
+        } else {
+            SurfaceKind::Salient
+        };
+        self.push(
+            Shape::Cylinder(Cylinder {
+                cx: x,
+                cy: y,
+                radius,
+                z_top: -self.ceiling_height,
+                z_bottom: 0.0,
+            }),
+            kind,
+            Material::Flat(color),
+        );
+    }
+
+    /// A thin textured box on the face of a wall (see [`PosterPlacement`]).
+    pub fn poster(&mut self, at: PosterPlacement, material: Material) {
+        let (z0, z1) = (at.z_centre - at.height / 2.0, at.z_centre + at.height / 2.0);
+        let (a0, a1) = (at.along - at.width / 2.0, at.along + at.width / 2.0);
+        let out = at.face + POSTER_THICKNESS * f64::from(at.normal[0] + at.normal[1]);
+        let (min, max) = if at.normal[0] != 0 {
+            (Vector3::new(at.face, a0, z0), Vector3::new(out, a1, z1))
+        } else {
+            (Vector3::new(a0, at.face, z0), Vector3::new(a1, out, z1))
+        };
+        self.push(
+            Shape::Box(Aabb::from_corners(min, max)),
+            SurfaceKind::Poster,
+            material,
+        );
+    }
+
+    pub fn finish(self, name: &str, seed: u64) -> World {
+        let grid = AccelGrid::build(&self.bounds, &self.objects, 1.0);
+        World {
+            name: name.to_string(),
+            seed,
+            bounds: self.bounds,
+            ceiling_height: self.ceiling_height,
+            objects: self.objects,
+            start: self.start,
+            start_yaw: self.start_yaw,
+            goal: self.goal,
+            floor_color: [110, 110, 110],
+            ceiling_color: [190, 190, 190],
+            grid,
+        }
+    }
+}
+
+fn is_grey(c: Rgb) -> bool {
+    let (lo, hi) = (c.iter().min().copied(), c.iter().max().copied());
+    matches!((lo, hi), (Some(lo), Some(hi)) if hi - lo < 25)
+}
+
+fn random_bright(rng: &mut SplitMix64) -> Rgb {
+    BRIGHT[rng.below(BRIGHT.len())]
+}
+
+/// A poster: a random pattern with a light background and two contrasting colours.
+pub fn random_poster_material(rng: &mut SplitMix64) -> Material {
+    let pattern = match rng.below(5) {
+        0 => Pattern::Checker {
+            cells: 4 + rng.below(5) as u32,
+        },
+        1 => Pattern::Rings {
+            count: 5 + rng.below(5) as u32,
+        },
+        2 => Pattern::Face,
+        3 => Pattern::Text {
+            seed: rng.next_u64() as u32,
+        },
+        _ => Pattern::Stripes {
+            count: 4 + rng.below(5) as u32,
+        },
+    };
+    let a = random_bright(rng);
+    let mut b = random_bright(rng);
+    if b == a {
+        b = [20, 20, 20];
+    }
+    let background = match pattern {
+        Pattern::Text { .. } | Pattern::Face => [245, 242, 230],
+        _ => a,
+    };
+    let ink = match pattern {
+        Pattern::Text { .. } | Pattern::Face => [15, 15, 15],
+        _ => [20, 20, 20],
+    };
+    Material::Textured {
+        pattern,
+        palette: [background, b, ink],
+    }
+}
+
+/// Posters on both faces of a straight wall segment along x at `y` (the faces are y ± half
+/// thickness), every few metres with some left out.
+fn posters_along_x(
+    b: &mut WorldBuilder,
+    rng: &mut SplitMix64,
+    y: f64,
+    x0: f64,
+    x1: f64,
+    faces: &[i8],
+) {
+    let half = WALL_THICKNESS / 2.0;
+    for &side in faces {
+        let mut x = x0 + rng.range(0.8, 2.5);
+        while x < x1 - 0.8 {
+            if rng.chance(0.6) {
+                let w = rng.range(0.8, 1.6);
+                let h = rng.range(0.7, 1.2);
+                let zc = -rng.range(1.2, 1.9);
+                let at = PosterPlacement {
+                    normal: [0, side],
+                    face: y + half * f64::from(side),
+                    along: x,
+                    z_centre: zc,
+                    width: w,
+                    height: h,
+                };
+                b.poster(at, random_poster_material(rng));
+            }
+            x += rng.range(2.5, 5.0);
+        }
+    }
+}
+
+fn posters_along_y(
+    b: &mut WorldBuilder,
+    rng: &mut SplitMix64,
+    x: f64,
+    y0: f64,
+    y1: f64,
+    faces: &[i8],
+) {
+    let half = WALL_THICKNESS / 2.0;
+    for &side in faces {
+        let mut y = y0 + rng.range(0.8, 2.5);
+        while y < y1 - 0.8 {
+            if rng.chance(0.6) {
+                let w = rng.range(0.8, 1.6);
+                let h = rng.range(0.7, 1.2);
+                let zc = -rng.range(1.2, 1.9);
+                let at = PosterPlacement {
+                    normal: [side, 0],
+                    face: x + half * f64::from(side),
+                    along: y,
+                    z_centre: zc,
+                    width: w,
+                    height: h,
+                };
+                b.poster(at, random_poster_material(rng));
+            }
+            y += rng.range(2.5, 5.0);
+        }
+    }
+}
+
+/// A 32 m corridor, 3.2 m wide, with boxes and cabinets alternating along its walls, a few
+/// poles, and posters on both walls.
+fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
+    let (length, width, height) = (32.0, 3.2, 3.0);
+    let mut b = WorldBuilder::room(0.0, 0.0, length, width, height);
+    b.start = Vector3::new(1.2, width / 2.0, FLIGHT_Z);
+    b.goal = Vector3::new(length - 1.2, width / 2.0, FLIGHT_Z);
+    posters_along_x(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, length, &[1]);
+    posters_along_x(
+        &mut b,
+        rng,
+        width + WALL_THICKNESS / 2.0,
+        0.0,
+        length,
+        &[-1],
+    );
+    posters_along_y(
+        &mut b,
+        rng,
+        length + WALL_THICKNESS / 2.0,
+        0.0,
+        width,
+        &[-1],
+    );
+    let mut x = 4.0;
+    let mut side = rng.below(2);
+    let mut count = 0;
+    while x < length - 4.0 {
+        count += 1;
+        let depth = rng.range(0.4, 1.0);
+        let len = rng.range(0.6, 1.6);
+        let tall = rng.range(0.9, 2.4);
+        // Every third obstacle is brightly coloured, the others mostly grey.
+        let material = if count % 3 == 0 || rng.chance(0.25) {
+            Material::Flat(random_bright(rng))
+        } else {
+            Material::Flat([140, 140, 140])
+        };
+        let (y0, y1) = if side == 0 {
+            (0.0, depth)
+        } else {
+            (width - depth, width)
+        };
+        b.crate_box(x, y0, x + len, y1, tall, material);
+        if rng.chance(0.3) {
+            // A pole in the middle third, forcing a slalom.
+            let py = if side == 0 { width - 0.45 } else { 0.45 };
+            b.pole(x + len + 1.2, py, 0.12, [130, 130, 130]);
+        }
+        side = 1 - side;
+        x += len + rng.range(2.5, 4.5);
+    }
+    b
+}
+
+/// A 20 x 16 m office: a central corridor between two rows of rooms with doors; desks,
+/// cabinets, plants and posters. Start in the south-west room, goal in the north-east one.
+fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
+    let (w, d, height) = (20.0, 16.0, 3.0);
+    let mut b = WorldBuilder::room(0.0, 0.0, w, d, height);
+    let (corridor_lo, corridor_hi) = (6.5, 9.5);
+    let door = 1.3;
+    let splits_south = [
+        0.0,
+        5.0 + rng.range(-0.5, 0.5),
+        10.0 + rng.range(-0.5, 0.5),
+        15.0 + rng.range(-0.5, 0.5),
+        w,
+    ];
+    let splits_north = [
+        0.0,
+        6.5 + rng.range(-0.8, 0.8),
+        13.5 + rng.range(-0.8, 0.8),
+        w,
+    ];
+    for (y_wall, splits) in [
+        (corridor_lo, &splits_south[..]),
+        (corridor_hi, &splits_north[..]),
+    ] {
+        let doors: Vec<(f64, f64)> = splits
+            .windows(2)
+            .map(|s| (rng.range(s[0] + 1.2, s[1] - 1.2), door))
+            .collect();
+        b.wall_x(y_wall, 0.0, w, &doors);
+        posters_along_x(&mut b, rng, y_wall, 0.0, w, &[-1, 1]);
+    }
+    for &x in &splits_south[1..splits_south.len() - 1] {
+        b.wall_y(x, 0.0, corridor_lo, &[]);
+        posters_along_y(&mut b, rng, x, 0.0, corridor_lo, &[-1, 1]);
+    }
+    for &x in &splits_north[1..splits_north.len() - 1] {
+        b.wall_y(x, corridor_hi, d, &[]);
+        posters_along_y(&mut b, rng, x, corridor_hi, d, &[-1, 1]);
+    }
+    posters_along_x(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, w, &[1]);
+    posters_along_x(&mut b, rng, d + WALL_THICKNESS / 2.0, 0.0, w, &[-1]);
+    // Furniture per room: a desk (below flight height), a tall cabinet against the outer wall,
+    // sometimes a plant (green pole) or a bright chair-sized box.
+    let rooms: Vec<(f64, f64, f64, f64)> = splits_south
+        .windows(2)
+        .map(|s| (s[0], 0.0, s[1], corridor_lo))
+        .chain(
+            splits_north
+                .windows(2)
+                .map(|s| (s[0], corridor_hi, s[1], d)),
+        )
+        .collect();
+    for &(x0, y0, x1, y1) in &rooms {
+        let south = y0 == 0.0;
+        let (outer_y0, outer_y1) = if south {
+            (0.1, 0.7)
+        } else {
+            (d - 0.7, d - 0.1)
+        };
+        let cx = rng.range(x0 + 1.0, x1 - 2.0);
+        b.crate_box(
+            cx,
+            outer_y0,
+            cx + 1.0,
+            outer_y1,
+            2.0,
+            Material::Flat([135, 135, 135]),
+        );
+        let desk_x = rng.range(x0 + 0.8, x1 - 2.4);
+        let desk_y = rng.range(y0 + 2.0, y1 - 2.0);
+        b.crate_box(
+            desk_x,
+            desk_y,
+            desk_x + 1.6,
+            desk_y + 0.8,
+            0.75,
+            Material::Flat([160, 120, 80]),
+        );
+        if rng.chance(0.6) {
+            b.pole(
+                rng.range(x0 + 0.6, x1 - 0.6),
+                rng.range(y0 + 0.8, y1 - 0.8),
+                0.25,
+                [30, 170, 60],
+            );
+        }
+        if rng.chance(0.5) {
+            let sx = rng.range(x0 + 0.6, x1 - 1.2);
+            let sy = rng.range(y0 + 0.8, y1 - 1.4);
+            b.crate_box(
+                sx,
+                sy,
+                sx + 0.5,
+                sy + 0.5,
+                1.1,
+                Material::Flat(random_bright(rng)),
+            );
+        }
+    }
+    // Two structural pillars near the corridor's walls, leaving most of its width free.
+    for k in 0..2 {
+        let y = if k == 0 {
+            corridor_lo + 0.45
+        } else {
+            corridor_hi - 0.45
+        };
+        b.pole(rng.range(3.0, w - 3.0), y, 0.15, [140, 140, 140]);
+    }
+    b.start = Vector3::new(2.0, 2.5, FLIGHT_Z);
+    b.start_yaw = std::f64::consts::FRAC_PI_2;
+    b.goal = Vector3::new(w - 2.0, d - 2.5, FLIGHT_Z);
+    b
+}
+
+/// A 30 x 20 m warehouse, 6 m high: rows of tall shelves with aisles, square pillars, bright
+/// crates in the aisles and signs on the walls. Start in the south-west corner, goal north-east.
+fn build_warehouse(rng: &mut SplitMix64) -> WorldBuilder {
+    let (w, d, height) = (30.0, 20.0, 6.0);
+    let mut b = WorldBuilder::room(0.0, 0.0, w, d, height);
+    b.wall_color = [145, 145, 145];
+    // Shelf rows run along x, in two blocks separated by a cross aisle.
+    let cross_aisle = rng.range(13.0, 17.0);
+    let mut y = 3.0;
+    while y < d - 3.5 {
+        for (x0, x1) in [(3.0, cross_aisle - 1.5), (cross_aisle + 1.5, w - 3.0)] {
+            let shelf_height = rng.range(3.0, 4.5);
+            b.crate_box(
+                x0,
+                y,
+                x1,
+                y + 1.0,
+                shelf_height,
+                Material::Flat([125, 125, 130]),
+            );
+            // Bright goods on the shelves face the aisles.
+            let mut x = x0 + rng.range(0.2, 1.0);
+            while x < x1 - 1.0 {
+                if rng.chance(0.5) {
+                    let len = rng.range(0.5, 1.2);
+                    let top = rng.range(0.8, 2.2);
+                    let side = if rng.chance(0.5) { y - 0.25 } else { y + 1.0 };
+                    b.crate_box(
+                        x,
+                        side,
+                        x + len,
+                        side + 0.25,
+                        top,
+                        Material::Flat(random_bright(rng)),
+                    );
+                }
+                x += rng.range(1.5, 3.0);
+            }
+        }
+        y += 1.0 + rng.range(2.6, 3.2);
+    }
+    // Square pillars along the walls.
+    for x in [7.5, 15.0, 22.5] {
+        for py in [1.0, d - 1.0] {
+            let p = 0.25;
+            b.crate_box(
+                x - p,
+                py - p,
+                x + p,
+                py + p,
+                height,
+                Material::Flat([150, 150, 150]),
+            );
+        }
+    }
+    // A few crates in the cross aisle and along the outer aisles.
+    for _ in 0..4 {
+        let cx = cross_aisle + rng.range(-0.4, 0.4);
+        let cy = rng.range(3.0, d - 3.0);
+        let s = rng.range(0.4, 0.7);
+        b.crate_box(
+            cx - s / 2.0,
+            cy - s / 2.0,
+            cx + s / 2.0,
+            cy + s / 2.0,
+            rng.range(0.8, 1.6),
+            Material::Flat(random_bright(rng)),
+        );
+    }
+    posters_along_x(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, w, &[1]);
+    posters_along_x(&mut b, rng, d + WALL_THICKNESS / 2.0, 0.0, w, &[-1]);
+    posters_along_y(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, d, &[1]);
+    posters_along_y(&mut b, rng, w + WALL_THICKNESS / 2.0, 0.0, d, &[-1]);
+    b.start = Vector3::new(1.5, 1.8, FLIGHT_Z);
+    b.start_yaw = 0.0;
+    b.goal = Vector3::new(w - 1.5, d - 1.8, FLIGHT_Z);
+    b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_layout_has_a_free_path_for_several_seeds() {
+        for name in LAYOUTS {
+            for seed in 0..6 {
+                let world = World::generate(name, seed).expect("generates");
+                let path = world
+                    .free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, 0.1)
+                    .expect("free path");
+                // The path's cells are really clear of every obstacle for the radius.
+                for [x, y] in &path {
+                    let p = Vector3::new(*x, *y, FLIGHT_Z);
+                    assert!(
+                        !world.collides(&p, DEFAULT_VEHICLE_RADIUS),
+                        "{name}/{seed}: path point {p:?} collides"
+                    );
+                }
+                assert!(!world.collides(&world.start, DEFAULT_VEHICLE_RADIUS));
+                assert!(!world.collides(&world.goal, DEFAULT_VEHICLE_RADIUS));
+                let crow = (world.goal - world.start).xy().norm();
+                assert!(crow > 10.0, "{name}: start and goal only {crow} m apart");
+                assert!(world.objects.iter().any(|o| o.kind == SurfaceKind::Poster));
+                assert!(world.objects.iter().any(|o| o.kind == SurfaceKind::Salient));
+            }
+        }
+    }
+
+    #[test]
+    fn generation_is_deterministic_and_seed_dependent() {
+        let a = World::generate("office", 11).unwrap();
+        let b = World::generate("office", 11).unwrap();
+        let c = World::generate("office", 12).unwrap();
+        assert_eq!(a.objects, b.objects);
+        assert_ne!(a.objects, c.objects);
+        let err = World::generate("garden", 1).unwrap_err().to_string();
+        assert!(err.contains("garden") && err.contains("corridor"), "{err}");
+    }
+
+    #[test]
+    fn a_blocked_room_has_no_free_path() {
+        let mut b = WorldBuilder::room(0.0, 0.0, 10.0, 4.0, 3.0);
+        b.wall_y(5.0, 0.0, 4.0, &[]);
+        let world = b.clone().finish("blocked", 0);
+        assert!(world.free_path(0.5, FLIGHT_Z, 0.1).is_none());
+        // A door too narrow for the vehicle still blocks; a wide one opens the way.
+        let mut narrow = WorldBuilder::room(0.0, 0.0, 10.0, 4.0, 3.0);
+        narrow.wall_y(5.0, 0.0, 4.0, &[(2.0, 0.9)]);
+        assert!(narrow
+            .finish("narrow", 0)
+            .free_path(0.5, FLIGHT_Z, 0.1)
+            .is_none());
+        let mut wide = WorldBuilder::room(0.0, 0.0, 10.0, 4.0, 3.0);
+        wide.wall_y(5.0, 0.0, 4.0, &[(2.0, 1.4)]);
+        assert!(wide
+            .finish("wide", 0)
+            .free_path(0.5, FLIGHT_Z, 0.1)
+            .is_some());
+    }
+
+    #[test]
+    fn grid_cast_matches_brute_force() {
+        let world = World::generate("warehouse", 3).unwrap();
+        let mut rng = SplitMix64::new(99);
+        for _ in 0..3000 {
+            let o = Vector3::new(
+                rng.range(0.5, 29.5),
+                rng.range(0.5, 19.5),
+                rng.range(-5.5, -0.5),
+            );
+            let d = Vector3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-0.5, 0.5),
+            );
+            let ray = Ray::new(o, d);
+            let fast = world.cast(&ray, 1e9);
+            let slow = world.cast_brute_force(&ray, 1e9);
+            match (fast, slow) {
+                (Some(a), Some(b)) => assert!((a.t - b.t).abs() < 1e-9, "{a:?} vs {b:?}"),
+                (a, b) => assert_eq!(a.is_some(), b.is_some(), "{o:?} {d:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn collisions_and_distances() {
+        let world = WorldBuilder::room(0.0, 0.0, 10.0, 4.0, 3.0).finish("room", 0);
+        let centre = Vector3::new(5.0, 2.0, -1.5);
+        assert!((world.distance_to_obstacles(&centre) - 2.0).abs() < 1e-12);
+        assert!(!world.collides(&centre, 0.5));
+        assert!(world.collides(&Vector3::new(5.0, 0.3, -1.5), 0.5));
+        assert!(world.collides(&Vector3::new(5.0, 2.0, -0.3), 0.5), "floor");
+        assert!(
+            world.collides(&Vector3::new(5.0, 2.0, -2.8), 0.5),
+            "ceiling"
+        );
+    }
+}
