@@ -8,6 +8,7 @@
 //! would drown the difference that looking around makes.
 
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -24,11 +25,40 @@ pub const DEFAULT_VOXEL_SIZE: f64 = 0.2;
 /// the empty one in front (depth is quantised to 1 mm).
 const SURFACE_NUDGE: f64 = 0.01;
 
+/// A fast multiplicative hasher for voxel indices (std's SipHash, built against hostile keys,
+/// tripled the cost of adding a frame; voxel indices are not hostile).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct VoxelHasher(u64);
+
+impl Hasher for VoxelHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.write_u64(u64::from_le_bytes(word));
+        }
+    }
+
+    fn write_u64(&mut self, value: u64) {
+        self.0 = (self.0.rotate_left(5) ^ value).wrapping_mul(0x51_7C_C1_B7_27_22_0A_95);
+    }
+
+    fn write_usize(&mut self, value: usize) {
+        self.write_u64(value as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+type VoxelMap = HashMap<[i32; 3], u32, BuildHasherDefault<VoxelHasher>>;
+
 /// Sparse voxel grid of hit counts.
 #[derive(Debug, Clone)]
 pub struct VoxelGrid {
     size: f64,
-    counts: HashMap<[i32; 3], u32>,
+    counts: VoxelMap,
 }
 
 impl VoxelGrid {
@@ -42,7 +72,7 @@ impl VoxelGrid {
         }
         Ok(Self {
             size,
-            counts: HashMap::new(),
+            counts: VoxelMap::default(),
         })
     }
 
