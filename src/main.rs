@@ -1,0 +1,52 @@
+//! The `gazepilot` command line: parse arguments, call the library, decide the exit code.
+
+use clap::{Parser, Subcommand};
+
+mod cli;
+
+#[derive(Parser)]
+#[command(
+    name = "gazepilot",
+    version,
+    about = "Human-like visual attention for a drone"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Predict the 8-fixation scanpath of images; draws PNGs and prints JSON lines.
+    Predict(cli::predict::PredictArgs),
+    /// Measure GazeLNN's latency on this machine (encoder, one step, a whole frame).
+    Latency(cli::latency::LatencyArgs),
+    /// Score scanpath pairs (Levenshtein, ScanMatch, Hausdorff, Fréchet, DTW, FastDTW, TDE).
+    Metrics(cli::metrics::MetricsArgs),
+    /// Evaluate a model or baseline on a dataset split and print the paper's Table I.
+    Eval(cli::eval::EvalArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match cli.command {
+        Command::Predict(args) => cli::predict::run(args),
+        Command::Latency(args) => cli::latency::run(args),
+        Command::Metrics(args) => cli::metrics::run(args),
+        Command::Eval(args) => cli::eval::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
