@@ -1,0 +1,227 @@
+//! Loading the two exported graphs (encoder, CfC step) as optimised tract plans, and checking
+//! that their metadata describe a model this code can drive.
+
+use super::AttentionError;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tract_onnx::prelude::*;
+
+mod embedded {
+    include!(concat!(env!("OUT_DIR"), "/embedded_model.rs"));
+}
+
+/// The recipe major version this runtime understands (see models/gazelnn/gazelnn/__init__.py).
+const SUPPORTED_RECIPE_MAJOR: &str = "1";
+
+/// Where the model comes from: the copy built into the binary, or a folder of exported files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModelSource {
+    Embedded,
+    Dir(PathBuf),
+}
+
+/// The embedded model's manifest (checksums, data hash, epoch), as recorded by build.rs.
+pub fn embedded_manifest() -> &'static str {
+    embedded::MANIFEST_JSON
+}
+
+/// What the exported graphs promise about themselves (ONNX `metadata_props`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelMeta {
+    pub recipe_version: String,
+    pub input_width: usize,
+    pub input_height: usize,
+    pub mean: [f32; 3],
+    pub std: [f32; 3],
+    pub map_width: usize,
+    pub map_height: usize,
+    pub hidden: usize,
+    pub steps: usize,
+    pub prior_sigma_cells: f32,
+    pub data_hash: String,
+    pub epoch: String,
+}
+
+type Plan = Arc<TypedRunnableModel>;
+
+pub(super) struct Graphs {
+    pub meta: ModelMeta,
+    encoder: TypedSimpleState,
+    step: TypedSimpleState,
+}
+
+impl Graphs {
+    pub fn load(source: &ModelSource) -> Result<Self, AttentionError> {
+        let (encoder_bytes, step_bytes, origin) = match source {
+            ModelSource::Embedded => (
+                embedded::ENCODER_ONNX.to_vec(),
+                embedded::STEP_ONNX.to_vec(),
+                "embedded model".to_string(),
+            ),
+            ModelSource::Dir(dir) => (
+                read(&dir.join("encoder.onnx"))?,
+                read(&dir.join("step.onnx"))?,
+                dir.display().to_string(),
+            ),
+        };
+        let (encoder, encoder_props) = optimise(&encoder_bytes, &format!("{origin}/encoder.onnx"))?;
+        let (step, step_props) = optimise(&step_bytes, &format!("{origin}/step.onnx"))?;
+        let meta = parse_meta(&encoder_props, "encoder", &origin)?;
+        let step_meta = parse_meta(&step_props, "step", &origin)?;
+        if meta != step_meta {
+            return Err(AttentionError::Mismatch {
+                what: origin,
+                detail: format!(
+                    "encoder and step graphs come from different exports ({:?} vs {:?})",
+                    (&meta.data_hash, &meta.epoch),
+                    (&step_meta.data_hash, &step_meta.epoch)
+                ),
+            });
+        }
+        Ok(Self {
+            meta,
+            encoder: encoder.spawn().map_err(AttentionError::Tract)?,
+            step: step.spawn().map_err(AttentionError::Tract)?,
+        })
+    }
+
+    /// image [1,3,H,W] -> features [1,1,map_h,map_w]
+    pub fn encode(&mut self, image: TValue) -> Result<TValue, AttentionError> {
+        let mut out = self.encoder.run(tvec![image])?;
+        Ok(out.remove(0))
+    }
+
+    /// (features, previous map, hidden, dt) -> (map, hidden)
+    pub fn step(
+        &mut self,
+        features: TValue,
+        prev: TValue,
+        hidden: TValue,
+        dt: TValue,
+    ) -> Result<(TValue, TValue), AttentionError> {
+        let mut out = self.step.run(tvec![features, prev, hidden, dt])?;
+        let hidden = out.pop().expect("the step graph has two outputs");
+        let map = out.pop().expect("the step graph has two outputs");
+        Ok((map, hidden))
+    }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, AttentionError> {
+    std::fs::read(path).map_err(|source| AttentionError::Read {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+type Properties = std::collections::HashMap<String, Arc<Tensor>>;
+
+fn optimise(bytes: &[u8], name: &str) -> Result<(Plan, Properties), AttentionError> {
+    let context = |e: anyhow::Error| AttentionError::Mismatch {
+        what: name.to_string(),
+        detail: format!("not a usable ONNX graph: {e:#}"),
+    };
+    let model = tract_onnx::onnx()
+        .model_for_read(&mut std::io::Cursor::new(bytes))
+        .map_err(context)?;
+    let properties = model.properties.clone();
+    let plan = model
+        .into_optimized()
+        .and_then(|m| m.into_runnable())
+        .map_err(context)?;
+    Ok((plan, properties))
+}
+
+fn parse_meta(props: &Properties, role: &str, origin: &str) -> Result<ModelMeta, AttentionError> {
+    let what = format!("{origin}/{role}.onnx");
+    let get = |key: &str| -> Result<String, AttentionError> {
+        let full = format!("onnx.metadata_props.gazepilot.{key}");
+        props
+            .get(&full)
+            .and_then(|t| {
+                t.try_as_plain_ram()
+                    .ok()?
+                    .to_scalar::<String>()
+                    .ok()
+                    .cloned()
+            })
+            .ok_or_else(|| AttentionError::Mismatch {
+                what: what.clone(),
+                detail: format!(
+                    "metadata `gazepilot.{key}` is missing; was it exported by models/gazelnn?"
+                ),
+            })
+    };
+    let bad = |key: &str, value: &str, expected: &str| AttentionError::Mismatch {
+        what: what.clone(),
+        detail: format!("metadata `gazepilot.{key}` = {value:?}, expected {expected}"),
+    };
+    let found_role = get("role")?;
+    if found_role != role {
+        return Err(bad("role", &found_role, &format!("{role:?}")));
+    }
+    let recipe_version = get("recipe_version")?;
+    if recipe_version.split('.').next() != Some(SUPPORTED_RECIPE_MAJOR) {
+        return Err(bad(
+            "recipe_version",
+            &recipe_version,
+            &format!("{SUPPORTED_RECIPE_MAJOR}.x"),
+        ));
+    }
+    let size = |key: &str| -> Result<(usize, usize), AttentionError> {
+        let value = get(key)?;
+        value
+            .split_once('x')
+            .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+            .filter(|&(w, h)| w > 0 && h > 0)
+            .ok_or_else(|| bad(key, &value, "WIDTHxHEIGHT"))
+    };
+    let number = |key: &str| -> Result<f32, AttentionError> {
+        let value = get(key)?;
+        value
+            .parse::<f32>()
+            .ok()
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .ok_or_else(|| bad(key, &value, "a positive number"))
+    };
+    let norm_text = get("normalisation")?;
+    let norm: serde_json::Value = serde_json::from_str(&norm_text)
+        .map_err(|_| bad("normalisation", &norm_text, "{\"mean\": [3], \"std\": [3]}"))?;
+    let triple = |key: &str| -> Result<[f32; 3], AttentionError> {
+        let values: Vec<f32> = norm[key]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|v| v.as_f64())
+                    .map(|v| v as f32)
+                    .collect()
+            })
+            .unwrap_or_default();
+        <[f32; 3]>::try_from(values).map_err(|_| {
+            bad(
+                "normalisation",
+                &norm_text,
+                &format!("three numbers in `{key}`"),
+            )
+        })
+    };
+    let (input_width, input_height) = size("input_size")?;
+    let (map_width, map_height) = size("map_size")?;
+    let std = triple("std")?;
+    if std.iter().any(|s| *s <= 0.0) {
+        return Err(bad("normalisation", &norm_text, "positive std values"));
+    }
+    Ok(ModelMeta {
+        recipe_version,
+        input_width,
+        input_height,
+        mean: triple("mean")?,
+        std,
+        map_width,
+        map_height,
+        hidden: number("hidden")? as usize,
+        steps: number("steps")? as usize,
+        prior_sigma_cells: number("prior_sigma_cells")?,
+        data_hash: get("data_hash")?,
+        epoch: get("epoch")?,
+    })
+}

@@ -1,0 +1,304 @@
+//! GazeLNN inference through tract: the encoder runs once per frame, then the CfC step runs
+//! eight times in Rust (tract has no ONNX `Loop`), each step's map fed back as the next
+//! "previous fixation". The argmax of each map is a fixation.
+
+mod graphs;
+mod heatmap;
+mod preprocess;
+
+pub use graphs::{embedded_manifest, ModelMeta, ModelSource};
+pub use heatmap::render_heatmap;
+pub use preprocess::Resampler;
+
+use graphs::Graphs;
+use std::sync::Arc;
+use tract_onnx::prelude::*;
+
+/// Errors name the file or value at fault and what was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum AttentionError {
+    #[error("cannot read model file {path}: {source}")]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{what}: {detail}")]
+    Mismatch { what: String, detail: String },
+    #[error("image of {width}x{height} px cannot be used: both sides must be at least 1 px")]
+    EmptyImage { width: u32, height: u32 },
+    #[error("tract: {0:#}")]
+    Tract(#[from] anyhow::Error),
+}
+
+/// Inference settings; the defaults are the flight settings.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttentionConfig {
+    /// CfC time step between fixations, in units of the training set's mean fixation duration
+    /// (1 = an average fixation, as in flight).
+    pub dt: f32,
+    /// Heatmap Gaussian sigma as a fraction of the heatmap's width.
+    pub heatmap_sigma: f32,
+}
+
+impl Default for AttentionConfig {
+    fn default() -> Self {
+        Self {
+            dt: 1.0,
+            heatmap_sigma: 0.05,
+        }
+    }
+}
+
+impl AttentionConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 100.0) {
+            return Err(format!(
+                "attention.dt = {}: expected a time step in (0, 100]",
+                self.dt
+            ));
+        }
+        if !(self.heatmap_sigma.is_finite()
+            && self.heatmap_sigma > 0.0
+            && self.heatmap_sigma <= 1.0)
+        {
+            return Err(format!(
+                "attention.heatmap_sigma = {}: expected a fraction of the width in (0, 1]",
+                self.heatmap_sigma
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One frame's prediction: the fixations in the input image's pixels, in order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Scanpath {
+    pub fixations: Vec<[f32; 2]>,
+    pub image_width: u32,
+    pub image_height: u32,
+}
+
+impl Scanpath {
+    /// Writes the fixation heatmap (sum of Gaussians, peak 1) at `width` x `height` into `out`.
+    pub fn heatmap_into(&self, width: usize, height: usize, sigma_frac: f32, out: &mut [f32]) {
+        let sx = width as f32 / self.image_width.max(1) as f32;
+        let sy = height as f32 / self.image_height.max(1) as f32;
+        let points = self.fixations.iter().map(|&[x, y]| [x * sx, y * sy]);
+        render_heatmap(points, width, height, sigma_frac * width as f32, out);
+    }
+}
+
+/// A loaded GazeLNN with its preallocated inputs: `predict` allocates nothing of its own in the
+/// steady state (tract still allocates its intermediate tensors inside each run).
+pub struct GazeLnn {
+    graphs: Graphs,
+    config: AttentionConfig,
+    resampler: Resampler,
+    image: Arc<Tensor>,
+    prior: Arc<Tensor>,
+    zero_hidden: Arc<Tensor>,
+    dt: Arc<Tensor>,
+    scanpath: Scanpath,
+}
+
+impl GazeLnn {
+    pub fn load(source: &ModelSource, config: AttentionConfig) -> Result<Self, AttentionError> {
+        config
+            .validate()
+            .map_err(|detail| AttentionError::Mismatch {
+                what: "attention config".into(),
+                detail,
+            })?;
+        let graphs = Graphs::load(source)?;
+        let meta = graphs.meta.clone();
+        let image = Tensor::zero::<f32>(&[1, 3, meta.input_height, meta.input_width])
+            .map_err(AttentionError::Tract)?;
+        let mut prior = Tensor::zero::<f32>(&[1, meta.map_height, meta.map_width])?;
+        let centre = [meta.map_width as f32 / 2.0, meta.map_height as f32 / 2.0];
+        write_floats(&mut prior, |values| {
+            let (w, h, sigma) = (meta.map_width, meta.map_height, meta.prior_sigma_cells);
+            render_heatmap(std::iter::once(centre), w, h, sigma, values)
+        })?;
+        let mut dt = Tensor::zero::<f32>(&[1, 1])?;
+        write_floats(&mut dt, |values| values[0] = config.dt)?;
+        Ok(Self {
+            resampler: Resampler::new(meta.input_width, meta.input_height, meta.mean, meta.std),
+            zero_hidden: Arc::new(Tensor::zero::<f32>(&[1, meta.hidden])?),
+            image: Arc::new(image),
+            prior: Arc::new(prior),
+            dt: Arc::new(dt),
+            scanpath: Scanpath {
+                fixations: Vec::with_capacity(meta.steps),
+                ..Scanpath::default()
+            },
+            graphs,
+            config,
+        })
+    }
+
+    pub fn meta(&self) -> &ModelMeta {
+        &self.graphs.meta
+    }
+
+    pub fn config(&self) -> &AttentionConfig {
+        &self.config
+    }
+
+    /// Predicts the scanpath of an RGB image of any size.
+    pub fn predict(&mut self, image: &image::RgbImage) -> Result<&Scanpath, AttentionError> {
+        let (width, height) = image.dimensions();
+        if width == 0 || height == 0 {
+            return Err(AttentionError::EmptyImage { width, height });
+        }
+        let input = Arc::get_mut(&mut self.image).expect("tract releases its inputs after a run");
+        let resampler = &mut self.resampler;
+        write_floats(input, |values| {
+            resampler.resample_into(image.as_raw(), width as usize, height as usize, values)
+        })?;
+        self.run_preprocessed(width, height)
+    }
+
+    /// Runs the network on an already-normalised [1, 3, H, W] input (the parity tests use it).
+    pub fn predict_normalised(
+        &mut self,
+        input: &[f32],
+        width: u32,
+        height: u32,
+    ) -> Result<&Scanpath, AttentionError> {
+        let tensor = Arc::get_mut(&mut self.image).expect("tract releases its inputs after a run");
+        let expected = tensor.len();
+        if input.len() != expected {
+            return Err(AttentionError::Mismatch {
+                what: "normalised input".into(),
+                detail: format!("{} values, expected {expected}", input.len()),
+            });
+        }
+        write_floats(tensor, |slot| slot.copy_from_slice(input))?;
+        self.run_preprocessed(width, height)
+    }
+
+    /// The raw maps of the last frame are not kept; this runs the loop and hands each step's map
+    /// to `visit` (row-major, MAP_H x MAP_W probabilities), for tests and visualisation.
+    pub fn run_maps(
+        &mut self,
+        mut visit: impl FnMut(usize, &[f32]),
+    ) -> Result<Vec<f32>, AttentionError> {
+        let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
+        let feature_values = floats(&features)?.to_vec();
+        let mut prev: TValue = TValue::from_const(self.prior.clone());
+        let mut hidden: TValue = TValue::from_const(self.zero_hidden.clone());
+        for step in 0..self.graphs.meta.steps {
+            let (map, next_hidden) = self.graphs.step(
+                features.clone(),
+                prev,
+                hidden,
+                TValue::from_const(self.dt.clone()),
+            )?;
+            visit(step, floats(&map)?);
+            prev = map;
+            hidden = next_hidden;
+        }
+        Ok(feature_values)
+    }
+
+    /// The encoder alone on the current input (for benchmarks).
+    pub fn bench_encoder(&mut self) -> Result<f32, AttentionError> {
+        let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
+        Ok(floats(&features)?[0])
+    }
+
+    /// One CfC step from the prior with zero features (for benchmarks).
+    pub fn bench_step(&mut self) -> Result<f32, AttentionError> {
+        let (h, w) = (self.graphs.meta.map_height, self.graphs.meta.map_width);
+        let features = Tensor::zero::<f32>(&[1, 1, h, w])?;
+        let (map, _) = self.graphs.step(
+            features.into(),
+            TValue::from_const(self.prior.clone()),
+            TValue::from_const(self.zero_hidden.clone()),
+            TValue::from_const(self.dt.clone()),
+        )?;
+        Ok(floats(&map)?[0])
+    }
+
+    fn run_preprocessed(&mut self, width: u32, height: u32) -> Result<&Scanpath, AttentionError> {
+        let (map_w, map_h, steps) = {
+            let meta = &self.graphs.meta;
+            (meta.map_width, meta.map_height, meta.steps)
+        };
+        let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
+        let mut prev: TValue = TValue::from_const(self.prior.clone());
+        let mut hidden: TValue = TValue::from_const(self.zero_hidden.clone());
+        self.scanpath.fixations.clear();
+        for _ in 0..steps {
+            let (map, next_hidden) = self.graphs.step(
+                features.clone(),
+                prev,
+                hidden,
+                TValue::from_const(self.dt.clone()),
+            )?;
+            let cell = argmax(floats(&map)?);
+            let (row, col) = (cell / map_w, cell % map_w);
+            self.scanpath.fixations.push([
+                (col as f32 + 0.5) * width as f32 / map_w as f32,
+                (row as f32 + 0.5) * height as f32 / map_h as f32,
+            ]);
+            prev = map;
+            hidden = next_hidden;
+        }
+        self.scanpath.image_width = width;
+        self.scanpath.image_height = height;
+        Ok(&self.scanpath)
+    }
+}
+
+/// The f32 values of a tensor that tract keeps in plain host memory.
+fn floats(tensor: &Tensor) -> Result<&[f32], AttentionError> {
+    Ok(tensor.try_as_plain_ram()?.as_slice::<f32>()?)
+}
+
+/// Writes into a tensor's f32 values in place.
+fn write_floats<R>(
+    tensor: &mut Tensor,
+    write: impl FnOnce(&mut [f32]) -> R,
+) -> Result<R, AttentionError> {
+    let mut view = tensor.try_as_plain_ram_mut()?;
+    Ok(write(view.as_slice_mut::<f32>()?))
+}
+
+/// Index of the largest value; the first one on ties, like numpy and torch.
+fn argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argmax_takes_first_of_ties() {
+        assert_eq!(argmax(&[0.1, 0.5, 0.5, 0.2]), 1);
+        assert_eq!(argmax(&[3.0]), 0);
+    }
+
+    #[test]
+    fn config_rejects_bad_values_by_name() {
+        let bad = AttentionConfig {
+            dt: -1.0,
+            ..Default::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("attention.dt = -1"));
+        let bad = AttentionConfig {
+            heatmap_sigma: 0.0,
+            ..Default::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("heatmap_sigma"));
+        assert!(AttentionConfig::default().validate().is_ok());
+    }
+}
