@@ -1,0 +1,132 @@
+"""OSIE scanpaths in the dataset schema of ../shared/datasets/osie (see the crate README)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from .model import IMAGENET_MEAN, IMAGENET_STD, INPUT_H, INPUT_W, MAP_H, MAP_W, STEPS, gaussian_map
+
+MIN_FIXATIONS = 4
+
+
+@dataclass
+class Sample:
+    image: str
+    # [S, STEPS, 2] (row, col) in map cells; [S, STEPS] dt; [S, STEPS] mask
+    cells: torch.Tensor
+    dts: torch.Tensor
+    mask: torch.Tensor
+
+
+def dataset_hash(root: Path) -> str:
+    """Identifies the training data in the exported metadata: sha256 of the eye data and split."""
+    h = hashlib.sha256()
+    for name in ("fixations.json", "split.json"):
+        h.update((root / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def load_split(root: Path, split: str) -> list[str]:
+    names = json.loads((root / "split.json").read_text())[split]
+    if not names:
+        raise ValueError(f"split '{split}' of {root / 'split.json'} is empty")
+    return list(names)
+
+
+def mean_duration_ms(root: Path, images: list[str]) -> float:
+    data = json.loads((root / "fixations.json").read_text())
+    wanted = set(images)
+    durs = [
+        f[2]
+        for entry in data["images"]
+        if entry["image"] in wanted
+        for s in entry["subjects"]
+        for f in s["fixations"]
+    ]
+    return float(np.mean(durs))
+
+
+def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Sample]:
+    """Scanpaths per image: shorter than 4 dropped, cut or padded to 8 with a mask.
+
+    dt of step t is the duration of fixation t-1 divided by dt_scale_ms (the training mean, so an
+    average fixation is dt = 1, the value used in flight); the first step has dt = 0. Padded
+    steps get dt = 1.
+    """
+    data = json.loads((root / "fixations.json").read_text())
+    width, height = float(data["image_width"]), float(data["image_height"])
+    by_name = {entry["image"]: entry for entry in data["images"]}
+    samples = []
+    for name in images:
+        cells, dts, masks = [], [], []
+        for subject in by_name[name]["subjects"]:
+            fix = subject["fixations"]
+            if len(fix) < MIN_FIXATIONS:
+                continue
+            fix = fix[:STEPS]
+            n = len(fix)
+            # 1-based MATLAB pixels -> 0-based -> map cells
+            rows = [(f[1] - 1.0) / height * MAP_H for f in fix] + [0.0] * (STEPS - n)
+            cols = [(f[0] - 1.0) / width * MAP_W for f in fix] + [0.0] * (STEPS - n)
+            dt = [0.0] + [f[2] / dt_scale_ms for f in fix[:-1]] + [1.0] * (STEPS - n)
+            cells.append(list(zip(rows, cols)))
+            dts.append(dt[:STEPS])
+            masks.append([True] * n + [False] * (STEPS - n))
+        if cells:
+            samples.append(
+                Sample(
+                    name,
+                    torch.tensor(cells, dtype=torch.float32),
+                    torch.tensor(dts, dtype=torch.float32),
+                    torch.tensor(masks),
+                )
+            )
+    return samples
+
+
+def load_image(path: Path) -> torch.Tensor:
+    """RGB uint8 [3, 256, 384], resized with a bilinear filter."""
+    img = Image.open(path).convert("RGB").resize((INPUT_W, INPUT_H), Image.BILINEAR)
+    return torch.from_numpy(np.asarray(img).copy()).permute(2, 0, 1).contiguous()
+
+
+def normalise(image_u8: torch.Tensor) -> torch.Tensor:
+    """uint8 [..., 3, H, W] -> float ImageNet-normalised."""
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return (image_u8.float() / 255.0 - mean) / std
+
+
+def target_maps(cells: torch.Tensor, sigma: float) -> torch.Tensor:
+    """[S, STEPS, 2] cells -> [S, STEPS, MAP_H*MAP_W] probability maps."""
+    maps = gaussian_map(cells[..., 0], cells[..., 1], sigma).flatten(-2) + 1e-6
+    return maps / maps.sum(-1, keepdim=True)
+
+
+def hflip(image_u8: torch.Tensor, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mirror an image and its fixations left-right (the augmentation used in training)."""
+    flipped = cells.clone()
+    flipped[..., 1] = MAP_W - cells[..., 1]
+    return image_u8.flip(-1), flipped
+
+
+__all__ = [
+    "MAP_H",
+    "MAP_W",
+    "Sample",
+    "dataset_hash",
+    "hflip",
+    "load_image",
+    "load_samples",
+    "load_split",
+    "mean_duration_ms",
+    "normalise",
+    "target_maps",
+]

@@ -1,0 +1,184 @@
+"""Export a trained GazeLNN as two ONNX graphs (encoder, one step), metadata and checksums.
+
+    python -m gazelnn.export --checkpoint runs/main/best.pt --out export
+
+Also checks the graphs against PyTorch in onnxruntime and writes the parity fixture that the
+Rust tests compare against (`--parity DIR`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+from . import RECIPE_VERSION
+from .model import (
+    HIDDEN,
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    INPUT_H,
+    INPUT_W,
+    MAP_H,
+    MAP_W,
+    STEPS,
+    ExportStep,
+    GazeLNN,
+    centre_map,
+    describe,
+)
+
+OPSET = 17
+PRIOR_SIGMA = 1.5  # sigma (cells) of the centre Gaussian that stands in for a 'previous' fixation
+
+
+def synthetic_image() -> torch.Tensor:
+    """A fixed, already-normalised input that Rust can rebuild exactly (tests/parity)."""
+    c = torch.arange(3, dtype=torch.float64).view(3, 1, 1)
+    y = torch.arange(INPUT_H, dtype=torch.float64).view(1, INPUT_H, 1)
+    x = torch.arange(INPUT_W, dtype=torch.float64).view(1, 1, INPUT_W)
+    return (2.0 * torch.sin(0.05 * x + 0.09 * y + 1.3 * c)).float().unsqueeze(0)
+
+
+def metadata(role: str, meta: dict) -> dict[str, str]:
+    return {
+        "gazepilot.role": role,
+        "gazepilot.recipe_version": RECIPE_VERSION,
+        "gazepilot.input_size": f"{INPUT_W}x{INPUT_H}",
+        "gazepilot.normalisation": json.dumps({"mean": IMAGENET_MEAN, "std": IMAGENET_STD}),
+        "gazepilot.map_size": f"{MAP_W}x{MAP_H}",
+        "gazepilot.hidden": str(HIDDEN),
+        "gazepilot.steps": str(STEPS),
+        "gazepilot.prior_sigma_cells": str(PRIOR_SIGMA),
+        "gazepilot.dt_scale_ms": str(meta.get("dt_scale_ms", "")),
+        "gazepilot.data_hash": str(meta.get("data_hash", "untrained")),
+        "gazepilot.epoch": str(meta.get("epoch", 0)),
+        "gazepilot.val_loss": str(meta.get("val_loss", "")),
+    }
+
+
+def add_metadata(path: Path, props: dict[str, str]) -> None:
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    for key, value in props.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+
+
+def export_graphs(model: GazeLNN, out: Path, meta: dict) -> None:
+    model.eval()
+    out.mkdir(parents=True, exist_ok=True)
+    image = synthetic_image()
+    with torch.no_grad():
+        feats = model.encoder(image)
+    step_inputs = (feats, centre_map(1), torch.zeros(1, HIDDEN), torch.ones(1, 1))
+    # PRESERVE keeps BatchNorm as its own op, so initialisers keep the PyTorch names that
+    # warm starts match on; tract folds it into the convolution when it optimises the plan.
+    common = dict(opset_version=OPSET, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE)
+    torch.onnx.export(model.encoder, (image,), str(out / "encoder.onnx"),
+                      input_names=["image"], output_names=["features"], **common)
+    torch.onnx.export(ExportStep(model.step), step_inputs, str(out / "step.onnx"),
+                      input_names=["features", "prev_map", "hidden", "dt"],
+                      output_names=["map", "hidden_out"], **common)
+    add_metadata(out / "encoder.onnx", metadata("encoder", meta))
+    add_metadata(out / "step.onnx", metadata("step", meta))
+    manifest = {
+        "recipe_version": RECIPE_VERSION,
+        "files": {
+            name: hashlib.sha256((out / name).read_bytes()).hexdigest()
+            for name in ("encoder.onnx", "step.onnx")
+        },
+        **{k: meta[k] for k in ("data_hash", "epoch", "val_loss", "dt_scale_ms") if k in meta},
+    }
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+
+
+def run_torch(model: GazeLNN, image: torch.Tensor, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Reference 8-step rollout with the exported step (probabilities fed back)."""
+    model.eval()
+    step = ExportStep(model.step)
+    with torch.no_grad():
+        feats = model.encoder(image)
+        prev, hidden, maps = centre_map(1), torch.zeros(1, HIDDEN), []
+        for _ in range(STEPS):
+            prev, hidden = step(feats, prev, hidden, torch.full((1, 1), dt))
+            maps.append(prev.numpy().copy())
+    return feats.numpy().reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
+
+
+def run_onnxruntime(folder: Path, image: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    enc = ort.InferenceSession(str(folder / "encoder.onnx"), opts)
+    step = ort.InferenceSession(str(folder / "step.onnx"), opts)
+    (feats,) = enc.run(None, {"image": image})
+    prev = centre_map(1).numpy()
+    hidden = np.zeros((1, HIDDEN), np.float32)
+    maps = []
+    for _ in range(STEPS):
+        prev, hidden = step.run(None, {"features": feats, "prev_map": prev, "hidden": hidden,
+                                       "dt": np.full((1, 1), dt, np.float32)})
+        maps.append(prev)
+    return feats.reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
+
+
+def write_parity(
+    folder: Path, feats: np.ndarray, maps: np.ndarray, dt: float, model_dir: Path
+) -> None:
+    """Little-endian f32: features (32*48) then the 8 maps (8*32*48); a JSON header beside."""
+    folder.mkdir(parents=True, exist_ok=True)
+    data = np.concatenate([feats, maps.reshape(-1)]).astype("<f4")
+    (folder / "reference.f32").write_bytes(data.tobytes())
+    argmax = [int(np.argmax(m)) for m in maps]
+    manifest = json.loads((model_dir / "manifest.json").read_text())
+    header = {"model_sha256": manifest["files"], "dt": dt, "features": int(feats.size), "steps": STEPS, "map": [MAP_H, MAP_W],
+              "argmax_cells": [[a // MAP_W, a % MAP_W] for a in argmax],
+              "input": "2*sin(0.05*x + 0.09*y + 1.3*c), already normalised, [1,3,256,384]"}
+    (folder / "reference.json").write_text(json.dumps(header, indent=1) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, help="best.pt of a run (random weights if absent)")
+    p.add_argument("--out", type=Path, required=True, help="folder for encoder.onnx, step.onnx")
+    p.add_argument("--parity", type=Path, help="write the Rust parity fixture here")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+
+    torch.manual_seed(args.seed)
+    model = GazeLNN()
+    meta: dict = {}
+    if args.checkpoint:
+        ckpt = torch.load(args.checkpoint, map_location="cpu")
+        model.load_state_dict(ckpt["model"])
+        meta = dict(ckpt.get("meta", {}))
+        state = ckpt.get("state", {})
+        meta.update(epoch=state.get("epoch", 0), val_loss=state.get("best", math.nan))
+    print(describe(model))
+    export_graphs(model, args.out, meta)
+
+    image = synthetic_image()
+    t_feats, t_maps = run_torch(model, image, dt=1.0)
+    o_feats, o_maps = run_onnxruntime(args.out, image.numpy(), dt=1.0)
+    diff = max(np.abs(t_feats - o_feats).max(), np.abs(t_maps - o_maps).max())
+    print(f"onnxruntime vs torch max |diff|: {diff:.2e}")
+    if diff > 1e-4:
+        raise SystemExit(f"exported graphs disagree with PyTorch by {diff:.2e} (> 1e-4)")
+    if args.parity:
+        write_parity(args.parity, o_feats, o_maps, 1.0, args.out)
+        print(f"parity fixture written to {args.parity}")
+    sizes = {n: (args.out / n).stat().st_size / 1e6 for n in ("encoder.onnx", "step.onnx")}
+    print("exported: " + ", ".join(f"{n} {s:.1f} MB" for n, s in sizes.items()))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+"""KL-DTW (tSPM-Net): soft-DTW over KL divergences between fixation maps, padding masked out."""
+
+from __future__ import annotations
+
+import torch
+
+
+def kl_cost_matrix(gt_prob: torch.Tensor, pred_logp: torch.Tensor) -> torch.Tensor:
+    """D[b, i, j] = KL(gt_i || pred_j).
+
+    gt_prob [B, N, M] (rows sum to 1), pred_logp [B, T, M] (log-probabilities) -> [B, N, T].
+    """
+    eps = 1e-8
+    gt_entropy = (gt_prob * torch.log(gt_prob + eps)).sum(-1)  # [B, N]
+    cross = torch.einsum("bnm,btm->bnt", gt_prob, pred_logp)  # sum_m gt * log pred
+    return gt_entropy.unsqueeze(-1) - cross
+
+
+def soft_dtw(cost: torch.Tensor, lengths: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Soft-DTW value of each [N, T] cost matrix, aligning the first lengths[b] rows with all T.
+
+    A DTW cell only depends on the cells above and to its left, so reading R[len, T] ignores the
+    padded rows below `len` exactly.
+    """
+    batch, n, t = cost.shape
+    inf = torch.full((batch,), float("inf"), dtype=cost.dtype, device=cost.device)
+    prev_row = [torch.zeros_like(inf)] + [inf] * t  # R[0, :]
+    picked = torch.zeros_like(inf)
+    for i in range(1, n + 1):
+        row = [inf]
+        for j in range(1, t + 1):
+            options = torch.stack([prev_row[j - 1], prev_row[j], row[j - 1]], dim=-1)
+            softmin = -gamma * torch.logsumexp(-options / gamma, dim=-1)
+            row.append(cost[:, i - 1, j - 1] + softmin)
+        picked = torch.where(lengths == i, row[t], picked)
+        prev_row = row
+    return picked
+
+
+def kl_dtw_loss(
+    pred_logp: torch.Tensor,
+    gt_prob: torch.Tensor,
+    mask: torch.Tensor,
+    gamma: float = 0.1,
+) -> torch.Tensor:
+    """Mean over the batch of soft-DTW(KL) divided by the ground-truth length.
+
+    pred_logp [B, T, M], gt_prob [B, N, M], mask [B, N] (True on real fixations, a prefix).
+    """
+    lengths = mask.sum(dim=1)
+    cost = kl_cost_matrix(gt_prob, pred_logp)
+    return (soft_dtw(cost, lengths, gamma) / lengths.clamp_min(1)).mean()

@@ -1,0 +1,58 @@
+from __future__ import annotations
+
+import torch
+
+from gazelnn.data import target_maps
+from gazelnn.loss import kl_cost_matrix, kl_dtw_loss, soft_dtw
+
+
+def _maps(cells: list[tuple[float, float]]) -> torch.Tensor:
+    return target_maps(torch.tensor([cells], dtype=torch.float32), sigma=1.5)
+
+
+def test_identical_sequences_cost_nearly_nothing() -> None:
+    cells = [(5.0, 5.0), (20.0, 30.0), (10.0, 40.0), (25.0, 8.0)] * 2
+    gt = _maps(cells)
+    loss = kl_dtw_loss(gt.log(), gt, torch.ones(1, 8, dtype=torch.bool))
+    assert abs(float(loss)) < 1e-2
+
+
+def test_shifted_sequences_cost_more_the_further_they_move() -> None:
+    cells = [(5.0 + i, 5.0 + 4 * i) for i in range(8)]
+    gt = _maps(cells)
+    mask = torch.ones(1, 8, dtype=torch.bool)
+    near = _maps([(r + 1.0, c + 1.0) for r, c in cells]).log()
+    far = _maps([(r + 6.0, c + 6.0) for r, c in cells]).log()
+    l_near, l_far = kl_dtw_loss(near, gt, mask), kl_dtw_loss(far, gt, mask)
+    assert 0.05 < float(l_near) < float(l_far)
+
+
+def test_padding_is_ignored() -> None:
+    cells = [(5.0 + 2 * i, 5.0 + 3 * i) for i in range(8)]
+    gt = _maps(cells)
+    pred = _maps([(r + 2.0, c) for r, c in cells]).log()
+    mask = torch.tensor([[True] * 5 + [False] * 3])
+    garbage = gt.clone()
+    garbage[:, 5:] = _maps([(30.0, 1.0)] * 8)[:, 5:]
+    assert torch.allclose(kl_dtw_loss(pred, gt, mask), kl_dtw_loss(pred, garbage, mask))
+
+
+def test_soft_dtw_approaches_hard_dtw() -> None:
+    cost = torch.tensor([[[1.0, 5.0, 9.0], [4.0, 1.0, 7.0], [8.0, 6.0, 1.0]]])
+    value = soft_dtw(cost, torch.tensor([3]), gamma=1e-3)
+    assert abs(float(value) - 3.0) < 1e-2  # the diagonal path
+
+
+def test_kl_costs_are_nonnegative_and_zero_on_equal_maps() -> None:
+    gt = _maps([(3.0, 3.0), (20.0, 40.0)])
+    cost = kl_cost_matrix(gt, gt.log())
+    assert float(cost.min()) > -1e-5
+    assert float(cost[0, 0, 0]) < 1e-4 and float(cost[0, 0, 1]) > 1.0
+
+
+def test_loss_has_gradients() -> None:
+    gt = _maps([(5.0, 5.0)] * 8)
+    logits = torch.zeros(1, 8, gt.shape[-1], requires_grad=True)
+    loss = kl_dtw_loss(torch.log_softmax(logits, -1), gt, torch.ones(1, 8, dtype=torch.bool))
+    loss.backward()
+    assert logits.grad is not None and float(logits.grad.abs().sum()) > 0

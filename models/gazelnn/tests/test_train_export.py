@@ -1,0 +1,51 @@
+"""End to end on the tiny dataset: train, resume, export, onnxruntime round trip, warm start."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from gazelnn import export, train
+from gazelnn.model import GazeLNN
+from gazelnn.weights import load_onnx_weights
+
+
+def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    train.main(["--data", str(tiny_dataset), "--out", str(run), "--epochs", "1", "--threads", "1"])
+    history = json.loads((run / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1]
+    train.main(["--data", str(tiny_dataset), "--out", str(run), "--epochs", "2", "--resume",
+                "--threads", "1"])
+    history = json.loads((run / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2]
+
+    out, parity = tmp_path / "export", tmp_path / "parity"
+    export.main(["--checkpoint", str(run / "best.pt"), "--out", str(out), "--parity", str(parity)])
+    meta = {p.key: p.value for p in onnx.load(str(out / "step.onnx")).metadata_props}
+    assert meta["gazepilot.role"] == "step" and meta["gazepilot.map_size"] == "48x32"
+    assert len(meta["gazepilot.data_hash"]) == 16
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert set(manifest["files"]) == {"encoder.onnx", "step.onnx"}
+    reference = np.fromfile(parity / "reference.f32", dtype="<f4")
+    assert reference.size == 32 * 48 * 9
+
+    # onnxruntime on the exported graphs equals PyTorch on the checkpoint.
+    model = GazeLNN()
+    model.load_state_dict(torch.load(run / "best.pt")["model"])
+    model.eval()
+    image = export.synthetic_image()
+    t_feats, t_maps = export.run_torch(model, image, 1.0)
+    o_feats, o_maps = export.run_onnxruntime(out, image.numpy(), 1.0)
+    assert np.abs(t_maps - o_maps).max() < 1e-5 and np.abs(t_feats - o_feats).max() < 1e-5
+
+    # A warm start from the export reproduces the trained weights.
+    fresh = GazeLNN()
+    load_onnx_weights(fresh, out)
+    for (name, a), b in zip(model.state_dict().items(), fresh.state_dict().values()):
+        if "num_batches_tracked" not in name:
+            assert torch.equal(a, b), name
