@@ -1,0 +1,208 @@
+//! Perception: what the policy sees, built from one depth frame and one attention heatmap.
+//!
+//! Pure code (no I/O, no threads): the camera thread hands in a Z16 depth frame, the attention
+//! thread a GazeLNN heatmap in colour-image coordinates, and these stages turn them into the
+//! policy's inputs at the observation resolution (96x54 by default):
+//!
+//! - [`depth`]: millimetres -> metres, robust downsampling, clipping and normalisation;
+//! - [`registration`]: the colour-frame heatmap resampled into the depth frame through the
+//!   intrinsics and the depth-to-colour extrinsics;
+//! - [`occupancy`]: an ego-centric 2-D occupancy grid in the yaw-only vehicle frame.
+//!
+//! Every stage allocates its buffers once, at construction, and writes into caller-owned outputs;
+//! the per-frame path does not allocate. The frame conventions shared by all stages live in
+//! [`frames`].
+
+pub mod camera_model;
+pub mod depth;
+pub mod frames;
+pub mod occupancy;
+pub mod registration;
+
+use serde::{Deserialize, Serialize};
+
+pub use camera_model::{CameraModelConfig, ExtrinsicsConfig, PinholeIntrinsics, RayTable};
+pub use depth::{
+    DepthConfig, DepthFrame, DepthImageRef, DepthProcessor, InvalidFill, PoolingMethod,
+};
+pub use frames::{BodyTilt, CameraAngles, MountConfig};
+pub use occupancy::{Obstacle, OccupancyBuilder, OccupancyConfig, OccupancyGrid};
+pub use registration::{HeatmapRef, HeatmapRegistrar};
+
+/// A configuration value outside what is allowed, with the key's path so a user can find it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config key `{key}` = {value}: expected {allowed}")]
+pub struct ConfigValueError {
+    /// Dotted path of the key, relative to the struct that was validated (see [`Self::within`]).
+    pub key: String,
+    /// The offending value as written.
+    pub value: String,
+    /// What would have been accepted.
+    pub allowed: String,
+}
+
+impl ConfigValueError {
+    pub fn new(
+        key: impl Into<String>,
+        value: impl std::fmt::Display,
+        allowed: impl Into<String>,
+    ) -> Self {
+        Self {
+            key: key.into(),
+            value: value.to_string(),
+            allowed: allowed.into(),
+        }
+    }
+
+    /// Prefixes the key with the path of the enclosing table, e.g. `fx` -> `depth.fx`.
+    pub fn within(mut self, parent: &str) -> Self {
+        if !parent.is_empty() {
+            self.key = format!("{parent}.{}", self.key);
+        }
+        self
+    }
+}
+
+/// Checks that `value` is finite and within `[min, max]`.
+pub(crate) fn check_range(
+    key: &str,
+    value: f32,
+    min: f32,
+    max: f32,
+) -> Result<(), ConfigValueError> {
+    if value.is_finite() && (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigValueError::new(
+            key,
+            value,
+            format!("a finite number in [{min}, {max}]"),
+        ))
+    }
+}
+
+/// Checks that `value` is finite and strictly positive, at most `max`.
+pub(crate) fn check_positive(key: &str, value: f32, max: f32) -> Result<(), ConfigValueError> {
+    if value.is_finite() && value > 0.0 && value <= max {
+        Ok(())
+    } else {
+        Err(ConfigValueError::new(
+            key,
+            value,
+            format!("a finite number in (0, {max}]"),
+        ))
+    }
+}
+
+/// A frame or buffer that does not match what a stage was built for.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PerceptionError {
+    #[error("{what}: got {got_width}x{got_height}, expected {expected_width}x{expected_height}")]
+    FrameSize {
+        what: &'static str,
+        got_width: u32,
+        got_height: u32,
+        expected_width: u32,
+        expected_height: u32,
+    },
+    #[error("{what}: buffer holds {got} values, expected {expected} (width x height)")]
+    BufferLength {
+        what: &'static str,
+        got: usize,
+        expected: usize,
+    },
+    #[error("{what}: size {width}x{height} is empty")]
+    EmptyFrame {
+        what: &'static str,
+        width: u32,
+        height: u32,
+    },
+}
+
+/// Everything the observation builder needs to know about the sensor head, as one config table.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PerceptionConfig {
+    pub camera: CameraModelConfig,
+    pub mount: MountConfig,
+    pub depth: DepthConfig,
+    pub occupancy: OccupancyConfig,
+}
+
+impl PerceptionConfig {
+    /// Validates every table and the constraints between them (keys relative to this table).
+    pub fn validate(&self) -> Result<(), ConfigValueError> {
+        self.camera.validate().map_err(|e| e.within("camera"))?;
+        self.mount.validate().map_err(|e| e.within("mount"))?;
+        self.depth.validate().map_err(|e| e.within("depth"))?;
+        self.occupancy
+            .validate()
+            .map_err(|e| e.within("occupancy"))?;
+        let depth_camera = &self.camera.depth;
+        if self.depth.output_width > depth_camera.width {
+            return Err(ConfigValueError::new(
+                "depth.output_width",
+                self.depth.output_width,
+                format!(
+                    "at most camera.depth.width = {} (downsampling only)",
+                    depth_camera.width
+                ),
+            ));
+        }
+        if self.depth.output_height > depth_camera.height {
+            return Err(ConfigValueError::new(
+                "depth.output_height",
+                self.depth.output_height,
+                format!(
+                    "at most camera.depth.height = {} (downsampling only)",
+                    depth_camera.height
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_is_valid_and_round_trips_through_toml() {
+        let config = PerceptionConfig::default();
+        config.validate().unwrap();
+        let text = toml::to_string(&config).unwrap();
+        let back: PerceptionConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, config);
+    }
+
+    #[test]
+    fn nested_error_names_the_full_key_path() {
+        // Intrinsics are one calibration: a table must give all six values.
+        let table = "[camera.depth]\nwidth = 848\nheight = 480\nfx = -3.0\nfy = 426.0\ncx = 424.0\ncy = 240.0\n";
+        let config: PerceptionConfig = toml::from_str(table).unwrap();
+        let err = config.validate().unwrap_err();
+        assert_eq!(err.key, "camera.depth.fx");
+        assert_eq!(err.value, "-3");
+        assert!(err.to_string().contains("(0,"), "{err}");
+    }
+
+    #[test]
+    fn partial_intrinsics_are_rejected() {
+        let err = toml::from_str::<PerceptionConfig>("[camera.depth]\nfx = 400.0\n").unwrap_err();
+        assert!(err.to_string().contains("missing field `width`"), "{err}");
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        let err = toml::from_str::<PerceptionConfig>("[depth]\nmax_rnage_m = 5.0\n").unwrap_err();
+        assert!(err.to_string().contains("max_rnage_m"), "{err}");
+    }
+
+    #[test]
+    fn upsampling_the_depth_is_rejected() {
+        let mut config = PerceptionConfig::default();
+        config.depth.output_width = config.camera.depth.width + 1;
+        assert_eq!(config.validate().unwrap_err().key, "depth.output_width");
+    }
+}

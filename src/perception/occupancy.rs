@@ -1,0 +1,505 @@
+//! An ego-centric 2-D occupancy grid in the yaw-only vehicle frame, built from one depth frame.
+//!
+//! Convention: x forward, y right (FRD, as PX4's body frame), both horizontal; the vehicle (the
+//! body origin) is at the centre of the grid; bearings are `atan2(y, x)`, 0 straight ahead and
+//! positive to the right. Cell `(row, column)`: `row` counts along x from the rear edge,
+//! `column` along y from the left edge.
+//!
+//! Each depth cell with a return is back-projected, carried camera -> gimbal (servo angles) ->
+//! body -> vehicle (roll and pitch removed) with nalgebra, kept if its height relative to the
+//! vehicle lies in the configured band (so the floor and the ceiling are not obstacles), and
+//! counted in its grid cell. A cell is occupied once it has `min_hits` points, which rejects the
+//! odd stray return. The grid is rebuilt from every frame (memoryless): it knows what the camera
+//! sees now, which is why the camera's direction matters.
+
+use nalgebra::{Point3, Vector2};
+use serde::{Deserialize, Serialize};
+
+use super::camera_model::{PinholeIntrinsics, RayTable};
+use super::depth::DepthFrame;
+use super::frames::{wrap_angle, BodyTilt, CameraAngles, MountConfig};
+use super::{check_positive, check_range, ConfigValueError, PerceptionError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OccupancyConfig {
+    /// Cells along x (forward) and y (right); the grid spans `cells * resolution_m` metres.
+    pub cells_forward: u32,
+    pub cells_lateral: u32,
+    pub resolution_m: f32,
+    /// Heights (metres, up positive, relative to the body origin) that count as obstacles: `[low, high]`.
+    pub height_band_m: [f32; 2],
+    /// Points needed before a cell counts as occupied.
+    pub min_hits: u16,
+}
+
+impl Default for OccupancyConfig {
+    /// 64 x 64 cells of 0.25 m: 8 m to each side, the depth observation's default maximum range.
+    fn default() -> Self {
+        Self {
+            cells_forward: 64,
+            cells_lateral: 64,
+            resolution_m: 0.25,
+            height_band_m: [-0.5, 0.5],
+            min_hits: 2,
+        }
+    }
+}
+
+impl OccupancyConfig {
+    pub fn validate(&self) -> Result<(), ConfigValueError> {
+        for (key, cells) in [
+            ("cells_forward", self.cells_forward),
+            ("cells_lateral", self.cells_lateral),
+        ] {
+            if cells == 0 || cells > 1024 {
+                return Err(ConfigValueError::new(key, cells, "an integer in [1, 1024]"));
+            }
+        }
+        check_positive("resolution_m", self.resolution_m, 5.0)?;
+        let [low, high] = self.height_band_m;
+        check_range("height_band_m[0]", low, -10.0, 10.0)?;
+        if !(high.is_finite() && high > low && high <= 10.0) {
+            return Err(ConfigValueError::new(
+                "height_band_m[1]",
+                high,
+                format!("a finite number in (height_band_m[0] = {low}, 10]"),
+            ));
+        }
+        if self.min_hits == 0 {
+            return Err(ConfigValueError::new(
+                "min_hits",
+                self.min_hits,
+                "an integer in [1, 65535]",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// An occupied cell as seen from the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obstacle {
+    /// Cell centre in the vehicle frame (x forward, y right), metres.
+    pub position_m: Vector2<f32>,
+    /// Distance from the vehicle to the cell centre, metres.
+    pub distance_m: f32,
+    /// `atan2(y, x)`: 0 straight ahead, positive to the right, radians.
+    pub bearing_rad: f32,
+}
+
+impl Obstacle {
+    fn at(position_m: Vector2<f32>) -> Self {
+        Self {
+            position_m,
+            distance_m: position_m.norm(),
+            bearing_rad: position_m.y.atan2(position_m.x),
+        }
+    }
+}
+
+/// Hit counts per cell, row-major (`row * cells_lateral + column`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OccupancyGrid {
+    cells_forward: u32,
+    cells_lateral: u32,
+    resolution_m: f32,
+    min_hits: u16,
+    hits: Vec<u16>,
+}
+
+impl OccupancyGrid {
+    pub fn new(config: &OccupancyConfig) -> Self {
+        Self {
+            cells_forward: config.cells_forward,
+            cells_lateral: config.cells_lateral,
+            resolution_m: config.resolution_m,
+            min_hits: config.min_hits,
+            hits: vec![0; config.cells_forward as usize * config.cells_lateral as usize],
+        }
+    }
+
+    pub fn cells_forward(&self) -> u32 {
+        self.cells_forward
+    }
+
+    pub fn cells_lateral(&self) -> u32 {
+        self.cells_lateral
+    }
+
+    pub fn resolution_m(&self) -> f32 {
+        self.resolution_m
+    }
+
+    /// Raw hit counts, row-major (for a learned policy's input).
+    pub fn hits(&self) -> &[u16] {
+        &self.hits
+    }
+
+    pub fn clear(&mut self) {
+        self.hits.fill(0);
+    }
+
+    /// The cell holding vehicle-frame point `(x, y)`, if inside the grid.
+    pub fn cell_of(&self, x: f32, y: f32) -> Option<(u32, u32)> {
+        let row = (x / self.resolution_m + self.cells_forward as f32 / 2.0).floor();
+        let column = (y / self.resolution_m + self.cells_lateral as f32 / 2.0).floor();
+        let inside = row >= 0.0
+            && row < self.cells_forward as f32
+            && column >= 0.0
+            && column < self.cells_lateral as f32;
+        inside.then_some((row as u32, column as u32))
+    }
+
+    /// Centre of a cell in the vehicle frame.
+    pub fn cell_centre(&self, row: u32, column: u32) -> Vector2<f32> {
+        Vector2::new(
+            (row as f32 + 0.5 - self.cells_forward as f32 / 2.0) * self.resolution_m,
+            (column as f32 + 0.5 - self.cells_lateral as f32 / 2.0) * self.resolution_m,
+        )
+    }
+
+    /// Counts one point; returns false (and ignores it) outside the grid or for NaN.
+    pub fn insert(&mut self, x: f32, y: f32) -> bool {
+        match self.cell_of(x, y) {
+            Some((row, column)) => {
+                let hits = &mut self.hits[(row * self.cells_lateral + column) as usize];
+                *hits = hits.saturating_add(1);
+                true
+            }
+            None => false,
+        }
+    }
+
+    pub fn hit_count(&self, row: u32, column: u32) -> u16 {
+        if row < self.cells_forward && column < self.cells_lateral {
+            self.hits[(row * self.cells_lateral + column) as usize]
+        } else {
+            0
+        }
+    }
+
+    pub fn is_occupied(&self, row: u32, column: u32) -> bool {
+        self.hit_count(row, column) >= self.min_hits
+    }
+
+    /// Centres of the occupied cells.
+    pub fn occupied_cells(&self) -> impl Iterator<Item = Vector2<f32>> + '_ {
+        let lateral = self.cells_lateral as usize;
+        self.hits
+            .iter()
+            .enumerate()
+            .filter(|(_, &hits)| hits >= self.min_hits)
+            .map(move |(index, _)| {
+                self.cell_centre((index / lateral) as u32, (index % lateral) as u32)
+            })
+    }
+
+    /// The nearest occupied cell, if any.
+    pub fn nearest_obstacle(&self) -> Option<Obstacle> {
+        self.occupied_cells()
+            .map(Obstacle::at)
+            .min_by(|a, b| a.distance_m.total_cmp(&b.distance_m))
+    }
+
+    /// The nearest occupied cell whose bearing is within `half_width_rad` of `direction_rad`.
+    /// Cells within one resolution of the vehicle count in every direction.
+    pub fn nearest_obstacle_towards(
+        &self,
+        direction_rad: f32,
+        half_width_rad: f32,
+    ) -> Option<Obstacle> {
+        self.occupied_cells()
+            .map(Obstacle::at)
+            .filter(|o| {
+                o.distance_m <= self.resolution_m
+                    || wrap_angle(o.bearing_rad - direction_rad).abs() <= half_width_rad
+            })
+            .min_by(|a, b| a.distance_m.total_cmp(&b.distance_m))
+    }
+}
+
+/// Builds [`OccupancyGrid`]s from depth frames; the per-cell rays are computed once.
+#[derive(Debug, Clone)]
+pub struct OccupancyBuilder {
+    config: OccupancyConfig,
+    mount: MountConfig,
+    rays: RayTable,
+}
+
+impl OccupancyBuilder {
+    /// `depth` are the depth camera's intrinsics at the depth frame's resolution.
+    pub fn new(
+        config: OccupancyConfig,
+        mount: MountConfig,
+        depth: &PinholeIntrinsics,
+    ) -> Result<Self, ConfigValueError> {
+        config.validate()?;
+        mount.validate().map_err(|e| e.within("mount"))?;
+        Ok(Self {
+            config,
+            mount,
+            rays: RayTable::new(depth),
+        })
+    }
+
+    /// A grid of the configured size, to be reused for every call to [`Self::build`].
+    pub fn new_grid(&self) -> OccupancyGrid {
+        OccupancyGrid::new(&self.config)
+    }
+
+    /// Rebuilds `grid` from `depth` with the camera at `camera` (servo feedback at the frame's
+    /// time) and the body at `tilt` (no allocation).
+    pub fn build(
+        &self,
+        depth: &DepthFrame,
+        camera: CameraAngles,
+        tilt: BodyTilt,
+        grid: &mut OccupancyGrid,
+    ) -> Result<(), PerceptionError> {
+        if (depth.width(), depth.height()) != (self.rays.width(), self.rays.height()) {
+            return Err(PerceptionError::FrameSize {
+                what: "depth frame for the occupancy grid",
+                got_width: depth.width(),
+                got_height: depth.height(),
+                expected_width: self.rays.width(),
+                expected_height: self.rays.height(),
+            });
+        }
+        let expected = self.new_grid_len();
+        if grid.hits.len() != expected {
+            return Err(PerceptionError::BufferLength {
+                what: "occupancy grid",
+                got: grid.hits.len(),
+                expected,
+            });
+        }
+        let [low, high] = self.config.height_band_m;
+        let camera_to_vehicle = self.mount.camera_to_vehicle(camera, tilt);
+        grid.clear();
+        for ((ray, &z), _) in self
+            .rays
+            .rays()
+            .iter()
+            .zip(&depth.metres)
+            .zip(&depth.hit)
+            .filter(|(_, &hit)| hit)
+        {
+            let point = camera_to_vehicle * Point3::from(ray * z);
+            let height = -point.z;
+            if (low..=high).contains(&height) {
+                grid.insert(point.x, point.y);
+            }
+        }
+        Ok(())
+    }
+
+    fn new_grid_len(&self) -> usize {
+        self.config.cells_forward as usize * self.config.cells_lateral as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f32::consts::FRAC_PI_2;
+
+    const NO_OFFSET: MountConfig = MountConfig {
+        pivot_in_body_m: [0.0; 3],
+        camera_from_pivot_m: [0.0; 3],
+    };
+    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
+        width: 96,
+        height: 54,
+        fx: 48.0,
+        fy: 48.0,
+        cx: 47.5,
+        cy: 26.5,
+    };
+
+    fn wall(metres: f32) -> DepthFrame {
+        let mut frame = DepthFrame::new(96, 54, 0.4, 8.0);
+        frame.metres.fill(metres);
+        frame.hit.fill(true);
+        frame
+    }
+
+    fn build(
+        frame: &DepthFrame,
+        config: OccupancyConfig,
+        camera: CameraAngles,
+        tilt: BodyTilt,
+    ) -> OccupancyGrid {
+        let builder = OccupancyBuilder::new(config, NO_OFFSET, &CAMERA).unwrap();
+        let mut grid = builder.new_grid();
+        builder.build(frame, camera, tilt, &mut grid).unwrap();
+        grid
+    }
+
+    #[test]
+    fn one_return_lands_in_the_hand_computed_cell() {
+        // A 3x1 camera with fx = 1, cx = 1: pixel 2 looks along (1, 0, 1) in the optical frame, so
+        // at z = 2 the point is (2, 2, 0) in the vehicle frame: cell (floor(2 / 0.25 + 32), same) = (40, 40).
+        let camera = PinholeIntrinsics {
+            width: 3,
+            height: 1,
+            fx: 1.0,
+            fy: 1.0,
+            cx: 1.0,
+            cy: 0.0,
+        };
+        let config = OccupancyConfig {
+            min_hits: 1,
+            ..OccupancyConfig::default()
+        };
+        let builder = OccupancyBuilder::new(config, NO_OFFSET, &camera).unwrap();
+        let mut frame = DepthFrame::new(3, 1, 0.4, 8.0);
+        frame.metres = vec![2.0; 3];
+        frame.hit = vec![false, false, true];
+        let mut grid = builder.new_grid();
+        builder
+            .build(
+                &frame,
+                CameraAngles::CENTRED,
+                BodyTilt::default(),
+                &mut grid,
+            )
+            .unwrap();
+        assert_eq!(grid.hits().iter().map(|&h| h as u32).sum::<u32>(), 1);
+        assert_eq!(grid.hit_count(40, 40), 1);
+        let nearest = grid.nearest_obstacle().unwrap();
+        assert_eq!(nearest.position_m, Vector2::new(2.125, 2.125));
+        assert!((nearest.bearing_rad - 45f32.to_radians()).abs() < 1e-6);
+        assert!((nearest.distance_m - 2.125 * 2f32.sqrt()).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_wall_ahead_is_the_nearest_obstacle_straight_ahead() {
+        let grid = build(
+            &wall(2.1),
+            OccupancyConfig::default(),
+            CameraAngles::CENTRED,
+            BodyTilt::default(),
+        );
+        let nearest = grid.nearest_obstacle().unwrap();
+        // The wall's plane x = 2.1 falls in the cell row centred at x = 2.125.
+        assert_eq!(nearest.position_m.x, 2.125);
+        assert!(nearest.bearing_rad.abs() < 0.1, "{nearest:?}");
+        assert!(
+            grid.nearest_obstacle_towards(FRAC_PI_2, 0.5).is_none(),
+            "nothing to the right"
+        );
+        assert!(grid.nearest_obstacle_towards(0.0, 0.5).is_some());
+    }
+
+    #[test]
+    fn panning_right_puts_the_wall_on_the_right() {
+        let grid = build(
+            &wall(2.1),
+            OccupancyConfig::default(),
+            CameraAngles {
+                pitch_rad: 0.0,
+                yaw_rad: FRAC_PI_2,
+            },
+            BodyTilt::default(),
+        );
+        let nearest = grid.nearest_obstacle().unwrap();
+        assert_eq!(nearest.position_m.y, 2.125);
+        assert!((nearest.bearing_rad - FRAC_PI_2).abs() < 0.1, "{nearest:?}");
+    }
+
+    #[test]
+    fn the_height_band_filters_the_floor() {
+        // Camera tilted straight down over a floor 1.5 m below: every point is at height -1.5.
+        let down = CameraAngles {
+            pitch_rad: -FRAC_PI_2,
+            yaw_rad: 0.0,
+        };
+        let floor = wall(1.5);
+        assert_eq!(
+            build(
+                &floor,
+                OccupancyConfig::default(),
+                down,
+                BodyTilt::default()
+            )
+            .occupied_cells()
+            .count(),
+            0
+        );
+        let low_band = OccupancyConfig {
+            height_band_m: [-2.0, 0.5],
+            ..OccupancyConfig::default()
+        };
+        assert!(
+            build(&floor, low_band, down, BodyTilt::default())
+                .occupied_cells()
+                .count()
+                > 10
+        );
+    }
+
+    #[test]
+    fn body_pitch_is_compensated() {
+        // Nose 30 degrees down with the camera tilted 30 degrees up: the wall is level ahead again.
+        let grid = build(
+            &wall(2.1),
+            OccupancyConfig::default(),
+            CameraAngles {
+                pitch_rad: 30f32.to_radians(),
+                yaw_rad: 0.0,
+            },
+            BodyTilt {
+                roll_rad: 0.0,
+                pitch_rad: -30f32.to_radians(),
+            },
+        );
+        assert_eq!(grid.nearest_obstacle().unwrap().position_m.x, 2.125);
+    }
+
+    #[test]
+    fn min_hits_rejects_single_returns_and_far_points_are_ignored() {
+        let mut grid = OccupancyGrid::new(&OccupancyConfig::default());
+        assert!(grid.insert(1.0, 1.0));
+        assert!(
+            grid.nearest_obstacle().is_none(),
+            "one hit is below min_hits = 2"
+        );
+        assert!(grid.insert(1.1, 1.1));
+        assert!(grid.nearest_obstacle().is_some());
+        assert!(
+            !grid.insert(8.0, 0.0),
+            "8 m is outside a grid of +-8 m (half-open)"
+        );
+        assert!(!grid.insert(f32::NAN, 0.0));
+        assert!(grid.insert(-7.9, -7.9));
+        assert_eq!(grid.cell_of(-7.9, -7.9), Some((0, 0)));
+    }
+
+    #[test]
+    fn wrong_sizes_and_bad_config_are_errors() {
+        let builder =
+            OccupancyBuilder::new(OccupancyConfig::default(), NO_OFFSET, &CAMERA).unwrap();
+        let mut grid = builder.new_grid();
+        let small = DepthFrame::new(10, 10, 0.4, 8.0);
+        assert!(builder
+            .build(
+                &small,
+                CameraAngles::CENTRED,
+                BodyTilt::default(),
+                &mut grid
+            )
+            .is_err());
+        let bad = OccupancyConfig {
+            height_band_m: [0.5, -0.5],
+            ..OccupancyConfig::default()
+        };
+        let err = bad.validate().unwrap_err();
+        assert_eq!(err.key, "height_band_m[1]");
+        assert!(
+            err.allowed.contains("height_band_m[0] = 0.5"),
+            "{}",
+            err.allowed
+        );
+    }
+}

@@ -1,0 +1,110 @@
+//! The policy: from an [`Observation`] to an [`Action`] (vehicle velocity, yaw rate, camera aim).
+//!
+//! Pure code, run by the policy thread at 10 Hz:
+//!
+//! ```text
+//! ObservationBuilder::build -> Policy::act -> ActionShaper::shape -> (LOCAL_NED setpoint, gimbal angles)
+//!                                                   | NaN/inf: ActionRejected -> supervisor holds
+//! ```
+//!
+//! [`ReactivePolicy`] is the baseline and the fallback; a learned policy implements the same
+//! [`Policy`] trait later. Frames are documented in [`crate::perception::frames`].
+
+pub mod action;
+pub mod observation;
+pub mod reactive;
+
+use serde::{Deserialize, Serialize};
+
+pub use action::{
+    Action, ActionLimits, ActionRejected, ActionShaper, ActionSmoother, ClampFlags, ShapedAction,
+    VelocitySetpointNed,
+};
+pub use observation::{Observation, ObservationBuilder, ObservationInputs, RobotState};
+pub use reactive::{CameraMode, ReactiveConfig, ReactivePolicy};
+
+use crate::perception::{check_positive, ConfigValueError};
+
+/// Anything that turns observations into actions. `act` may return anything, NaN included:
+/// [`ActionShaper`] is what makes an action safe to fly.
+pub trait Policy {
+    fn act(&mut self, obs: &Observation) -> Action;
+
+    /// Forgets any state carried between steps (the supervisor calls it after a failsafe hold).
+    fn reset(&mut self) {}
+}
+
+/// The `[policy]` config table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// `active` aims the camera at the predicted fixations, `static` keeps it forward.
+    pub camera_mode: CameraMode,
+    pub limits: ActionLimits,
+    /// Weight of the newest action in the exponential smoothing, in (0, 1]; 1 = no smoothing.
+    pub smoothing: f32,
+    pub reactive: ReactiveConfig,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            camera_mode: CameraMode::Active,
+            limits: ActionLimits::default(),
+            smoothing: 0.5,
+            reactive: ReactiveConfig::default(),
+        }
+    }
+}
+
+impl PolicyConfig {
+    pub fn validate(&self) -> Result<(), ConfigValueError> {
+        self.limits.validate().map_err(|e| e.within("limits"))?;
+        check_positive("smoothing", self.smoothing, 1.0)?;
+        self.reactive.validate().map_err(|e| e.within("reactive"))
+    }
+
+    pub fn reactive_policy(&self) -> Result<ReactivePolicy, ConfigValueError> {
+        ReactivePolicy::new(self.reactive, self.limits, self.camera_mode)
+            .map_err(|e| e.within("reactive"))
+    }
+
+    pub fn action_shaper(&self) -> Result<ActionShaper, ConfigValueError> {
+        ActionShaper::new(self.limits, self.smoothing)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_is_valid_and_round_trips_through_toml() {
+        let config = PolicyConfig::default();
+        config.validate().unwrap();
+        let back: PolicyConfig = toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
+        assert_eq!(back, config);
+    }
+
+    #[test]
+    fn camera_mode_and_nested_errors_parse_from_toml() {
+        let config: PolicyConfig =
+            toml::from_str("camera_mode = \"static\"\n[limits]\ncamera_yaw_limit_deg = 200.0\n")
+                .unwrap();
+        assert_eq!(config.camera_mode, CameraMode::Static);
+        let err = config.validate().unwrap_err();
+        assert_eq!(err.key, "limits.camera_yaw_limit_deg");
+        assert!(
+            err.to_string().contains("200") && err.to_string().contains("180"),
+            "{err}"
+        );
+        assert!(toml::from_str::<PolicyConfig>("camera_mode = \"sideways\"\n").is_err());
+        let err = PolicyConfig {
+            smoothing: 0.0,
+            ..PolicyConfig::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(err.key, "smoothing");
+    }
+}
