@@ -1,0 +1,485 @@
+//! The MAVLink threads: a thin rx loop around [`Telemetry::apply`] and a fixed-rate tx loop
+//! around [`OffboardController`].
+//!
+//! Hand-off: velocity commands come in through a [`LatestReader`] (the policy never waits for
+//! us); telemetry and health go out through [`LatestWriter`]s; acks travel rx -> tx on a small
+//! bounded channel. The rx thread and the tx thread lock only the connection's own reader and
+//! writer halves, which they do not share.
+
+use std::io;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+use mavlink::dialects::common::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::{
+    Connectable, Connection, MavConnection, MavHeader, MavlinkVersion, SerialConfig, UdpConfig,
+    UdpMode,
+};
+
+use super::config::{ConfigErrors, ConnectionSpec, FlightConfig};
+use super::latest::{LatestReader, LatestWriter};
+use super::offboard::{FlightEvent, FlightHealth, OffboardController};
+use super::setpoint::{self, Target, VelocityCommand};
+use super::telemetry::{Applied, CommandAck, Source, Telemetry};
+
+/// How long a blocked read waits before the rx thread looks at the stop flag.
+const RX_POLL: Duration = Duration::from_millis(100);
+/// Our heartbeat period (MAVLink's 1 Hz convention).
+const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+
+/// Why the link could not start or did not stop cleanly.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("invalid flight config:\n{0}")]
+    Config(#[from] ConfigErrors),
+    #[error("cannot open MAVLink connection {connection:?}: {source}")]
+    Open {
+        connection: String,
+        #[source]
+        source: io::Error,
+    },
+    #[error("cannot start the {thread} thread: {source}")]
+    Spawn {
+        thread: &'static str,
+        #[source]
+        source: io::Error,
+    },
+    #[error("the {0} thread panicked")]
+    Panicked(&'static str),
+}
+
+/// A setpoint as it went out, for the flight log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SentSetpoint {
+    pub command: VelocityCommand,
+    pub sent_at: Instant,
+    pub engaged: bool,
+}
+
+/// What the link reads and writes.
+pub struct LinkIo {
+    /// The policy's newest velocity command.
+    pub commands: LatestReader<VelocityCommand>,
+    /// Telemetry, updated on every accepted message.
+    pub telemetry: LatestWriter<Telemetry>,
+    /// Health flags, updated every tx cycle.
+    pub health: LatestWriter<FlightHealth>,
+    /// Every setpoint sent, if someone logs them (a full channel drops and counts).
+    pub setpoint_log: Option<Sender<SentSetpoint>>,
+}
+
+/// Counters, shared between the threads and readable at any time.
+#[derive(Debug, Default)]
+struct Counters {
+    setpoints_sent: AtomicU64,
+    setpoints_unsent: AtomicU64,
+    heartbeats_sent: AtomicU64,
+    commands_sent: AtomicU64,
+    send_errors: AtomicU64,
+    max_setpoint_gap_us: AtomicU64,
+    received: AtomicU64,
+    receive_errors: AtomicU64,
+    rejected: AtomicU64,
+    acks_dropped: AtomicU64,
+    log_dropped: AtomicU64,
+}
+
+/// A snapshot of the link's counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LinkStats {
+    pub setpoints_sent: u64,
+    /// Setpoints not sent because a `udpin` link has not heard its peer yet.
+    pub setpoints_unsent: u64,
+    pub heartbeats_sent: u64,
+    pub commands_sent: u64,
+    pub send_errors: u64,
+    /// The longest time between two sent setpoints.
+    pub max_setpoint_gap: Duration,
+    pub received: u64,
+    pub receive_errors: u64,
+    /// Messages from PX4 with unusable values.
+    pub rejected: u64,
+    pub acks_dropped: u64,
+    pub log_dropped: u64,
+}
+
+impl Counters {
+    fn snapshot(&self) -> LinkStats {
+        let get = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        LinkStats {
+            setpoints_sent: get(&self.setpoints_sent),
+            setpoints_unsent: get(&self.setpoints_unsent),
+            heartbeats_sent: get(&self.heartbeats_sent),
+            commands_sent: get(&self.commands_sent),
+            send_errors: get(&self.send_errors),
+            max_setpoint_gap: Duration::from_micros(get(&self.max_setpoint_gap_us)),
+            received: get(&self.received),
+            receive_errors: get(&self.receive_errors),
+            rejected: get(&self.rejected),
+            acks_dropped: get(&self.acks_dropped),
+            log_dropped: get(&self.log_dropped),
+        }
+    }
+}
+
+fn bump(counter: &AtomicU64) -> u64 {
+    counter.fetch_add(1, Ordering::Relaxed) + 1
+}
+
+/// Logs the 1st, 2nd, 4th, 8th... occurrence, so a broken link does not flood the log.
+fn worth_logging(count: u64) -> bool {
+    count.is_power_of_two()
+}
+
+/// A running MAVLink link. Stops its threads on [`stop`](Self::stop) or drop.
+pub struct FlightLink {
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+    rx: Option<JoinHandle<()>>,
+    tx: Option<JoinHandle<()>>,
+}
+
+/// Opens the connection in `spec` with a read timeout, so the rx thread can be stopped.
+fn open(spec: &ConnectionSpec) -> io::Result<(Connection<MavMessage>, bool)> {
+    let (mut connection, polls) = match spec {
+        ConnectionSpec::UdpIn { address } => (
+            UdpConfig::new(address.clone(), UdpMode::Udpin)
+                .read_timeout(RX_POLL)
+                .connect::<MavMessage>()?,
+            false,
+        ),
+        ConnectionSpec::UdpOut { address } => (
+            UdpConfig::new(address.clone(), UdpMode::Udpout)
+                .read_timeout(RX_POLL)
+                .connect::<MavMessage>()?,
+            false,
+        ),
+        // The serial transport retries timeouts inside recv(); try_recv returns them instead.
+        ConnectionSpec::Serial { path, baud } => (
+            SerialConfig::new(path.clone(), *baud)
+                .timeout(RX_POLL)
+                .connect::<MavMessage>()?,
+            true,
+        ),
+    };
+    connection.set_protocol_version(MavlinkVersion::V2);
+    // PX4 talks MAVLink 1 until it hears MAVLink 2 (MAV_PROTO_VER = 0): accept both.
+    connection.set_allow_recv_any_version(true);
+    Ok((connection, polls))
+}
+
+impl FlightLink {
+    /// Validates `config`, opens the connection and starts the rx and tx threads.
+    pub fn start(config: &FlightConfig, io: LinkIo) -> Result<Self, LinkError> {
+        config.validate()?;
+        let spec = config
+            .connection_spec()
+            .map_err(|e| ConfigErrors(vec![e]))?;
+        let (connection, polls) = open(&spec).map_err(|source| LinkError::Open {
+            connection: config.connection.clone(),
+            source,
+        })?;
+        let connection = Arc::new(connection);
+        let stop = Arc::new(AtomicBool::new(false));
+        let counters = Arc::new(Counters::default());
+        let (ack_tx, ack_rx) = crossbeam_channel::bounded(16);
+        let LinkIo {
+            commands,
+            telemetry: mut telemetry_out,
+            health,
+            setpoint_log,
+        } = io;
+        let telemetry_in = telemetry_out.reader();
+        let source = Source {
+            system_id: config.target_system,
+            component_id: config.target_component,
+        };
+
+        let rx = RxLoop {
+            connection: connection.clone(),
+            polls,
+            source,
+            telemetry: telemetry_out,
+            acks: ack_tx,
+            stop: stop.clone(),
+            counters: counters.clone(),
+        };
+        let rx = std::thread::Builder::new()
+            .name("mavlink-rx".into())
+            .spawn(move || rx.run())
+            .map_err(|source| LinkError::Spawn {
+                thread: "mavlink-rx",
+                source,
+            })?;
+
+        let started = Instant::now();
+        let tx = TxLoop {
+            connection,
+            header: MavHeader {
+                system_id: u32::from(config.system_id),
+                component_id: config.component_id,
+                sequence: 0,
+            },
+            target: Target {
+                system_id: config.target_system,
+                component_id: config.target_component,
+            },
+            period: config.setpoint_period(),
+            controller: OffboardController::new(config, started),
+            started,
+            commands,
+            telemetry: telemetry_in,
+            acks: ack_rx,
+            health,
+            setpoint_log,
+            stop: stop.clone(),
+            counters: counters.clone(),
+        };
+        let tx = match std::thread::Builder::new()
+            .name("mavlink-tx".into())
+            .spawn(move || tx.run())
+        {
+            Ok(tx) => tx,
+            Err(source) => {
+                stop.store(true, Ordering::Relaxed);
+                let _ = rx.join();
+                return Err(LinkError::Spawn {
+                    thread: "mavlink-tx",
+                    source,
+                });
+            }
+        };
+        tracing::info!(connection = %config.connection, rate_hz = config.setpoint_rate_hz, "MAVLink link started");
+        Ok(Self {
+            stop,
+            counters,
+            rx: Some(rx),
+            tx: Some(tx),
+        })
+    }
+
+    pub fn stats(&self) -> LinkStats {
+        self.counters.snapshot()
+    }
+
+    /// Whether both threads are still running (a panicked thread has finished).
+    pub fn is_running(&self) -> bool {
+        [&self.rx, &self.tx]
+            .into_iter()
+            .all(|t| t.as_ref().is_some_and(|t| !t.is_finished()))
+    }
+
+    /// Stops both threads (within about [`RX_POLL`]) and returns the final counters.
+    pub fn stop(mut self) -> Result<LinkStats, LinkError> {
+        self.shutdown()?;
+        Ok(self.counters.snapshot())
+    }
+
+    fn shutdown(&mut self) -> Result<(), LinkError> {
+        self.stop.store(true, Ordering::Relaxed);
+        let tx = self.tx.take().map(JoinHandle::join);
+        let rx = self.rx.take().map(JoinHandle::join);
+        if matches!(tx, Some(Err(_))) {
+            return Err(LinkError::Panicked("mavlink-tx"));
+        }
+        if matches!(rx, Some(Err(_))) {
+            return Err(LinkError::Panicked("mavlink-rx"));
+        }
+        Ok(())
+    }
+}
+
+impl Drop for FlightLink {
+    fn drop(&mut self) {
+        if let Err(error) = self.shutdown() {
+            tracing::error!("{error}");
+        }
+    }
+}
+
+struct RxLoop {
+    connection: Arc<Connection<MavMessage>>,
+    polls: bool,
+    source: Source,
+    telemetry: LatestWriter<Telemetry>,
+    acks: Sender<CommandAck>,
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+}
+
+impl RxLoop {
+    fn run(self) {
+        let mut telemetry = Telemetry::default();
+        while !self.stop.load(Ordering::Relaxed) {
+            let received = if self.polls {
+                self.connection.try_recv()
+            } else {
+                self.connection.recv()
+            };
+            let (header, message) = match received {
+                Ok(frame) => frame,
+                Err(MessageReadError::Io(e))
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    continue;
+                }
+                Err(error) => {
+                    let count = bump(&self.counters.receive_errors);
+                    if worth_logging(count) {
+                        tracing::warn!(count, "MAVLink receive error: {error}");
+                    }
+                    if matches!(error, MessageReadError::Io(_)) {
+                        // A broken port would otherwise spin this thread.
+                        std::thread::sleep(RX_POLL);
+                    }
+                    continue;
+                }
+            };
+            let now = Instant::now();
+            bump(&self.counters.received);
+            match telemetry.apply(&header, &message, self.source, now) {
+                Applied::Ignored => {}
+                Applied::Updated => self.telemetry.publish(telemetry),
+                Applied::Rejected => {
+                    let count = bump(&self.counters.rejected);
+                    if worth_logging(count) {
+                        tracing::warn!(count, "unusable PX4 telemetry: {message:?}");
+                    }
+                }
+                Applied::Ack(ack) => {
+                    if let Err(TrySendError::Full(_)) = self.acks.try_send(ack) {
+                        bump(&self.counters.acks_dropped);
+                    }
+                }
+            }
+        }
+    }
+}
+
+struct TxLoop {
+    connection: Arc<Connection<MavMessage>>,
+    header: MavHeader,
+    target: Target,
+    period: Duration,
+    controller: OffboardController,
+    started: Instant,
+    commands: LatestReader<VelocityCommand>,
+    telemetry: LatestReader<Telemetry>,
+    acks: Receiver<CommandAck>,
+    health: LatestWriter<FlightHealth>,
+    setpoint_log: Option<Sender<SentSetpoint>>,
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+}
+
+impl TxLoop {
+    fn send(&self, message: &MavMessage) -> bool {
+        match self.connection.send(&self.header, message) {
+            Ok(written) => written > 0,
+            Err(error) => {
+                let count = bump(&self.counters.send_errors);
+                if worth_logging(count) {
+                    tracing::warn!(count, "MAVLink send error: {error}");
+                }
+                false
+            }
+        }
+    }
+
+    fn run(mut self) {
+        let mut next_tick = self.started;
+        // Heartbeat first, so PX4 and any GCS see us before the first setpoint.
+        let mut next_heartbeat = self.started;
+        let mut last_setpoint: Option<Instant> = None;
+        let mut telemetry = Telemetry::default();
+        while !self.stop.load(Ordering::Relaxed) {
+            let now = Instant::now();
+            if now >= next_heartbeat {
+                if self.send(&setpoint::companion_heartbeat()) {
+                    bump(&self.counters.heartbeats_sent);
+                }
+                next_heartbeat += HEARTBEAT_PERIOD;
+                if next_heartbeat < now {
+                    next_heartbeat = now + HEARTBEAT_PERIOD;
+                }
+            }
+
+            if let Some(newest) = self.telemetry.get() {
+                telemetry = newest;
+            }
+            while let Ok(ack) = self.acks.try_recv() {
+                self.controller.on_ack(&ack, now);
+            }
+            if let Some(command) = self.controller.update(&telemetry, now) {
+                if self.send(&command) {
+                    bump(&self.counters.commands_sent);
+                }
+            }
+
+            let newest_command = self.commands.get();
+            let setpoint = self.controller.setpoint(newest_command.as_ref(), now);
+            let boot_ms =
+                u32::try_from(now.duration_since(self.started).as_millis()).unwrap_or(u32::MAX);
+            let message = setpoint::velocity_setpoint(&setpoint, self.target, boot_ms);
+            if self.send(&message) {
+                let sent_at = Instant::now();
+                bump(&self.counters.setpoints_sent);
+                if let Some(previous) = last_setpoint {
+                    let gap = u64::try_from(sent_at.duration_since(previous).as_micros())
+                        .unwrap_or(u64::MAX);
+                    self.counters
+                        .max_setpoint_gap_us
+                        .fetch_max(gap, Ordering::Relaxed);
+                }
+                last_setpoint = Some(sent_at);
+                if let Some(log) = &self.setpoint_log {
+                    let entry = SentSetpoint {
+                        command: setpoint,
+                        sent_at,
+                        engaged: self.controller.is_engaged(),
+                    };
+                    if let Err(TrySendError::Full(_)) = log.try_send(entry) {
+                        bump(&self.counters.log_dropped);
+                    }
+                }
+            } else {
+                bump(&self.counters.setpoints_unsent);
+            }
+
+            for event in self.controller.events() {
+                log_event(&event);
+            }
+            self.health.publish(self.controller.health(now));
+
+            next_tick += self.period;
+            let now = Instant::now();
+            if next_tick <= now {
+                // We fell behind (a stall): do not burst to catch up, just keep the period.
+                next_tick = now + self.period;
+            }
+            std::thread::sleep(next_tick - now);
+        }
+    }
+}
+
+fn log_event(event: &FlightEvent) {
+    use super::offboard::FlightEvent as E;
+    match event {
+        E::CommandFailed { kind, failure } => {
+            tracing::warn!(?kind, ?failure, "PX4 command failed")
+        }
+        E::HeartbeatLost | E::Disengaged(_) => tracing::warn!(?event, "flight link"),
+        E::CommandSent { attempt: 1, .. } => tracing::debug!(?event, "flight link"),
+        E::CommandSent { kind, attempt } => {
+            tracing::info!(?kind, attempt, "retrying PX4 command")
+        }
+        _ => tracing::info!(?event, "flight link"),
+    }
+}

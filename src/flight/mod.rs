@@ -1,0 +1,22 @@
+//! MAVLink to PX4: offboard state machine, setpoint stream, telemetry.
+//!
+//! - [`telemetry`]: pure parsing of PX4's messages into [`Telemetry`];
+//! - [`setpoint`]: pure builders of what we send (setpoints, heartbeat, commands);
+//! - [`offboard`]: the offboard state machine and the [`FlightHealth`] flags, time injected;
+//! - [`link`]: the rx and tx threads around them;
+//! - [`latest`]: the latest-value hand-off the threads use;
+//! - [`config`]: the `[flight]` config section.
+
+pub mod config;
+pub mod latest;
+pub mod link;
+pub mod offboard;
+pub mod setpoint;
+pub mod telemetry;
+
+pub use config::{ConfigError, ConfigErrors, ConnectionSpec, FlightConfig, TelemetryRates};
+pub use latest::{LatestReader, LatestWriter};
+pub use link::{FlightLink, LinkError, LinkIo, LinkStats, SentSetpoint};
+pub use offboard::{FlightEvent, FlightHealth, OffboardController};
+pub use setpoint::{Target, VelocityCommand};
+pub use telemetry::{LandedState, Telemetry};

@@ -1,0 +1,303 @@
+//! The MAVLink link against an independent peer: pymavlink plays PX4 on UDP loopback
+//! (`tests/peers/px4_peer.py`) and reports what it decoded from us.
+//!
+//! Python: `GAZEPILOT_PYTHON`, else `.venv-peers/bin/python`, else `python3`. Without pymavlink
+//! the test fails and says how to install it.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use gazepilot::flight::{
+    FlightConfig, FlightHealth, FlightLink, LatestWriter, LinkIo, Telemetry, TelemetryRates,
+    VelocityCommand,
+};
+use serde_json::Value;
+
+const PEER_SECONDS: f64 = 2.5;
+const PILOT_LEAVES_OFFBOARD_AT: f64 = 1.6;
+/// What the peer's vehicle reports (see POSITION_NED etc. in the script).
+const PEER_POSITION_NED: [f32; 3] = [1.5, -2.0, -3.25];
+const PEER_VELOCITY_NED: [f32; 3] = [0.25, 0.5, -0.125];
+const PEER_YAW: f32 = 0.5;
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn python() -> PathBuf {
+    if let Some(python) = std::env::var_os("GAZEPILOT_PYTHON") {
+        return python.into();
+    }
+    let venv = repo().join(".venv-peers/bin/python");
+    if venv.exists() {
+        venv
+    } else {
+        "python3".into()
+    }
+}
+
+fn require_pymavlink(python: &Path) {
+    let probe = Command::new(python)
+        .args(["-c", "import pymavlink"])
+        .output();
+    let ok = probe.as_ref().is_ok_and(|out| out.status.success());
+    assert!(
+        ok,
+        "pymavlink is not importable by {python:?} ({}).\nInstall the test peer's dependencies \
+         with:\n  python3 -m venv .venv-peers && .venv-peers/bin/pip install -r \
+         tests/peers/requirements.txt\nor set GAZEPILOT_PYTHON to a Python that has pymavlink.",
+        match &probe {
+            Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
+            Err(e) => e.to_string(),
+        }
+    );
+}
+
+/// The running peer; killed if the test fails half-way.
+struct PeerProcess {
+    child: Child,
+    stdout: BufReader<ChildStdout>,
+}
+
+impl PeerProcess {
+    fn read_line(&mut self) -> String {
+        let mut line = String::new();
+        self.stdout.read_line(&mut line).expect("peer stdout");
+        line
+    }
+}
+
+impl Drop for PeerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start_peer(report: &Path) -> (PeerProcess, u16) {
+    let python = python();
+    require_pymavlink(&python);
+    let mut child = Command::new(&python)
+        .arg(repo().join("tests/peers/px4_peer.py"))
+        .arg("--report")
+        .arg(report)
+        .args(["--duration", &PEER_SECONDS.to_string()])
+        .args(["--leave-offboard-at", &PILOT_LEAVES_OFFBOARD_AT.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {python:?}: {e}"));
+    let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+    let mut peer = PeerProcess { child, stdout };
+    let line = peer.read_line();
+    let port = line
+        .strip_prefix("READY ")
+        .and_then(|p| p.trim().parse().ok())
+        .unwrap_or_else(|| panic!("peer did not report its port, said {line:?}"));
+    (peer, port)
+}
+
+fn f32s(value: &Value) -> Vec<f32> {
+    value
+        .as_array()
+        .unwrap_or_else(|| panic!("not an array: {value}"))
+        .iter()
+        .map(|v| v.as_f64().expect("number") as f32)
+        .collect()
+}
+
+/// The setpoint's (vn, ve, vd, yaw_rate) as the peer decoded it.
+fn values(setpoint: &Value) -> [f32; 4] {
+    let v = f32s(&setpoint["velocity"]);
+    [
+        v[0],
+        v[1],
+        v[2],
+        setpoint["yaw_rate"].as_f64().unwrap() as f32,
+    ]
+}
+
+/// Collapses a sequence into its runs, e.g. [hold, hold, cmd, cmd] -> [hold, cmd].
+fn runs<T: PartialEq + Copy>(items: impl IntoIterator<Item = T>) -> Vec<T> {
+    let mut runs: Vec<T> = Vec::new();
+    for item in items {
+        if runs.last() != Some(&item) {
+            runs.push(item);
+        }
+    }
+    runs
+}
+
+#[test]
+fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
+    let dir = tempfile::tempdir().unwrap();
+    let report_path = dir.path().join("report.json");
+    let (mut peer, port) = start_peer(&report_path);
+
+    let config = FlightConfig {
+        connection: format!("udpout:127.0.0.1:{port}"),
+        allow_offboard: true,
+        allow_arm: true,
+        engage_after_ms: 500,
+        telemetry: TelemetryRates {
+            local_position_ned_hz: 10.0,
+            ..TelemetryRates::default()
+        },
+        ..FlightConfig::default()
+    };
+    let mut commands = LatestWriter::new();
+    let mut telemetry = LatestWriter::<Telemetry>::new();
+    let mut health = LatestWriter::<FlightHealth>::new();
+    let mut telemetry_out = telemetry.reader();
+    let mut health_out = health.reader();
+    let link = FlightLink::start(
+        &config,
+        LinkIo {
+            commands: commands.reader(),
+            telemetry,
+            health,
+            setpoint_log: None,
+        },
+    )
+    .expect("link starts");
+
+    // The policy: a constant command, refreshed like a 50 Hz producer would.
+    let command = |stamp| VelocityCommand {
+        vn: 1.0,
+        ve: -0.5,
+        vd: 0.25,
+        yaw_rate: 0.3,
+        stamp,
+    };
+    let mut ever_engaged = false;
+    let deadline = Instant::now() + Duration::from_secs_f64(PEER_SECONDS + 5.0);
+    while peer.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "the peer did not finish");
+        commands.publish(command(Instant::now()));
+        if let Some(h) = health_out.get() {
+            ever_engaged |= h.engaged;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(peer.read_line().trim(), "DONE");
+    assert!(peer.child.wait().unwrap().success(), "the peer failed");
+    let final_health = health_out.get().expect("health published");
+    let final_telemetry = telemetry_out.get().expect("telemetry published");
+    let stats = link.stop().expect("clean stop");
+
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+
+    eprintln!(
+        "peer saw {} setpoints at {:.1} Hz (max gap {} ms); OFFBOARD {} .. {} s; ours: {stats:?}",
+        report["setpoint_count"],
+        report["setpoint_rate_hz"].as_f64().unwrap_or(0.0),
+        report["max_setpoint_gap_ms"],
+        report["offboard_since_s"],
+        report["offboard_left_at_s"],
+    );
+
+    // Our heartbeat: an onboard controller (18), not an autopilot (8 = INVALID), as 1/191.
+    assert_eq!(report["heartbeat_types"], serde_json::json!([18]));
+    assert_eq!(report["heartbeat_autopilots"], serde_json::json!([8]));
+    assert_eq!(report["heartbeat_sources"], serde_json::json!([[1, 191]]));
+    assert!(report["heartbeat_count"].as_u64().unwrap() >= 2, "{report}");
+
+    // The setpoint stream: LOCAL_NED (1), velocity + yaw rate (1479), to PX4 1/1, >= 10 Hz.
+    assert_eq!(report["frames"], serde_json::json!([1]));
+    assert_eq!(report["type_masks"], serde_json::json!([1479]));
+    assert_eq!(report["setpoint_targets"], serde_json::json!([[1, 1]]));
+    let rate = report["setpoint_rate_hz"].as_f64().unwrap();
+    assert!(rate >= 10.0, "setpoint rate {rate} Hz");
+    let received = report["setpoint_count"].as_u64().unwrap();
+    assert!(
+        stats.setpoints_sent >= received,
+        "{stats:?} vs {received} received"
+    );
+    assert_eq!(stats.send_errors, 0, "{stats:?}");
+
+    // Commands: the telemetry rates, then OFFBOARD (1, 6), then arm (1), all accepted.
+    let commands: Vec<&Value> = report["commands"].as_array().unwrap().iter().collect();
+    let find = |id: u64| -> Vec<&Value> {
+        commands
+            .iter()
+            .copied()
+            .filter(|c| c["command"].as_u64() == Some(id))
+            .collect()
+    };
+    let intervals: Vec<Vec<f32>> = find(511).iter().map(|c| f32s(&c["params"])).collect();
+    for expected in [
+        [331.0, 20_000.0],
+        [32.0, 100_000.0],
+        [31.0, 20_000.0],
+        [245.0, 200_000.0],
+    ] {
+        assert!(
+            intervals.iter().any(|p| p[..2] == expected),
+            "no SET_MESSAGE_INTERVAL {expected:?} in {intervals:?}"
+        );
+    }
+    let set_mode = find(176);
+    let accepted_mode = set_mode
+        .iter()
+        .find(|c| c["result"].as_u64() == Some(0))
+        .unwrap_or_else(|| panic!("OFFBOARD never accepted: {set_mode:?}"));
+    assert_eq!(f32s(&accepted_mode["params"])[..2], [1.0, 6.0]);
+    let arm = find(400);
+    assert_eq!(arm.len(), 1, "{arm:?}");
+    assert_eq!(f32s(&arm[0]["params"])[0], 1.0);
+    assert!(
+        arm[0]["t"].as_f64() >= accepted_mode["t"].as_f64(),
+        "armed before OFFBOARD"
+    );
+
+    // Values: hold until PX4 is in OFFBOARD and armed, then the policy's command until the
+    // pilot leaves OFFBOARD, then hold again. Each switch happens once.
+    let setpoints = report["setpoints"].as_array().unwrap();
+    let hold = [0.0f32; 4];
+    let policy = [1.0f32, -0.5, 0.25, 0.3];
+    let offboard_since = report["offboard_since_s"]
+        .as_f64()
+        .expect("the peer went into OFFBOARD");
+    let left_at = report["offboard_left_at_s"]
+        .as_f64()
+        .expect("the pilot left OFFBOARD");
+    let at = |s: &Value| s["t"].as_f64().unwrap();
+    for s in setpoints.iter().filter(|s| at(s) < offboard_since) {
+        assert_eq!(values(s), hold, "moved before OFFBOARD: {s}");
+    }
+    let after_engage = runs(
+        setpoints
+            .iter()
+            .filter(|s| at(s) >= offboard_since && at(s) < left_at)
+            .map(values),
+    );
+    assert_eq!(after_engage.last(), Some(&policy), "{after_engage:?}");
+    assert!(after_engage.len() <= 2, "flapped: {after_engage:?}");
+    let after_leaving = runs(setpoints.iter().filter(|s| at(s) >= left_at).map(values));
+    assert_eq!(after_leaving.last(), Some(&hold), "{after_leaving:?}");
+    assert!(after_leaving.len() <= 2, "flapped: {after_leaving:?}");
+
+    // What we parsed from the peer.
+    assert!(ever_engaged);
+    assert!(
+        final_health.heartbeat_ok && final_health.left_offboard,
+        "{final_health:?}"
+    );
+    assert!(!final_health.is_healthy());
+    assert!(final_telemetry.armed && !final_telemetry.offboard);
+    assert_eq!(final_telemetry.position_ned.as_slice(), PEER_POSITION_NED);
+    let velocity_error: f32 = final_telemetry
+        .velocity_ned
+        .iter()
+        .zip(PEER_VELOCITY_NED)
+        .map(|(a, b)| (a - b).abs())
+        .sum();
+    assert!(velocity_error < 1e-5, "{:?}", final_telemetry.velocity_ned);
+    assert!((final_telemetry.yaw - PEER_YAW).abs() < 1e-5);
+    assert!(final_telemetry.last.odometry.is_some());
+    assert!(final_telemetry.last.local_position.is_some());
+    assert!(final_telemetry.last.attitude.is_some());
+    assert!(final_telemetry.last.extended_sys_state.is_some());
+}

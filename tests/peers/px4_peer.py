@@ -1,0 +1,283 @@
+#!/usr/bin/env python3
+"""A PX4 stand-in on UDP loopback, written with pymavlink (an implementation independent of ours).
+
+It listens like PX4's onboard MAVLink instance, learns gazepilot's address from its first packet,
+then plays PX4: HEARTBEAT with PX4 custom modes (1 Hz, and at once on a mode or arming change),
+ODOMETRY and LOCAL_POSITION_NED at the rates asked for with MAV_CMD_SET_MESSAGE_INTERVAL, and
+COMMAND_ACK for every COMMAND_LONG. OFFBOARD is accepted only while setpoints are streaming, as
+PX4 does. It decodes everything gazepilot sends and writes a JSON report.
+
+Usage: px4_peer.py --report PATH [--duration S] [--leave-offboard-at S]
+Prints "READY <port>" once bound, then "DONE" after writing the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink picks its dialect module
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+PX4_MAIN_MODE_POSCTL = 3
+PX4_MAIN_MODE_OFFBOARD = 6
+# PX4 accepts OFFBOARD only with a recent setpoint stream; we ask for this many in the last second.
+SETPOINTS_NEEDED_FOR_OFFBOARD = 5
+# Where the vehicle "is": fixed values the Rust test checks it parsed.
+POSITION_NED = (1.5, -2.0, -3.25)
+VELOCITY_NED = (0.25, 0.5, -0.125)
+YAW_RAD = 0.5
+
+
+@dataclass
+class Px4State:
+    armed: bool = False
+    main_mode: int = PX4_MAIN_MODE_POSCTL
+    offboard_since: float | None = None
+    offboard_left_at: float | None = None
+    intervals_us: dict[int, float] = field(default_factory=dict)
+    next_send: dict[int, float] = field(default_factory=dict)
+
+
+def custom_mode(main_mode: int) -> int:
+    return main_mode << 16
+
+
+def base_mode(state: Px4State) -> int:
+    flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if state.armed:
+        flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return int(flags)
+
+
+def yaw_quaternion(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
+
+
+class Peer:
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.conn = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=1, source_component=1, dialect="common"
+        )
+        self.mav = self.conn.mav
+        self.state = Px4State()
+        self.start = time.monotonic()
+        self.setpoints: list[dict[str, Any]] = []
+        self.heartbeats: list[dict[str, Any]] = []
+        self.commands: list[dict[str, Any]] = []
+        self.other: dict[str, int] = {}
+        self.next_heartbeat = 0.0
+
+    @property
+    def port(self) -> int:
+        return int(self.conn.port.getsockname()[1])
+
+    def now(self) -> float:
+        return time.monotonic() - self.start
+
+    def have_peer(self) -> bool:
+        # pymavlink's udpin keeps every address it heard from; it replies to all of them.
+        return bool(self.conn.clients)
+
+    def send_heartbeat(self) -> None:
+        self.mav.heartbeat_send(
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_PX4,
+            base_mode(self.state),
+            custom_mode(self.state.main_mode),
+            mavlink.MAV_STATE_ACTIVE,
+        )
+        self.next_heartbeat = self.now() + 1.0
+
+    def send_telemetry(self, now: float) -> None:
+        boot_ms = int(now * 1000)
+        for msg_id, interval_us in self.state.intervals_us.items():
+            if interval_us <= 0 or now < self.state.next_send.get(msg_id, 0.0):
+                continue
+            self.state.next_send[msg_id] = now + interval_us / 1e6
+            if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+                self.mav.odometry_send(
+                    int(now * 1e6),
+                    mavlink.MAV_FRAME_LOCAL_NED,
+                    # Twist in the local frame keeps the expected values independent of yaw.
+                    mavlink.MAV_FRAME_LOCAL_NED,
+                    *POSITION_NED,
+                    yaw_quaternion(YAW_RAD),
+                    *VELOCITY_NED,
+                    0.0,
+                    0.0,
+                    0.0,
+                    [math.nan] * 21,
+                    [math.nan] * 21,
+                )
+            elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                self.mav.local_position_ned_send(boot_ms, *POSITION_NED, *VELOCITY_NED)
+            elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+                self.mav.attitude_quaternion_send(boot_ms, *yaw_quaternion(YAW_RAD), 0.0, 0.0, 0.0)
+            elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+                landed = (
+                    mavlink.MAV_LANDED_STATE_IN_AIR
+                    if self.state.armed
+                    else mavlink.MAV_LANDED_STATE_ON_GROUND
+                )
+                self.mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+
+    def recent_setpoints(self, now: float) -> int:
+        return sum(1 for s in self.setpoints if now - s["t"] <= 1.0)
+
+    def handle_command(self, msg: Any, now: float) -> None:
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        changed = False
+        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id = int(msg.param1)
+            self.state.intervals_us[msg_id] = float(msg.param2)
+            result = mavlink.MAV_RESULT_ACCEPTED
+        elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+            wants_offboard = int(msg.param1) == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and (
+                int(msg.param2) == PX4_MAIN_MODE_OFFBOARD
+            )
+            if not wants_offboard:
+                result = mavlink.MAV_RESULT_UNSUPPORTED
+            elif self.recent_setpoints(now) < SETPOINTS_NEEDED_FOR_OFFBOARD:
+                result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            else:
+                result = mavlink.MAV_RESULT_ACCEPTED
+                if self.state.main_mode != PX4_MAIN_MODE_OFFBOARD:
+                    self.state.main_mode = PX4_MAIN_MODE_OFFBOARD
+                    changed = True
+        elif msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = msg.param1 == 1.0
+            result = mavlink.MAV_RESULT_ACCEPTED
+            if arm != self.state.armed:
+                self.state.armed = arm
+                changed = True
+        self.commands.append(
+            {
+                "t": now,
+                "command": int(msg.command),
+                "params": [msg.param1, msg.param2, msg.param3, msg.param4],
+                "confirmation": int(msg.confirmation),
+                "target": [int(msg.target_system), int(msg.target_component)],
+                "result": int(result),
+            }
+        )
+        self.mav.command_ack_send(msg.command, result)
+        if changed:
+            self.mark_offboard(now)
+            self.send_heartbeat()
+
+    def mark_offboard(self, now: float) -> None:
+        engaged = self.state.armed and self.state.main_mode == PX4_MAIN_MODE_OFFBOARD
+        if engaged and self.state.offboard_since is None:
+            self.state.offboard_since = now
+
+    def handle(self, msg: Any, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self.setpoints.append(
+                {
+                    "t": now,
+                    "frame": int(msg.coordinate_frame),
+                    "type_mask": int(msg.type_mask),
+                    "target": [int(msg.target_system), int(msg.target_component)],
+                    "velocity": [msg.vx, msg.vy, msg.vz],
+                    "yaw_rate": msg.yaw_rate,
+                    "px4_offboard": self.state.main_mode == PX4_MAIN_MODE_OFFBOARD,
+                    "px4_armed": self.state.armed,
+                }
+            )
+        elif kind == "HEARTBEAT":
+            self.heartbeats.append(
+                {
+                    "t": now,
+                    "type": int(msg.type),
+                    "autopilot": int(msg.autopilot),
+                    "system": int(msg.get_srcSystem()),
+                    "component": int(msg.get_srcComponent()),
+                }
+            )
+        elif kind == "COMMAND_LONG":
+            self.handle_command(msg, now)
+        elif kind != "BAD_DATA":
+            self.other[kind] = self.other.get(kind, 0) + 1
+
+    def leave_offboard(self, now: float) -> None:
+        """The pilot flips the mode switch back to POSCTL."""
+        self.state.main_mode = PX4_MAIN_MODE_POSCTL
+        self.state.offboard_left_at = now
+        self.send_heartbeat()
+
+    def run(self) -> None:
+        print(f"READY {self.port}", flush=True)
+        left = False
+        while (now := self.now()) < self.args.duration:
+            msg = self.conn.recv_match(blocking=True, timeout=0.005)
+            now = self.now()
+            if msg is not None:
+                self.handle(msg, now)
+            if not self.have_peer():
+                continue
+            if now >= self.next_heartbeat:
+                self.send_heartbeat()
+            if (
+                not left
+                and self.args.leave_offboard_at is not None
+                and now >= self.args.leave_offboard_at
+            ):
+                left = True
+                self.leave_offboard(now)
+            self.send_telemetry(now)
+
+    def report(self) -> dict[str, Any]:
+        times = [s["t"] for s in self.setpoints]
+        gaps = [b - a for a, b in itertools.pairwise(times)]
+        span = times[-1] - times[0] if len(times) > 1 else 0.0
+        return {
+            "duration_s": self.args.duration,
+            "setpoint_count": len(self.setpoints),
+            "setpoint_rate_hz": (len(times) - 1) / span if span > 0 else 0.0,
+            "max_setpoint_gap_ms": max(gaps) * 1000.0 if gaps else None,
+            "frames": sorted({s["frame"] for s in self.setpoints}),
+            "type_masks": sorted({s["type_mask"] for s in self.setpoints}),
+            "setpoint_targets": sorted({tuple(s["target"]) for s in self.setpoints}),
+            "heartbeat_count": len(self.heartbeats),
+            "heartbeat_types": sorted({h["type"] for h in self.heartbeats}),
+            "heartbeat_autopilots": sorted({h["autopilot"] for h in self.heartbeats}),
+            "heartbeat_sources": sorted({(h["system"], h["component"]) for h in self.heartbeats}),
+            "commands": self.commands,
+            "message_intervals_us": {str(k): v for k, v in self.state.intervals_us.items()},
+            "offboard_since_s": self.state.offboard_since,
+            "offboard_left_at_s": self.state.offboard_left_at,
+            "other_messages": self.other,
+            "setpoints": self.setpoints,
+        }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--report", required=True, help="where to write the JSON report")
+    parser.add_argument("--duration", type=float, default=2.5, help="seconds to run")
+    parser.add_argument(
+        "--leave-offboard-at", type=float, default=None, help="switch to POSCTL at this second"
+    )
+    args = parser.parse_args()
+    peer = Peer(args)
+    peer.run()
+    with open(args.report, "w", encoding="utf-8") as out:
+        json.dump(peer.report(), out, indent=1)
+    print("DONE", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
