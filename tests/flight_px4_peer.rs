@@ -31,10 +31,34 @@ fn python() -> PathBuf {
         return python.into();
     }
     let venv = repo().join(".venv-peers/bin/python");
+    if !venv.exists() {
+        bootstrap_peer_venv();
+    }
     if venv.exists() {
         venv
     } else {
         "python3".into()
+    }
+}
+
+/// A fresh clone has no `.venv-peers`: make it from the pinned requirements, so that
+/// `cargo test --release` works on a machine with only Rust, Python and pip.
+fn bootstrap_peer_venv() {
+    let run = |program: &str, args: &[&str]| {
+        Command::new(program)
+            .args(args)
+            .current_dir(repo())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    let made = run("python3", &["-m", "venv", ".venv-peers"])
+        && run(
+            ".venv-peers/bin/pip",
+            &["install", "--quiet", "-r", "tests/peers/requirements.txt"],
+        );
+    if !made {
+        // Leave no half-made venv behind: the next run tries again from scratch.
+        let _ = std::fs::remove_dir_all(repo().join(".venv-peers"));
     }
 }
 
