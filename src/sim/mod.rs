@@ -15,9 +15,12 @@
 //!   millimetres (Z16), 0 = no data.
 //! - **Images**: row-major, top row first; pixel (u, v) has its centre at (u + 0.5, v + 0.5).
 
+pub mod camera;
 pub mod geometry;
+pub mod px4;
 pub mod render;
 pub mod rng;
+pub mod servos;
 pub mod texture;
 pub mod topdown;
 pub mod vehicle;
@@ -68,6 +71,11 @@ pub enum SimError {
         len: usize,
         width: u32,
         height: u32,
+    },
+    #[error("{what}: {source}")]
+    Io {
+        what: &'static str,
+        source: std::io::Error,
     },
     #[error("cannot write image {path}: {source}")]
     Image {
