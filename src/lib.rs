@@ -6,10 +6,12 @@
 
 pub mod attention;
 pub mod camera;
+pub mod config;
 pub mod eval;
 pub mod flight;
 pub mod gimbal;
 pub mod perception;
+pub mod pipeline;
 pub mod policy;
 pub mod sim;
 pub mod viz;

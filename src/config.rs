@@ -1,0 +1,448 @@
+//! The top-level TOML config of `gazepilot run`: one table per module, composed here.
+//!
+//! ```toml
+//! [camera]      # crate::camera::CameraConfig    (source = "v4l2" | "replay")
+//! [attention]   # AttentionSection: GazeLNN model and heatmap
+//! [perception]  # crate::perception::PerceptionConfig (intrinsics, mount, depth, occupancy)
+//! [policy]      # crate::policy::PolicyConfig    (camera mode, limits, reactive gains)
+//! [flight]      # crate::flight::FlightConfig    (MAVLink connection, rates, arming/offboard)
+//! [gimbal]      # crate::gimbal::GimbalConfig    (optional: no table = no gimbal)
+//! [failsafe]    # FailsafeConfig: data ages and recovery
+//! [log]         # LogConfig: flight log file
+//! [runtime]     # RuntimeConfig: policy rate, goal
+//! ```
+//!
+//! Every table rejects unknown keys. [`Config::validate`] returns every out-of-range value at
+//! once, each with its dotted key path, the value and what is allowed.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::attention::{AttentionConfig, ModelSource};
+use crate::camera::CameraConfig;
+use crate::flight::FlightConfig;
+use crate::gimbal::GimbalConfig;
+use crate::perception::{ConfigValueError, PerceptionConfig};
+use crate::policy::PolicyConfig;
+
+/// The whole config file.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub camera: CameraConfig,
+    pub attention: AttentionSection,
+    pub perception: PerceptionConfig,
+    pub policy: PolicyConfig,
+    pub flight: FlightConfig,
+    /// No `[gimbal]` table: no servo thread, the camera is taken as centred.
+    pub gimbal: Option<GimbalConfig>,
+    pub failsafe: FailsafeConfig,
+    pub log: LogConfig,
+    pub runtime: RuntimeConfig,
+}
+
+/// The `[attention]` table.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AttentionSection {
+    /// Run GazeLNN (off: the policy sees an empty heatmap and the camera stays forward-aimed).
+    pub enabled: bool,
+    /// A directory with exported graphs; absent = the model embedded in the binary.
+    pub model_dir: Option<PathBuf>,
+    /// CfC time step between fixations (1 = an average fixation).
+    pub dt: f32,
+    /// Heatmap Gaussian sigma as a fraction of the heatmap width.
+    pub heatmap_sigma: f32,
+    /// Heatmap size handed to the policy (it registers it into the depth frame).
+    pub heatmap_width: u32,
+    pub heatmap_height: u32,
+}
+
+impl Default for AttentionSection {
+    fn default() -> Self {
+        let model = AttentionConfig::default();
+        Self {
+            enabled: true,
+            model_dir: None,
+            dt: model.dt,
+            heatmap_sigma: model.heatmap_sigma,
+            heatmap_width: 96,
+            heatmap_height: 54,
+        }
+    }
+}
+
+impl AttentionSection {
+    pub fn model_config(&self) -> AttentionConfig {
+        AttentionConfig {
+            dt: self.dt,
+            heatmap_sigma: self.heatmap_sigma,
+        }
+    }
+
+    pub fn model_source(&self) -> ModelSource {
+        self.model_dir
+            .clone()
+            .map_or(ModelSource::Embedded, ModelSource::Dir)
+    }
+}
+
+/// The `[failsafe]` table: how old each input may be before the supervisor holds.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FailsafeConfig {
+    pub camera_max_age_ms: u64,
+    pub attention_max_age_ms: u64,
+    pub telemetry_max_age_ms: u64,
+    /// Gimbal feedback older than this counts as a servo timeout (the serial thread itself
+    /// flags an axis after `gimbal.servo_timeout_ms` without a valid reading).
+    pub servo_feedback_max_age_ms: u64,
+    /// After a NaN or otherwise unusable action, hold at least this long.
+    pub action_hold_ms: u64,
+    /// Every check must pass this long before the hold is released.
+    pub recover_after_ms: u64,
+    /// How often the supervisor checks (the reaction time is about one period).
+    pub supervisor_rate_hz: f64,
+}
+
+impl Default for FailsafeConfig {
+    fn default() -> Self {
+        Self {
+            camera_max_age_ms: 300,
+            attention_max_age_ms: 500,
+            telemetry_max_age_ms: 300,
+            servo_feedback_max_age_ms: 200,
+            action_hold_ms: 500,
+            recover_after_ms: 500,
+            supervisor_rate_hz: 50.0,
+        }
+    }
+}
+
+/// The `[log]` table.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LogConfig {
+    /// JSON-lines flight log; absent = no file (the summary is still printed).
+    pub flight_log: Option<PathBuf>,
+}
+
+/// The `[runtime]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Policy thread rate (the policy was trained at 10 Hz).
+    pub policy_rate_hz: f64,
+    /// Goal position in LOCAL_NED metres (north, east, down).
+    pub goal_ned_m: [f32; 3],
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            policy_rate_hz: 10.0,
+            goal_ned_m: [0.0, 0.0, 0.0],
+        }
+    }
+}
+
+/// One rejected value.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigIssue {
+    /// Dotted key path from the file's root, e.g. `failsafe.camera_max_age_ms`.
+    pub key: String,
+    pub value: String,
+    pub allowed: String,
+}
+
+impl fmt::Display for ConfigIssue {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}: {}", self.key, self.value, self.allowed)
+    }
+}
+
+/// Everything wrong with a config file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// Syntax, unknown keys and wrong types (toml reports one at a time).
+    #[error("config {}: key `{key}`: {message}", path.display())]
+    Parse {
+        path: PathBuf,
+        key: String,
+        message: String,
+    },
+    #[error("config {}: {} invalid value(s):\n{}", path.display(), issues.len(), list(issues))]
+    Invalid {
+        path: PathBuf,
+        issues: Vec<ConfigIssue>,
+    },
+}
+
+fn list(issues: &[ConfigIssue]) -> String {
+    issues
+        .iter()
+        .map(|i| format!("  {i}"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+impl Config {
+    /// Reads, parses and validates a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let config = Self::parse(&text, path)?;
+        config.validate().map_err(|issues| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            issues,
+        })?;
+        Ok(config)
+    }
+
+    /// Parses TOML text (`origin` names it in errors); does not validate ranges.
+    pub fn parse(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|error: toml::de::Error| {
+            let key = error
+                .span()
+                .map(|span| key_path_at(text, span.start))
+                .unwrap_or_default();
+            ConfigError::Parse {
+                path: origin.to_path_buf(),
+                key,
+                message: error.message().trim().to_string(),
+            }
+        })
+    }
+
+    /// Checks every table; returns every problem found (at most one per module table, whose
+    /// own validators stop at the first, and every problem in the runtime's tables).
+    pub fn validate(&self) -> Result<(), Vec<ConfigIssue>> {
+        let mut issues = Vec::new();
+        let mut from_value = |section: &str, result: Result<(), ConfigValueError>| {
+            if let Err(e) = result {
+                let e = e.within(section);
+                issues.push(ConfigIssue {
+                    key: e.key,
+                    value: e.value,
+                    allowed: e.allowed,
+                });
+            }
+        };
+        from_value("camera", self.camera.validate());
+        from_value("perception", self.perception.validate());
+        from_value("policy", self.policy.validate());
+        if let Err(errors) = self.flight.validate_at("flight") {
+            issues.extend(errors.0.into_iter().map(|e| ConfigIssue {
+                key: e.key,
+                value: e.value,
+                allowed: e.allowed,
+            }));
+        }
+        if let Some(gimbal) = &self.gimbal {
+            if let Err(e) = gimbal.validate_at("gimbal") {
+                issues.push(ConfigIssue {
+                    key: e.key,
+                    value: e.value,
+                    allowed: e.allowed,
+                });
+            }
+        }
+        self.check_own(&mut issues);
+        if issues.is_empty() {
+            Ok(())
+        } else {
+            Err(issues)
+        }
+    }
+
+    fn check_own(&self, issues: &mut Vec<ConfigIssue>) {
+        let mut reject = |key: &str, value: String, allowed: &str| {
+            issues.push(ConfigIssue {
+                key: key.to_string(),
+                value,
+                allowed: allowed.to_string(),
+            })
+        };
+        let a = &self.attention;
+        if !(a.dt.is_finite() && a.dt > 0.0 && a.dt <= 100.0) {
+            reject("attention.dt", a.dt.to_string(), "a time step in (0, 100]");
+        }
+        if !(a.heatmap_sigma.is_finite() && a.heatmap_sigma > 0.0 && a.heatmap_sigma <= 1.0) {
+            reject(
+                "attention.heatmap_sigma",
+                a.heatmap_sigma.to_string(),
+                "a fraction of the heatmap width in (0, 1]",
+            );
+        }
+        for (key, side) in [
+            ("attention.heatmap_width", a.heatmap_width),
+            ("attention.heatmap_height", a.heatmap_height),
+        ] {
+            if !(1..=1024).contains(&side) {
+                reject(key, side.to_string(), "an integer in [1, 1024]");
+            }
+        }
+        let f = &self.failsafe;
+        for (key, ms) in [
+            ("failsafe.camera_max_age_ms", f.camera_max_age_ms),
+            ("failsafe.attention_max_age_ms", f.attention_max_age_ms),
+            ("failsafe.telemetry_max_age_ms", f.telemetry_max_age_ms),
+            (
+                "failsafe.servo_feedback_max_age_ms",
+                f.servo_feedback_max_age_ms,
+            ),
+        ] {
+            if !(10..=10_000).contains(&ms) {
+                reject(
+                    key,
+                    ms.to_string(),
+                    "10..=10000 milliseconds (a pilot needs a bounded reaction)",
+                );
+            }
+        }
+        for (key, ms) in [
+            ("failsafe.action_hold_ms", f.action_hold_ms),
+            ("failsafe.recover_after_ms", f.recover_after_ms),
+        ] {
+            if ms > 60_000 {
+                reject(key, ms.to_string(), "0..=60000 milliseconds");
+            }
+        }
+        if !(f.supervisor_rate_hz.is_finite() && (10.0..=1000.0).contains(&f.supervisor_rate_hz)) {
+            reject(
+                "failsafe.supervisor_rate_hz",
+                f.supervisor_rate_hz.to_string(),
+                "10..=1000 Hz",
+            );
+        }
+        let r = &self.runtime;
+        if !(r.policy_rate_hz.is_finite() && (1.0..=100.0).contains(&r.policy_rate_hz)) {
+            reject(
+                "runtime.policy_rate_hz",
+                r.policy_rate_hz.to_string(),
+                "1..=100 Hz (the policy was trained at 10 Hz)",
+            );
+        }
+        if r.goal_ned_m
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > 10_000.0)
+        {
+            reject(
+                "runtime.goal_ned_m",
+                format!("{:?}", r.goal_ned_m),
+                "three finite metres within +-10000",
+            );
+        }
+    }
+}
+
+/// The dotted key path at byte `offset` of a TOML text: the enclosing `[table]` header plus the
+/// key on that line (or the header itself when the offset is on a header line).
+fn key_path_at(text: &str, offset: usize) -> String {
+    let mut table = String::new();
+    let mut line_start = 0;
+    for line in text.split_inclusive('\n') {
+        let line_end = line_start + line.len();
+        let trimmed = line.trim();
+        let header = trimmed
+            .strip_prefix('[')
+            .and_then(|h| h.split(']').next())
+            .map(|h| h.trim_matches(|c| c == '[' || c == ' ').to_string());
+        if offset < line_end || line_end == text.len() {
+            if let Some(header) = header {
+                return header;
+            }
+            let key = trimmed
+                .split('=')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .trim_matches('"');
+            return match (table.is_empty(), key.is_empty()) {
+                (_, true) => table,
+                (true, false) => key.to_string(),
+                (false, false) => format!("{table}.{key}"),
+            };
+        }
+        if let Some(header) = header {
+            table = header;
+        }
+        line_start = line_end;
+    }
+    table
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn an_empty_file_is_the_default_and_valid() {
+        let config = parse("").unwrap();
+        assert!(config.gimbal.is_none());
+        config.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_keys_name_their_path() {
+        let err = parse("[failsafe]\ncamera_max_age_ms = 100\ncamera_max_agee = 3\n").unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("failsafe.camera_max_agee"), "{text}");
+        assert!(text.contains("unknown field"), "{text}");
+        let err = parse("[policy.limits]\nmax_speeed_m_s = 1.0\n").unwrap_err();
+        assert!(
+            err.to_string().contains("policy.limits.max_speeed_m_s"),
+            "{err}"
+        );
+        let err = parse("[nonsense]\n").unwrap_err();
+        assert!(err.to_string().contains("nonsense"), "{err}");
+    }
+
+    #[test]
+    fn every_out_of_range_value_is_reported_with_path_value_and_allowed() {
+        let config = parse(
+            "[failsafe]\ncamera_max_age_ms = 5\nsupervisor_rate_hz = 1.0\n\
+             [runtime]\npolicy_rate_hz = 0.0\n[flight]\nsetpoint_rate_hz = 1.0\n\
+             [policy]\nsmoothing = 3.0\n",
+        )
+        .unwrap();
+        let issues = config.validate().unwrap_err();
+        let keys: Vec<&str> = issues.iter().map(|i| i.key.as_str()).collect();
+        for key in [
+            "failsafe.camera_max_age_ms",
+            "failsafe.supervisor_rate_hz",
+            "runtime.policy_rate_hz",
+            "flight.setpoint_rate_hz",
+            "policy.smoothing",
+        ] {
+            assert!(keys.contains(&key), "{key} missing from {keys:?}");
+        }
+        let camera = issues
+            .iter()
+            .find(|i| i.key == "failsafe.camera_max_age_ms")
+            .unwrap();
+        assert_eq!(camera.value, "5");
+        assert!(camera.allowed.contains("10..=10000"), "{}", camera.allowed);
+    }
+
+    #[test]
+    fn key_path_finds_the_table_and_key() {
+        let text = "a = 1\n[x.y]\nb = 2\n";
+        assert_eq!(key_path_at(text, 0), "a");
+        assert_eq!(key_path_at(text, text.find("b =").unwrap()), "x.y.b");
+        assert_eq!(key_path_at(text, text.find("[x").unwrap()), "x.y");
+    }
+}
