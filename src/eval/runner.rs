@@ -110,20 +110,11 @@ impl MetricStats {
 }
 
 /// Settings of one evaluation.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct EvalConfig {
     pub cut: GroundTruthCut,
     /// ScanMatch temporal bin in ms (`None`: one symbol per fixation).
     pub scanmatch_bin_ms: Option<f64>,
-}
-
-impl Default for EvalConfig {
-    fn default() -> Self {
-        Self {
-            cut: GroundTruthCut::default(),
-            scanmatch_bin_ms: None,
-        }
-    }
 }
 
 impl EvalConfig {
