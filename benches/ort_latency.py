@@ -2,7 +2,7 @@
 
 The same measurement as `gazepilot latency --json`: median of N runs after 3 warm-ups, the
 encoder, one step, and a whole frame (the encoder, then 8 steps with the map fed back; the
-frame includes nothing for preprocessing, which favours onnxruntime slightly).
+frame is the graphs alone, from an already-normalised input, as `frame_ms` there).
 """
 
 from __future__ import annotations

@@ -79,6 +79,7 @@ impl AttentionSection {
         AttentionConfig {
             dt: self.dt,
             heatmap_sigma: self.heatmap_sigma,
+            ..AttentionConfig::default()
         }
     }
 

@@ -39,6 +39,9 @@ pub struct AttentionConfig {
     pub dt: f32,
     /// Heatmap Gaussian sigma as a fraction of the heatmap's width.
     pub heatmap_sigma: f32,
+    /// Inhibition of return, in map cells: a fixation's argmax skips cells this close to the
+    /// earlier fixations of the same frame (0 = the plain argmax of each map).
+    pub inhibition_radius: f32,
 }
 
 impl Default for AttentionConfig {
@@ -46,6 +49,7 @@ impl Default for AttentionConfig {
         Self {
             dt: 1.0,
             heatmap_sigma: 0.05,
+            inhibition_radius: INHIBITION_RADIUS_DEFAULT,
         }
     }
 }
@@ -67,9 +71,19 @@ impl AttentionConfig {
                 self.heatmap_sigma
             ));
         }
+        if !(self.inhibition_radius.is_finite() && (0.0..=16.0).contains(&self.inhibition_radius)) {
+            return Err(format!(
+                "attention.inhibition_radius = {}: expected map cells in [0, 16]",
+                self.inhibition_radius
+            ));
+        }
         Ok(())
     }
 }
+
+/// Chosen on the OSIE validation split (models/gazelnn/MODEL.md): without it the trained model
+/// tends to repeat one fixation, as the KL-DTW loss lets one prediction align to many targets.
+const INHIBITION_RADIUS_DEFAULT: f32 = 3.0;
 
 /// One frame's prediction: the fixations in the input image's pixels, in order.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -230,6 +244,8 @@ impl GazeLnn {
         let mut prev: TValue = TValue::from_const(self.prior.clone());
         let mut hidden: TValue = TValue::from_const(self.zero_hidden.clone());
         self.scanpath.fixations.clear();
+        let cells_per_px = [map_w as f32 / width as f32, map_h as f32 / height as f32];
+        let radius = self.config.inhibition_radius;
         for _ in 0..steps {
             let (map, next_hidden) = self.graphs.step(
                 features.clone(),
@@ -237,7 +253,12 @@ impl GazeLnn {
                 hidden,
                 TValue::from_const(self.dt.clone()),
             )?;
-            let cell = argmax(floats(&map)?);
+            let earlier = self
+                .scanpath
+                .fixations
+                .iter()
+                .map(|&[x, y]| [x * cells_per_px[0], y * cells_per_px[1]]);
+            let cell = argmax_inhibited(floats(&map)?, map_w, earlier, radius);
             let (row, col) = (cell / map_w, cell % map_w);
             self.scanpath.fixations.push([
                 (col as f32 + 0.5) * width as f32 / map_w as f32,
@@ -277,9 +298,48 @@ fn argmax(values: &[f32]) -> usize {
     best
 }
 
+/// The argmax over cells farther than `radius` (cells) from every earlier fixation (given in
+/// cell units, centres at +0.5); the plain argmax when the radius is 0 or every cell is inhibited.
+fn argmax_inhibited(
+    values: &[f32],
+    width: usize,
+    earlier: impl Iterator<Item = [f32; 2]> + Clone,
+    radius: f32,
+) -> usize {
+    if radius <= 0.0 {
+        return argmax(values);
+    }
+    let r2 = radius * radius;
+    let mut best: Option<usize> = None;
+    for (i, &v) in values.iter().enumerate() {
+        if best.is_some_and(|b| v <= values[b]) {
+            continue;
+        }
+        let (cx, cy) = ((i % width) as f32 + 0.5, (i / width) as f32 + 0.5);
+        let inhibited = earlier.clone().any(|[x, y]| (cx - x).powi(2) + (cy - y).powi(2) < r2);
+        if !inhibited {
+            best = Some(i);
+        }
+    }
+    best.unwrap_or_else(|| argmax(values))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inhibition_of_return_moves_to_the_next_peak() {
+        // 1 x 6 map: the peak at cell 1, a lower one at cell 4.
+        let map = [0.1, 0.9, 0.8, 0.0, 0.5, 0.0];
+        let at = |c: f32| [c + 0.5, 0.5];
+        assert_eq!(argmax_inhibited(&map, 6, std::iter::empty(), 2.0), 1);
+        assert_eq!(argmax_inhibited(&map, 6, [at(1.0)].into_iter(), 0.0), 1);
+        // Radius 2 covers cells 0..=2 around cell 1: the next peak is cell 4.
+        assert_eq!(argmax_inhibited(&map, 6, [at(1.0)].into_iter(), 2.0), 4);
+        // Everything inhibited: fall back to the plain argmax.
+        assert_eq!(argmax_inhibited(&map, 6, [at(1.0), at(4.0)].into_iter(), 9.0), 1);
+    }
 
     #[test]
     fn argmax_takes_first_of_ties() {

@@ -53,6 +53,9 @@ pub struct EvalArgs {
     /// Evaluate only the split's first N images.
     #[arg(long, value_name = "N")]
     pub max_images: Option<usize>,
+    /// GazeLNN's inhibition of return in map cells (0 = plain argmax); the flight default if unset.
+    #[arg(long, value_name = "CELLS")]
+    pub inhibition_radius: Option<f32>,
 }
 
 /// GazeLNN behind the evaluation trait: reads the stimulus, predicts, and rescales the
@@ -63,12 +66,17 @@ struct GazeLnnSource {
 }
 
 impl GazeLnnSource {
-    fn load(dir: Option<&Path>) -> anyhow::Result<Self> {
+    fn load(dir: Option<&Path>, inhibition_radius: Option<f32>) -> anyhow::Result<Self> {
         let source = match dir {
             Some(dir) => ModelSource::Dir(dir.to_path_buf()),
             None => ModelSource::Embedded,
         };
-        let model = GazeLnn::load(&source, AttentionConfig::default())
+        let defaults = AttentionConfig::default();
+        let config = AttentionConfig {
+            inhibition_radius: inhibition_radius.unwrap_or(defaults.inhibition_radius),
+            ..defaults
+        };
+        let model = GazeLnn::load(&source, config)
             .with_context(|| format!("loading GazeLNN from {source:?}"))?;
         Ok(Self {
             model,
@@ -131,7 +139,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Some(Baseline::Human) => None,
         Some(Baseline::Center) => Some(Box::new(CenterBaseline::default())),
         Some(Baseline::IttiKoch) => Some(Box::new(IttiKoch::default())),
-        None => Some(Box::new(GazeLnnSource::load(args.model.as_deref())?)),
+        None => Some(Box::new(GazeLnnSource::load(
+            args.model.as_deref(),
+            args.inhibition_radius,
+        )?)),
     };
     let bar = indicatif::ProgressBar::new(images.len() as u64).with_style(
         indicatif::ProgressStyle::with_template(

@@ -43,19 +43,31 @@ pub fn run(args: LatencyArgs) -> Result<()> {
         ms.sort_by(f64::total_cmp);
         Ok(ms[ms.len() / 2])
     };
-    let frame_ms = time(&mut || model.predict(&frame).map(|_| ()).map_err(Into::into))?;
+    let full_ms = time(&mut || model.predict(&frame).map(|_| ()).map_err(Into::into))?;
+    // The graphs alone (what onnxruntime is compared on): an already-normalised input.
+    let (w, h) = (model.meta().input_width, model.meta().input_height);
+    let input: Vec<f32> = (0..3 * w * h)
+        .map(|i| ((i % 97) as f32 / 48.0) - 1.0)
+        .collect();
+    let frame_ms = time(&mut || {
+        model
+            .predict_normalised(&input, w as u32, h as u32)
+            .map(|_| ())
+            .map_err(Into::into)
+    })?;
     let encoder_ms = time(&mut || model.bench_encoder().map(|_| ()).map_err(Into::into))?;
     let step_ms = time(&mut || model.bench_step().map(|_| ()).map_err(Into::into))?;
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "runs": args.runs})
+            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs})
         );
     } else {
         println!("GazeLNN latency (median of {} runs, one thread)", args.runs);
         println!("  encoder          {encoder_ms:8.2} ms");
         println!("  one CfC step     {step_ms:8.2} ms");
-        println!("  8-fixation frame {frame_ms:8.2} ms  (800x600 RGB in, preprocessing included)");
+        println!("  8-fixation frame {frame_ms:8.2} ms  (the graphs: encoder + 8 steps)");
+        println!("  with resizing    {full_ms:8.2} ms  (an 800x600 RGB frame in, preprocessing included)");
     }
     Ok(())
 }

@@ -23,6 +23,10 @@ pub struct PredictArgs {
     /// Heatmap Gaussian sigma as a fraction of the image width.
     #[arg(long, default_value_t = 0.05)]
     sigma: f32,
+    /// Inhibition of return in map cells (the map is 48x32): later fixations skip cells this
+    /// close to earlier ones; 0 takes the plain argmax of each step's map.
+    #[arg(long, default_value_t = AttentionConfig::default().inhibition_radius)]
+    inhibition_radius: f32,
 }
 
 pub fn run(args: PredictArgs) -> Result<()> {
@@ -33,6 +37,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let config = AttentionConfig {
         dt: args.dt,
         heatmap_sigma: args.sigma,
+        inhibition_radius: args.inhibition_radius,
     };
     let mut model = GazeLnn::load(&source, config).context("loading the GazeLNN model")?;
     std::fs::create_dir_all(&args.out)
