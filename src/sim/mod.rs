@@ -20,6 +20,7 @@ pub mod geometry;
 pub mod px4;
 pub mod render;
 pub mod rng;
+pub mod runner;
 pub mod servos;
 pub mod texture;
 pub mod topdown;

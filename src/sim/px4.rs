@@ -116,6 +116,7 @@ pub struct Px4Sim {
     streams: [Stream; 5],
     stats: Px4Stats,
     events: Vec<Px4Event>,
+    last_odometry_us: Option<u64>,
 }
 
 fn stream(message_id: u32, rate_hz: f64) -> Stream {
@@ -157,6 +158,7 @@ impl Px4Sim {
             ],
             stats: Px4Stats::default(),
             events: Vec::new(),
+            last_odometry_us: None,
         }
     }
 
@@ -191,6 +193,17 @@ impl Px4Sim {
             .iter()
             .find(|s| s.message_id == message_id)
             .and_then(|s| s.interval)
+    }
+
+    /// The last setpoint received, whatever the mode (hold before any).
+    pub fn last_setpoint(&self) -> VelocitySetpoint {
+        self.last_setpoint
+    }
+
+    /// The `time_usec` of the last ODOMETRY sent, so a lock-step runner can wait for the
+    /// runtime to have received it.
+    pub fn last_odometry_us(&self) -> Option<u64> {
+        self.last_odometry_us
     }
 
     /// What the vehicle should track now: the last setpoint while armed in OFFBOARD, else hold.
@@ -387,7 +400,11 @@ impl Px4Sim {
             // Keep the cadence; after a long pause restart from now rather than bursting.
             let next = self.streams[i].next_due + interval;
             self.streams[i].next_due = if next <= now { now + interval } else { next };
-            out.push(self.message(self.streams[i].message_id, now, state, attitude));
+            let message = self.message(self.streams[i].message_id, now, state, attitude);
+            if let MavMessage::ODOMETRY(odometry) = &message {
+                self.last_odometry_us = Some(odometry.time_usec);
+            }
+            out.push(message);
         }
     }
 

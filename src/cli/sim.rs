@@ -1,0 +1,91 @@
+//! `gazepilot sim`: the runtime's flight code path against the built-in simulator.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use gazepilot::policy::CameraMode;
+use gazepilot::sim::runner::{self, RunOptions, SimConfig};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CameraArg {
+    /// Aimed at GazeLNN's predicted fixations.
+    Active,
+    /// Fixed forward, the paper's baseline.
+    Static,
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Sim config (TOML); default: the embedded firmware-config/sim.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// World layout: corridor, office or warehouse (default: the config's).
+    #[arg(long)]
+    pub world: Option<String>,
+    /// Camera mode (default: the config's policy.camera_mode).
+    #[arg(long, value_enum)]
+    pub camera: Option<CameraArg>,
+    /// Sim seconds after engagement before giving up on the goal.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Write the top-down map, a strip of frames and the summary JSON into DIR.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the summary as one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Fly the static and then the active camera on the same world and seed, side by side.
+    #[arg(long)]
+    pub compare: bool,
+    /// World and noise seed (default: the config's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+pub fn run(args: SimArgs) -> Result<()> {
+    let config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading sim config {}", path.display()))?;
+            SimConfig::from_toml(&text, &path.display().to_string())?
+        }
+        None => SimConfig::default_config()?,
+    };
+    let mut model = runner::load_model(&config)?;
+    let mut options = RunOptions {
+        world: args.world.clone(),
+        camera: args.camera.map(|c| match c {
+            CameraArg::Active => CameraMode::Active,
+            CameraArg::Static => CameraMode::Static,
+        }),
+        seconds: args.seconds,
+        seed: args.seed,
+        out_dir: args.out.clone(),
+        progress: !args.json,
+    };
+    if args.compare {
+        options.camera = Some(CameraMode::Static);
+        let stat = runner::fly(&config, &options, &mut model)?;
+        options.camera = Some(CameraMode::Active);
+        let active = runner::fly(&config, &options, &mut model)?;
+        if args.json {
+            println!(
+                "{}",
+                serde_json::json!({ "static": stat, "active": active })
+            );
+        } else {
+            println!("{}\n", runner::format_summary(&stat));
+            println!("{}\n", runner::format_summary(&active));
+            print!("{}", runner::format_comparison(&stat, &active));
+        }
+    } else {
+        let summary = runner::fly(&config, &options, &mut model)?;
+        if args.json {
+            println!("{}", serde_json::to_string(&summary)?);
+        } else {
+            println!("{}", runner::format_summary(&summary));
+        }
+    }
+    Ok(())
+}
