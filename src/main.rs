@@ -25,6 +25,14 @@ enum Command {
     Metrics(cli::metrics::MetricsArgs),
     /// Evaluate a model or baseline on a dataset split and print the paper's Table I.
     Eval(cli::eval::EvalArgs),
+    /// Fly: camera -> GazeLNN -> policy -> PX4 (MAVLink) and the gimbal servos, with failsafes.
+    Run(cli::run::RunArgs),
+    /// Parse and validate a config file; lists every bad value with its key path.
+    CheckConfig(cli::check_config::CheckConfigArgs),
+    /// Record the configured camera's frames for replay.
+    Record(cli::record::RecordArgs),
+    /// Fly the runtime against the built-in simulator (simulated PX4, servos, camera).
+    Sim(cli::sim::SimArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -41,6 +49,10 @@ fn main() -> std::process::ExitCode {
         Command::Latency(args) => cli::latency::run(args),
         Command::Metrics(args) => cli::metrics::run(args),
         Command::Eval(args) => cli::eval::run(args),
+        Command::Run(args) => cli::run::run(args),
+        Command::CheckConfig(args) => cli::check_config::run(args),
+        Command::Record(args) => cli::record::run(args),
+        Command::Sim(args) => cli::sim::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,5 +1,9 @@
 //! Subcommand implementations; each turns arguments into library calls.
+pub mod check_config;
 pub mod eval;
 pub mod latency;
 pub mod metrics;
 pub mod predict;
+pub mod record;
+pub mod run;
+pub mod sim;

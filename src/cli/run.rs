@@ -1,0 +1,123 @@
+//! `gazepilot run --config FILE`: the flight runtime, until Ctrl-C, SIGTERM or `--seconds`.
+//!
+//! A thread failure (a panic anywhere) holds the vehicle (zero velocity, gimbal centred), and
+//! the command then stops and exits non-zero after `--hold-on-failure-s`, so systemd restarts
+//! it (`Restart=on-failure`); PX4's own offboard-loss failsafe covers the gap.
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Args;
+use gazepilot::camera::{open_source, MonotonicClock};
+use gazepilot::config::Config;
+use gazepilot::gimbal::GimbalConfig;
+use gazepilot::pipeline::Runtime;
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// The TOML config (see firmware-config/flight.toml; `gazepilot check-config` checks one).
+    #[arg(
+        long,
+        short,
+        value_name = "FILE",
+        default_value = "/etc/gazepilot/flight.toml"
+    )]
+    pub config: PathBuf,
+    /// Drive the servos on this serial port (adds a default `[gimbal]` if the config has none).
+    #[arg(long, value_name = "PORT")]
+    pub gimbal_port: Option<PathBuf>,
+    /// Write the JSON-lines flight log here (overrides `[log] flight_log`).
+    #[arg(long, value_name = "FILE")]
+    pub flight_log: Option<PathBuf>,
+    /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S")]
+    pub seconds: Option<f64>,
+    /// After a thread failure, keep streaming hold setpoints this long before exiting non-zero.
+    #[arg(long, value_name = "S", default_value_t = 2.0)]
+    pub hold_on_failure_s: f64,
+    /// Print the summary at exit as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn install_stop_handler() -> Arc<AtomicBool> {
+    static STOP: AtomicBool = AtomicBool::new(false);
+    extern "C" fn on_signal(_: libc::c_int) {
+        STOP.store(true, Ordering::SeqCst);
+    }
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGINT,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+    }
+    let flag = Arc::new(AtomicBool::new(false));
+    let out = flag.clone();
+    std::thread::spawn(move || loop {
+        if STOP.load(Ordering::SeqCst) {
+            flag.store(true, Ordering::SeqCst);
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    });
+    out
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let mut config = Config::load(&args.config)?;
+    if let Some(port) = args.gimbal_port {
+        match &mut config.gimbal {
+            Some(gimbal) => gimbal.port = port,
+            None => config.gimbal = Some(GimbalConfig::with_port(port)),
+        }
+    }
+    if let Some(path) = args.flight_log {
+        config.log.flight_log = Some(path);
+    }
+    let camera = open_source(
+        &config.camera,
+        Some(config.perception.camera.clone()),
+        Arc::new(MonotonicClock::new()),
+    )
+    .context("cannot open the camera")?;
+    let stop = install_stop_handler();
+    let runtime = Runtime::start(config, camera)?;
+    let started = Instant::now();
+    let mut failed_at = None;
+    loop {
+        std::thread::sleep(Duration::from_millis(100));
+        if stop.load(Ordering::SeqCst) {
+            tracing::info!("stop requested");
+            break;
+        }
+        if args
+            .seconds
+            .is_some_and(|s| started.elapsed().as_secs_f64() >= s)
+        {
+            break;
+        }
+        if runtime.failure().is_some() {
+            let at = *failed_at.get_or_insert_with(Instant::now);
+            if at.elapsed().as_secs_f64() >= args.hold_on_failure_s {
+                break;
+            }
+        }
+    }
+    let summary = runtime.stop();
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        print!("{}", summary.to_text());
+    }
+    if let Some(error) = summary.errors.first() {
+        anyhow::bail!("the pipeline failed: {error}");
+    }
+    Ok(())
+}
