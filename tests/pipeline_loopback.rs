@@ -114,7 +114,7 @@ impl Px4StandIn {
                 let mut tick = 0u64;
                 while !stop.load(Ordering::Relaxed) {
                     // Before the runtime's first packet, udpin has nowhere to send: ignore errors.
-                    if tick % 10 == 0 && switches.heartbeat.load(Ordering::SeqCst) {
+                    if tick.is_multiple_of(10) && switches.heartbeat.load(Ordering::SeqCst) {
                         let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
                         if switches.armed.load(Ordering::SeqCst) {
                             base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;

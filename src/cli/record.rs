@@ -35,7 +35,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let config = Config::load(&args.config)?;
     let mut camera = open_source(
         &config.camera,
-        Some(config.perception.camera.clone()),
+        Some(config.perception.camera),
         Arc::new(MonotonicClock::new()),
     )
     .context("cannot open the camera")?;

@@ -83,7 +83,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     let camera = open_source(
         &config.camera,
-        Some(config.perception.camera.clone()),
+        Some(config.perception.camera),
         Arc::new(MonotonicClock::new()),
     )
     .context("cannot open the camera")?;

@@ -63,7 +63,7 @@ impl Stage {
 /// What the pipeline threads send the logger (small and `Copy` where it matters).
 #[derive(Debug, Clone)]
 pub enum Record {
-    Telemetry(Instant, Box<Telemetry>),
+    Telemetry(Instant, Telemetry),
     Servo(Instant, GimbalFeedback),
     Timing {
         at: Instant,

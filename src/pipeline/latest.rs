@@ -106,6 +106,22 @@ mod tests {
     use super::*;
 
     #[test]
+    fn wait_newer_times_out_then_returns_a_value_published_from_another_thread() {
+        let mut writer = LatestWriter::new();
+        let mut reader = writer.reader();
+        assert_eq!(reader.wait_newer(std::time::Duration::from_millis(5)), None);
+        let producer = std::thread::spawn(move || writer.publish(7));
+        assert_eq!(
+            reader
+                .wait_newer(std::time::Duration::from_secs(5))
+                .copied(),
+            Some(7)
+        );
+        producer.join().unwrap();
+        assert_eq!(reader.updates(), 1);
+    }
+
+    #[test]
     fn reader_sees_none_then_the_newest_value() {
         let mut writer = LatestWriter::new();
         let mut reader = writer.reader();

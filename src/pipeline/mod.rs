@@ -267,7 +267,7 @@ impl Runtime {
             anyhow::bail!("invalid config:\n{}", list.join("\n"));
         }
         let mut perception = config.perception.clone();
-        if let Some(model) = camera.info().model.clone() {
+        if let Some(model) = camera.info().model {
             // A recording (or the simulator) knows its own intrinsics better than the config.
             perception.camera = model;
         }
@@ -734,7 +734,7 @@ impl PolicyThread {
         } else {
             (self.frames.latest()?.clone(), None)
         };
-        let telemetry = self.telemetry.latest().cloned().unwrap_or_default();
+        let telemetry = self.telemetry.latest().copied().unwrap_or_default();
         let (roll, pitch, _) = telemetry.attitude.euler_angles();
         let state = RobotState {
             position_ned_m: telemetry.position_ned,
@@ -839,11 +839,11 @@ impl SupervisorThread {
             let now = Instant::now();
             let camera_at = self.frames.latest().map(|f| f.at);
             let attention_at = self.attention.latest().map(|a| a.at);
-            let telemetry = self.telemetry.latest().cloned();
+            let telemetry = self.telemetry.latest().copied();
             if self.telemetry.updates() != telemetry_updates {
                 telemetry_updates = self.telemetry.updates();
                 if let Some(t) = &telemetry {
-                    self.log.send(Record::Telemetry(now, Box::new(t.clone())));
+                    self.log.send(Record::Telemetry(now, *t));
                 }
             }
             let servo = match &mut self.gimbal_feedback {

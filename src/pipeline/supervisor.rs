@@ -251,7 +251,8 @@ mod tests {
         assert_eq!(events.last().unwrap().kind, FailsafeEventKind::Released);
 
         let t2 = t1 + Duration::from_millis(10);
-        let cases: [(fn(&mut Inputs), u32); 7] = [
+        type Spoil = fn(&mut Inputs);
+        let cases: [(Spoil, u32); 7] = [
             (
                 |i| i.camera_at = Some(i.now - Duration::from_secs(1)),
                 reason::CAMERA_STALE,
