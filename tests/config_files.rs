@@ -78,3 +78,18 @@ fn check_config_rejects_unknown_keys_and_out_of_range_values() {
     assert_eq!(code, 1, "{text}");
     assert!(text.contains("missing.toml"), "{text}");
 }
+
+#[test]
+fn run_refuses_an_invalid_config_before_opening_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[runtime]\npolicy_rate_hz = 500.0\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gazepilot"))
+        .args(["run", "--config"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("runtime.policy_rate_hz = 500"), "{stderr}");
+}

@@ -317,6 +317,8 @@ impl Runtime {
             events: Mutex::new(Vec::new()),
             log_dropped: log_dropped.clone(),
         });
+        // Until the Runtime exists, an early return must stop the threads already started.
+        let abort = StopOnDrop(Some(shared.clone()));
         let flight_log = FlightLog::create(config.log.flight_log.as_deref(), started)
             .with_context(|| format!("cannot create the flight log {:?}", config.log.flight_log))?;
         let (record_tx, record_rx) = crossbeam_channel::bounded(4096);
@@ -452,6 +454,7 @@ impl Runtime {
         let supervisor =
             spawn_guarded("supervisor", &shared, &log, move || supervisor_thread.run())?;
         drop(log);
+        abort.disarm();
         tracing::info!(
             attention = attention_enabled,
             gimbal = config.gimbal.is_some(),
@@ -523,6 +526,23 @@ impl Runtime {
             errors: lock(&s.errors).clone(),
             log_lines: totals.lines,
             log_records_dropped: s.log_dropped.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// Sets the stop flag when dropped, unless disarmed.
+struct StopOnDrop(Option<Arc<Shared>>);
+
+impl StopOnDrop {
+    fn disarm(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        if let Some(shared) = &self.0 {
+            shared.stop.store(true, Ordering::Release);
         }
     }
 }
