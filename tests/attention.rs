@@ -39,7 +39,12 @@ fn embedded_model_matches_the_recipe_reference() {
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect();
 
-    let mut model = GazeLnn::load(&ModelSource::Embedded, AttentionConfig::default()).unwrap();
+    // The recipe records the plain argmax of each map: no inhibition of return here.
+    let plain = AttentionConfig {
+        inhibition_radius: 0.0,
+        ..AttentionConfig::default()
+    };
+    let mut model = GazeLnn::load(&ModelSource::Embedded, plain).unwrap();
     let meta = model.meta().clone();
     let cells = meta.map_width * meta.map_height;
     assert_eq!(reference.len(), cells * (1 + meta.steps));
@@ -100,6 +105,13 @@ fn predictions_are_in_image_pixels_and_repeatable() {
             .to_rgb8();
     let first = model.predict(&image).unwrap().clone();
     assert_eq!(first.fixations.len(), 8);
+    // Inhibition of return (on by default) keeps consecutive fixations apart.
+    let radius_px = model.config().inhibition_radius * 800.0 / model.meta().map_width as f32;
+    for (i, a) in first.fixations.iter().enumerate() {
+        for b in &first.fixations[..i] {
+            assert!((a[0] - b[0]).hypot(a[1] - b[1]) >= radius_px - 1e-3, "{a:?} near {b:?}");
+        }
+    }
     for &[x, y] in &first.fixations {
         assert!(
             (0.0..800.0).contains(&x) && (0.0..600.0).contains(&y),
