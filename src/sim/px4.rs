@@ -318,7 +318,6 @@ impl Px4Sim {
         MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
             command: command.command,
             result,
-            ..COMMAND_ACK_DATA::default()
         })
     }
 
@@ -783,7 +782,7 @@ mod tests {
         let MavMessage::SET_POSITION_TARGET_LOCAL_NED(mut data) = setpoint(1.0) else {
             unreachable!()
         };
-        data.coordinate_frame = MavFrame::MAV_FRAME_BODY_NED;
+        data.coordinate_frame = MavFrame::MAV_FRAME_BODY_FRD;
         px4.handle(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(data), ms(0));
         assert_eq!(px4.stats().setpoints, 0);
         assert_eq!(px4.stats().rejected_setpoints, 1);

@@ -522,7 +522,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         }
 
         // 3. A policy tick: camera frame, GazeLNN, observation, policy, action.
-        if mission_steps % steps_per_tick == 0 {
+        if mission_steps.is_multiple_of(steps_per_tick) {
             let tick = mission_steps / steps_per_tick;
             if lock_step {
                 if let Some(odometry_us) = px4.sim.last_odometry_us() {
@@ -553,7 +553,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
             render_ms.push(ms_since(t));
             frames += 1;
 
-            let attention_tick = tick % u64::from(s.attention_every) == 0;
+            let attention_tick = tick.is_multiple_of(u64::from(s.attention_every));
             if attention_tick {
                 let t = Instant::now();
                 let image = cam_frame.to_rgb_image();
@@ -579,7 +579,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
             if options.out_dir.is_some()
                 && attention_tick
                 && recording.strip.len() < s.strip_frames as usize
-                && (tick / u64::from(s.attention_every)) % strip_every == 0
+                && (tick / u64::from(s.attention_every)).is_multiple_of(strip_every)
             {
                 recording
                     .strip
@@ -595,7 +595,9 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
                 .unwrap_or((0.0, 0.0));
             let inputs = ObservationInputs {
                 depth: DepthImageRef::new(s.camera_width, s.camera_height, cam_frame.depth_mm())?,
-                heatmap: have_heatmap
+                // Only a fresh prediction: the policy aims relative to the current camera
+                // angles, so re-using an old heatmap would repeat the same turn each tick.
+                heatmap: attention_tick
                     .then(|| HeatmapRef::new(HEATMAP_W as u32, HEATMAP_H as u32, &heatmap))
                     .transpose()?,
                 state: RobotState {

@@ -1,0 +1,155 @@
+//! The simulator against the runtime's flight code path (lock-step), and the simulated PX4's
+//! offboard-loss rule seen from a MAVLink client on UDP.
+
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use gazepilot::flight::setpoint::{arm_disarm, set_mode_offboard, velocity_setpoint, Target};
+use gazepilot::flight::telemetry::px4_mode;
+use gazepilot::flight::VelocityCommand;
+use gazepilot::policy::CameraMode;
+use gazepilot::sim::px4::{Px4Endpoint, Px4Rules, AUTO_LOITER_SUB_MODE};
+use gazepilot::sim::runner::{self, RunOptions, SimConfig};
+use gazepilot::sim::{Vehicle, VehicleParams, World};
+use mavlink::dialects::common::{MavMessage, MavResult};
+use mavlink::{MavHeader, MavlinkVersion};
+
+/// One test flies both cameras: each flight costs ~30 s of wall time on 2 cores.
+#[test]
+fn default_world_is_flown_to_the_goal_and_the_active_camera_sees_more_fixation_voxels() {
+    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    let mut model = runner::load_model(&config).expect("embedded model loads");
+    let mut options = RunOptions::default();
+
+    options.camera = Some(CameraMode::Active);
+    let active = runner::fly(&config, &options, &mut model).expect("active flight runs");
+    options.camera = Some(CameraMode::Static);
+    let stat = runner::fly(&config, &options, &mut model).expect("static flight runs");
+
+    for s in [&active, &stat] {
+        let what = format!("{:?}: {s:#?}", s.camera);
+        assert!(
+            s.offboard_engaged,
+            "offboard engaged via PX4's rules, {what}"
+        );
+        assert_eq!(s.offboard_losses, 0, "{what}");
+        assert!(s.goal_reached, "{what}");
+        assert_eq!(s.collisions, 0, "{what}");
+        // In sim time (lock-step), so not a wall-clock timing assertion.
+        assert!(
+            s.max_setpoint_gap_sim_ms < 150.0,
+            "PX4-side setpoint gap, {what}"
+        );
+        assert!(s.voxels_total > 0 && s.fixation_voxels > 0, "{what}");
+    }
+    assert!(
+        active.fixation_voxels > stat.fixation_voxels,
+        "active {} vs static {} fixation-grid voxels",
+        active.fixation_voxels,
+        stat.fixation_voxels
+    );
+}
+
+fn send(socket: &UdpSocket, message: &MavMessage) {
+    let mut bytes = Vec::new();
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 191,
+        sequence: 0,
+    };
+    mavlink::write_versioned_msg(&mut bytes, MavlinkVersion::V2, header, message).unwrap();
+    socket.send(&bytes).unwrap();
+}
+
+/// Drains what the endpoint sent: the last heartbeat's (main, sub) mode and the acks.
+fn receive(socket: &UdpSocket, mode: &mut Option<(u8, u8)>, acks: &mut Vec<MavResult>) {
+    let mut buffer = [0u8; 2048];
+    while let Ok(n) = socket.recv(&mut buffer) {
+        let mut reader = mavlink::MavlinkReader::new(&buffer[..n]);
+        while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
+            match message {
+                MavMessage::HEARTBEAT(hb) => {
+                    *mode = Some((
+                        px4_mode::main_mode(hb.custom_mode),
+                        px4_mode::sub_mode(hb.custom_mode),
+                    ))
+                }
+                MavMessage::COMMAND_ACK(ack) => acks.push(ack.result),
+                _ => {}
+            }
+        }
+    }
+}
+
+#[test]
+fn px4_leaves_offboard_about_one_second_after_the_setpoints_stop() {
+    let world = World::generate("corridor", 1).unwrap();
+    let vehicle = Vehicle::at_start(VehicleParams::default(), &world).unwrap();
+    let mut px4 = Px4Endpoint::bind(0, Px4Rules::default()).unwrap();
+    let client = UdpSocket::bind("127.0.0.1:0").unwrap();
+    client.connect(px4.local_addr().unwrap()).unwrap();
+    client.set_nonblocking(true).unwrap();
+    let target = Target {
+        system_id: 1,
+        component_id: 1,
+    };
+    // Injected time: 10 ms per pump, whatever the wall clock does.
+    let mut now = Duration::ZERO;
+    let (mut mode, mut acks) = (None, Vec::new());
+    let mut pump = |px4: &mut Px4Endpoint, now: &mut Duration| {
+        // Let the datagrams arrive before they are read.
+        std::thread::sleep(Duration::from_millis(2));
+        *now += Duration::from_millis(10);
+        px4.pump(*now, vehicle.state(), &vehicle.attitude());
+    };
+    let command = VelocityCommand {
+        vn: 0.5,
+        ve: 0.0,
+        vd: 0.0,
+        yaw_rate: 0.0,
+        stamp: Instant::now(),
+    };
+
+    // Stream at 20 Hz for 0.8 s, then ask for OFFBOARD and arm while still streaming.
+    for i in 0..24 {
+        send(&client, &velocity_setpoint(&command, target, 0));
+        if i == 16 {
+            send(&client, &set_mode_offboard(target, 0));
+        }
+        if i == 18 {
+            send(&client, &arm_disarm(target, true, 0));
+        }
+        for _ in 0..5 {
+            pump(&mut px4, &mut now);
+        }
+        receive(&client, &mut mode, &mut acks);
+    }
+    assert_eq!(
+        acks,
+        vec![
+            MavResult::MAV_RESULT_ACCEPTED,
+            MavResult::MAV_RESULT_ACCEPTED
+        ]
+    );
+    assert!(px4.sim.in_offboard() && px4.sim.armed());
+    assert_eq!(px4.sim.vehicle_setpoint().velocity.x, 0.5);
+
+    // The runtime goes silent.
+    let silent_since = now - Duration::from_millis(40);
+    let mut left_after = None;
+    while now < silent_since + Duration::from_secs(3) {
+        pump(&mut px4, &mut now);
+        if left_after.is_none() && !px4.sim.in_offboard() {
+            left_after = Some(now - silent_since);
+        }
+    }
+    let left_after = left_after.expect("PX4 left offboard");
+    assert!(
+        left_after > Duration::from_secs(1) && left_after <= Duration::from_millis(1100),
+        "left offboard {left_after:?} after the last setpoint (COM_OF_LOSS_T = 1 s)"
+    );
+    assert_eq!(px4.sim.vehicle_setpoint().velocity.norm(), 0.0, "holds");
+    // Its heartbeats (1 Hz) report AUTO.LOITER to the client.
+    receive(&client, &mut mode, &mut acks);
+    assert_eq!(mode, Some((px4_mode::AUTO, AUTO_LOITER_SUB_MODE)));
+}
