@@ -109,7 +109,10 @@ fn predictions_are_in_image_pixels_and_repeatable() {
     let radius_px = model.config().inhibition_radius * 800.0 / model.meta().map_width as f32;
     for (i, a) in first.fixations.iter().enumerate() {
         for b in &first.fixations[..i] {
-            assert!((a[0] - b[0]).hypot(a[1] - b[1]) >= radius_px - 1e-3, "{a:?} near {b:?}");
+            assert!(
+                (a[0] - b[0]).hypot(a[1] - b[1]) >= radius_px - 1e-3,
+                "{a:?} near {b:?}"
+            );
         }
     }
     for &[x, y] in &first.fixations {

@@ -316,7 +316,9 @@ fn argmax_inhibited(
             continue;
         }
         let (cx, cy) = ((i % width) as f32 + 0.5, (i / width) as f32 + 0.5);
-        let inhibited = earlier.clone().any(|[x, y]| (cx - x).powi(2) + (cy - y).powi(2) < r2);
+        let inhibited = earlier
+            .clone()
+            .any(|[x, y]| (cx - x).powi(2) + (cy - y).powi(2) < r2);
         if !inhibited {
             best = Some(i);
         }
@@ -338,7 +340,10 @@ mod tests {
         // Radius 2 covers cells 0..=2 around cell 1: the next peak is cell 4.
         assert_eq!(argmax_inhibited(&map, 6, [at(1.0)].into_iter(), 2.0), 4);
         // Everything inhibited: fall back to the plain argmax.
-        assert_eq!(argmax_inhibited(&map, 6, [at(1.0), at(4.0)].into_iter(), 9.0), 1);
+        assert_eq!(
+            argmax_inhibited(&map, 6, [at(1.0), at(4.0)].into_iter(), 9.0),
+            1
+        );
     }
 
     #[test]
