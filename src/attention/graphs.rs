@@ -20,6 +20,14 @@ pub enum ModelSource {
     Dir(PathBuf),
 }
 
+/// SHA-256 of the embedded encoder and step graphs, as build.rs recorded them.
+pub fn embedded_sha256() -> [(&'static str, &'static str); 2] {
+    [
+        ("encoder.onnx", embedded::ENCODER_SHA256),
+        ("step.onnx", embedded::STEP_SHA256),
+    ]
+}
+
 /// The embedded model's manifest (checksums, data hash, epoch), as recorded by build.rs.
 pub fn embedded_manifest() -> &'static str {
     embedded::MANIFEST_JSON

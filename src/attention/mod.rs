@@ -6,7 +6,7 @@ mod graphs;
 mod heatmap;
 mod preprocess;
 
-pub use graphs::{embedded_manifest, ModelMeta, ModelSource};
+pub use graphs::{embedded_manifest, embedded_sha256, ModelMeta, ModelSource};
 pub use heatmap::render_heatmap;
 pub use preprocess::Resampler;
 

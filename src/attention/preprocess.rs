@@ -178,7 +178,7 @@ mod tests {
         r.resample_into(&rgb, 3, 2, &mut out);
         assert!(out.iter().all(|v| (0.0..=255.0).contains(v)));
         // A second, different frame size rebuilds the tables instead of reusing stale ones.
-        let rgb = vec![9u8; 1 * 1 * 3];
+        let rgb = vec![9u8; 3]; // a 1x1 frame
         r.resample_into(&rgb, 1, 1, &mut out);
         assert!(out.iter().all(|v| (v - 9.0).abs() < 1e-3));
     }

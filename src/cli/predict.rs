@@ -40,6 +40,15 @@ pub fn run(args: PredictArgs) -> Result<()> {
         inhibition_radius: args.inhibition_radius,
     };
     let mut model = GazeLnn::load(&source, config).context("loading the GazeLNN model")?;
+    if source == ModelSource::Embedded {
+        let [(_, encoder), (_, step)] = gazepilot::attention::embedded_sha256();
+        tracing::info!(
+            "embedded GazeLNN, epoch {} (encoder sha256 {}.., step {}..)",
+            model.meta().epoch,
+            &encoder[..12],
+            &step[..12]
+        );
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the output folder {}", args.out.display()))?;
     // Each image is independent: report a bad one and go on, so one unreadable file does not
