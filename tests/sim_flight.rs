@@ -106,7 +106,7 @@ fn px4_leaves_offboard_about_one_second_after_the_setpoints_stop() {
     // Injected time: 10 ms per pump, whatever the wall clock does.
     let mut now = Duration::ZERO;
     let (mut mode, mut acks) = (None, Vec::new());
-    let mut pump = |px4: &mut Px4Endpoint, now: &mut Duration| {
+    let pump = |px4: &mut Px4Endpoint, now: &mut Duration| {
         // Let the datagrams arrive before they are read.
         std::thread::sleep(Duration::from_millis(2));
         *now += Duration::from_millis(10);
