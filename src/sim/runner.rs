@@ -4,8 +4,8 @@
 //! loopback to a [`Px4Endpoint`], and its [`GimbalThread`] talks SCS over a pseudo-terminal to
 //! [`SimServos`]. The camera is a [`SimCamera`]. The attention/policy steps (GazeLNN,
 //! [`ObservationBuilder`], [`ReactivePolicy`], [`ActionShaper`]) run in this loop, in the order
-//! the runtime runs them (the pipeline's own threads are not used here; see the module notes in
-//! the report).
+//! the runtime runs them. `pipeline::Runtime`'s own camera/attention/policy threads are not used
+//! yet: this loop calls the same library pieces in one thread so it can hold them in lock-step.
 //!
 //! # Time and determinism
 //! Sim time advances in fixed steps (`step_ms`). Each step the simulated PX4 first receives
