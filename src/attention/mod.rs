@@ -198,22 +198,28 @@ impl GazeLnn {
         &mut self,
         mut visit: impl FnMut(usize, &[f32]),
     ) -> Result<Vec<f32>, AttentionError> {
+        let mut step = 0;
+        let features = self.unroll(|map| {
+            visit(step, map);
+            step += 1;
+        })?;
+        Ok(floats(&features)?.to_vec())
+    }
+
+    /// Encodes the current input and runs the step graph `steps` times, each map fed back as the
+    /// next previous map; returns the encoder's features.
+    fn unroll(&mut self, mut visit: impl FnMut(&[f32])) -> Result<TValue, AttentionError> {
         let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
-        let feature_values = floats(&features)?.to_vec();
-        let mut prev: TValue = TValue::from_const(self.prior.clone());
-        let mut hidden: TValue = TValue::from_const(self.zero_hidden.clone());
-        for step in 0..self.graphs.meta.steps {
-            let (map, next_hidden) = self.graphs.step(
-                features.clone(),
-                prev,
-                hidden,
-                TValue::from_const(self.dt.clone()),
-            )?;
-            visit(step, floats(&map)?);
+        let mut prev = TValue::from_const(self.prior.clone());
+        let mut hidden = TValue::from_const(self.zero_hidden.clone());
+        for _ in 0..self.graphs.meta.steps {
+            let dt = TValue::from_const(self.dt.clone());
+            let (map, next_hidden) = self.graphs.step(features.clone(), prev, hidden, dt)?;
+            visit(floats(&map)?);
             prev = map;
             hidden = next_hidden;
         }
-        Ok(feature_values)
+        Ok(features)
     }
 
     /// The encoder alone on the current input (for benchmarks).
@@ -236,37 +242,25 @@ impl GazeLnn {
     }
 
     fn run_preprocessed(&mut self, width: u32, height: u32) -> Result<&Scanpath, AttentionError> {
-        let (map_w, map_h, steps) = {
-            let meta = &self.graphs.meta;
-            (meta.map_width, meta.map_height, meta.steps)
-        };
-        let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
-        let mut prev: TValue = TValue::from_const(self.prior.clone());
-        let mut hidden: TValue = TValue::from_const(self.zero_hidden.clone());
-        self.scanpath.fixations.clear();
-        let cells_per_px = [map_w as f32 / width as f32, map_h as f32 / height as f32];
+        let (map_w, map_h) = (self.graphs.meta.map_width, self.graphs.meta.map_height);
+        let cell_px = [width as f32 / map_w as f32, height as f32 / map_h as f32];
         let radius = self.config.inhibition_radius;
-        for _ in 0..steps {
-            let (map, next_hidden) = self.graphs.step(
-                features.clone(),
-                prev,
-                hidden,
-                TValue::from_const(self.dt.clone()),
-            )?;
-            let earlier = self
-                .scanpath
-                .fixations
+        // Filled in place (no allocation); taken out of self while the graphs are borrowed.
+        let mut fixations = std::mem::take(&mut self.scanpath.fixations);
+        fixations.clear();
+        let result = self.unroll(|map| {
+            let earlier = fixations
                 .iter()
-                .map(|&[x, y]| [x * cells_per_px[0], y * cells_per_px[1]]);
-            let cell = argmax_inhibited(floats(&map)?, map_w, earlier, radius);
+                .map(|&[x, y]| [x / cell_px[0], y / cell_px[1]]);
+            let cell = argmax_inhibited(map, map_w, earlier, radius);
             let (row, col) = (cell / map_w, cell % map_w);
-            self.scanpath.fixations.push([
-                (col as f32 + 0.5) * width as f32 / map_w as f32,
-                (row as f32 + 0.5) * height as f32 / map_h as f32,
+            fixations.push([
+                (col as f32 + 0.5) * cell_px[0],
+                (row as f32 + 0.5) * cell_px[1],
             ]);
-            prev = map;
-            hidden = next_hidden;
-        }
+        });
+        self.scanpath.fixations = fixations;
+        result?;
         self.scanpath.image_width = width;
         self.scanpath.image_height = height;
         Ok(&self.scanpath)
