@@ -152,6 +152,9 @@ def count_macs(model: GazeLNN) -> tuple[int, int]:
     def linear_hook(mod: nn.Linear, _inp: tuple, out: torch.Tensor) -> None:
         totals["now"] += out.numel() * mod.in_features
 
+    # Count in eval mode: a train-mode pass would move the batch-norm running statistics.
+    was_training = model.training
+    model.eval()
     handles = []
     for m in model.modules():
         if isinstance(m, nn.Conv2d):
@@ -166,6 +169,7 @@ def count_macs(model: GazeLNN) -> tuple[int, int]:
         step = totals["now"]
     for h in handles:
         h.remove()
+    model.train(was_training)
     return enc, step
 
 

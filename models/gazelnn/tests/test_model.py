@@ -43,3 +43,12 @@ def test_mac_count_matches_the_layer_sizes() -> None:
     expected = (4 * MAP_SIZE + HIDDEN) * 1024 + 4 * 1024 * HIDDEN + HIDDEN * MAP_SIZE
     assert step == expected
     assert 0.1e9 < enc < 0.2e9
+
+
+def test_counting_macs_leaves_the_weights_alone() -> None:
+    model = GazeLNN()  # train mode: a forward pass here would update batch-norm statistics
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    count_macs(model)
+    assert model.training
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, before[key]), key
