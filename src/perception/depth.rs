@@ -12,53 +12,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{check_positive, check_range, ConfigValueError, PerceptionError};
+use super::{check_positive, check_range, ConfigValueError, GridRef, PerceptionError};
 
 /// Largest output side accepted from a config.
 const MAX_OUTPUT_SIDE: u32 = 1024;
 
 /// A borrowed Z16 depth frame, row-major.
-#[derive(Debug, Clone, Copy)]
-pub struct DepthImageRef<'a> {
-    width: u32,
-    height: u32,
-    data: &'a [u16],
-}
+pub type DepthImageRef<'a> = GridRef<'a, u16>;
 
 impl<'a> DepthImageRef<'a> {
     pub fn new(width: u32, height: u32, data: &'a [u16]) -> Result<Self, PerceptionError> {
-        let expected = width as usize * height as usize;
-        if expected == 0 {
-            return Err(PerceptionError::EmptyFrame {
-                what: "depth image",
-                width,
-                height,
-            });
-        }
-        if data.len() != expected {
-            return Err(PerceptionError::BufferLength {
-                what: "depth image",
-                got: data.len(),
-                expected,
-            });
-        }
-        Ok(Self {
-            width,
-            height,
-            data,
-        })
-    }
-
-    pub fn width(&self) -> u32 {
-        self.width
-    }
-
-    pub fn height(&self) -> u32 {
-        self.height
-    }
-
-    pub fn data(&self) -> &'a [u16] {
-        self.data
+        Self::checked("depth image", width, height, data)
     }
 }
 

@@ -206,3 +206,54 @@ mod tests {
         assert_eq!(config.validate().unwrap_err().key, "depth.output_width");
     }
 }
+
+/// A borrowed row-major grid of samples (a depth image, a heatmap), checked on creation to be
+/// non-empty and exactly `width` x `height` long.
+#[derive(Debug, Clone, Copy)]
+pub struct GridRef<'a, T> {
+    width: u32,
+    height: u32,
+    data: &'a [T],
+}
+
+impl<'a, T> GridRef<'a, T> {
+    fn checked(
+        what: &'static str,
+        width: u32,
+        height: u32,
+        data: &'a [T],
+    ) -> Result<Self, PerceptionError> {
+        let expected = width as usize * height as usize;
+        if expected == 0 {
+            return Err(PerceptionError::EmptyFrame {
+                what,
+                width,
+                height,
+            });
+        }
+        if data.len() != expected {
+            return Err(PerceptionError::BufferLength {
+                what,
+                got: data.len(),
+                expected,
+            });
+        }
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    pub fn data(&self) -> &'a [T] {
+        self.data
+    }
+}

@@ -11,46 +11,14 @@ use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::camera_model::{PinholeIntrinsics, RayTable};
 use super::depth::DepthFrame;
-use super::PerceptionError;
+use super::{GridRef, PerceptionError};
 
 /// A borrowed heatmap covering the whole colour image, row-major, at any resolution.
-#[derive(Debug, Clone, Copy)]
-pub struct HeatmapRef<'a> {
-    width: u32,
-    height: u32,
-    data: &'a [f32],
-}
+pub type HeatmapRef<'a> = GridRef<'a, f32>;
 
 impl<'a> HeatmapRef<'a> {
     pub fn new(width: u32, height: u32, data: &'a [f32]) -> Result<Self, PerceptionError> {
-        let expected = width as usize * height as usize;
-        if expected == 0 {
-            return Err(PerceptionError::EmptyFrame {
-                what: "heatmap",
-                width,
-                height,
-            });
-        }
-        if data.len() != expected {
-            return Err(PerceptionError::BufferLength {
-                what: "heatmap",
-                got: data.len(),
-                expected,
-            });
-        }
-        Ok(Self {
-            width,
-            height,
-            data,
-        })
-    }
-
-    pub fn width(&self) -> u32 {
-        self.width
-    }
-
-    pub fn height(&self) -> u32 {
-        self.height
+        Self::checked("heatmap", width, height, data)
     }
 
     /// Bilinear sample at `(u, v)` in pixel-centre coordinates; 0 outside the image, and
