@@ -96,9 +96,7 @@ impl ScanpathSource for GazeLnnSource {
         width: u32,
         height: u32,
     ) -> anyhow::Result<Vec<[f32; 2]>> {
-        let rgb = image::open(image_path)
-            .with_context(|| format!("reading stimulus {}", image_path.display()))?
-            .to_rgb8();
+        let rgb = gazepilot::eval::dataset::read_stimulus(image_path)?;
         let (fw, fh) = rgb.dimensions();
         let scanpath = self.model.predict(&rgb)?;
         let (sx, sy) = (width as f32 / fw as f32, height as f32 / fh as f32);

@@ -3,7 +3,6 @@
 //! plain Rust. (The human inter-observer baseline needs the dataset and lives in the runner.)
 
 use super::runner::ScanpathSource;
-use anyhow::Context;
 use image::RgbImage;
 use std::path::Path;
 
@@ -80,9 +79,7 @@ impl ScanpathSource for IttiKoch {
         width: u32,
         height: u32,
     ) -> anyhow::Result<Vec<[f32; 2]>> {
-        let rgb = image::open(image_path)
-            .with_context(|| format!("reading stimulus {}", image_path.display()))?
-            .to_rgb8();
+        let rgb = super::dataset::read_stimulus(image_path)?;
         Ok(itti_koch_scanpath(&rgb, width, height, &self.config))
     }
 }

@@ -116,6 +116,13 @@ struct RawSubject {
     fixations: Vec<Vec<f64>>,
 }
 
+/// Reads a stimulus as RGB; the error names the file.
+pub fn read_stimulus(path: &Path) -> anyhow::Result<image::RgbImage> {
+    Ok(image::open(path)
+        .with_context(|| format!("reading stimulus {}", path.display()))?
+        .to_rgb8())
+}
+
 fn image_extent(value: Option<f64>, fallback: Option<f64>, field: &str) -> anyhow::Result<u32> {
     match value.or(fallback) {
         Some(v) if v >= 1.0 && v.fract() == 0.0 && v <= f64::from(u32::MAX) => Ok(v as u32),
