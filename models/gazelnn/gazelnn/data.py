@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import random
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,16 +118,64 @@ def hflip(image_u8: torch.Tensor, cells: torch.Tensor) -> tuple[torch.Tensor, to
     return image_u8.flip(-1), flipped
 
 
+def colour_jitter(image_u8: torch.Tensor, rng: random.Random) -> torch.Tensor:
+    """Random brightness, contrast and saturation (each x0.75..1.25), as camera exposure varies."""
+    img = image_u8.float()
+    img = img * rng.uniform(0.75, 1.25)
+    mean = img.mean()
+    img = (img - mean) * rng.uniform(0.75, 1.25) + mean
+    grey = img.mean(dim=-3, keepdim=True)
+    img = (img - grey) * rng.uniform(0.75, 1.25) + grey
+    return img.clamp(0, 255).round().to(torch.uint8)
+
+
+def zoom_crop(
+    image_u8: torch.Tensor, cells: torch.Tensor, scale: float, top: float, left: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Crop a window of `scale` times the image (its corner at fractions top/left of the slack)
+    and resize it back; fixations move with it and those pushed outside are clamped to the edge."""
+    h, w = image_u8.shape[-2:]
+    ch, cw = round(h * scale), round(w * scale)
+    y0, x0 = round((h - ch) * top), round((w - cw) * left)
+    window = image_u8[..., y0 : y0 + ch, x0 : x0 + cw].float().unsqueeze(0)
+    resized = torch.nn.functional.interpolate(window, size=(h, w), mode="bilinear", antialias=False)
+    moved = cells.clone()
+    moved[..., 0] = ((cells[..., 0] - y0 * MAP_H / h) / scale).clamp(0, MAP_H - 1e-3)
+    moved[..., 1] = ((cells[..., 1] - x0 * MAP_W / w) / scale).clamp(0, MAP_W - 1e-3)
+    return resized[0].clamp(0, 255).round().to(torch.uint8), moved
+
+
+def augment(
+    image_u8: torch.Tensor, cells: torch.Tensor, strength: str, rng: random.Random
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Training augmentation: `flip` mirrors half the samples; `strong` adds colour jitter and a
+    zoom crop of 85..100 % (the validation loss flattened early with flips alone)."""
+    if rng.random() < 0.5:
+        image_u8, cells = hflip(image_u8, cells)
+    if strength == "strong":
+        image_u8 = colour_jitter(image_u8, rng)
+        if rng.random() < 0.5:
+            scale = rng.uniform(0.85, 1.0)
+            image_u8, cells = zoom_crop(image_u8, cells, scale, rng.random(), rng.random())
+    return image_u8, cells
+
+
+AUGMENTATIONS = ("flip", "strong")
+
 __all__ = [
+    "AUGMENTATIONS",
     "MAP_H",
     "MAP_W",
     "Sample",
     "dataset_hash",
+    "augment",
+    "colour_jitter",
     "hflip",
     "load_image",
     "load_samples",
     "load_split",
     "mean_duration_ms",
     "normalise",
+    "zoom_crop",
     "target_maps",
 ]

@@ -42,6 +42,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads per process")
     p.add_argument("--max-minutes", type=float, default=math.inf, help="stop after this long")
     p.add_argument("--limit-images", type=int, default=0, help="use only N images (smoke runs)")
+    p.add_argument("--augment", choices=D.AUGMENTATIONS, default="flip",
+                   help="flip: mirror half the samples; strong: also colour jitter and zoom crops")
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args(argv)
 
@@ -78,13 +80,14 @@ def run_epoch(
     show: bool,
 ) -> float:
     training = optimiser is not None
+    augment_rng = random.Random(random.random())
     model.train(training)
     total, count = 0.0, 0
     bar = tqdm(samples, desc=desc, disable=not show, leave=False)
     for sample in bar:
         pixels, cells = images.pixels[sample.image], sample.cells
-        if training and random.random() < 0.5:
-            pixels, cells = D.hflip(pixels, cells)
+        if training:
+            pixels, cells = D.augment(pixels, cells, args.augment, augment_rng)
         image = D.normalise(pixels).unsqueeze(0).to(device)
         target = D.target_maps(cells, args.sigma).to(device)
         with torch.set_grad_enabled(training):

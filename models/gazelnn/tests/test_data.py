@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import random
 from pathlib import Path
 
 import torch
@@ -41,3 +42,32 @@ def test_dataset_hash_changes_with_the_data(tiny_dataset: Path, tmp_path: Path) 
     assert D.dataset_hash(copy) == D.dataset_hash(tiny_dataset)
     (copy / "split.json").write_text('{"train": [], "val": [], "test": []}')
     assert D.dataset_hash(copy) != D.dataset_hash(tiny_dataset)
+
+
+def test_zoom_crop_moves_fixations_with_the_window() -> None:
+    image = torch.zeros(3, 256, 384, dtype=torch.uint8)
+    image[:, 128:, 192:] = 200  # bright bottom-right quadrant
+    cells = torch.tensor([[[16.0, 24.0], [0.0, 0.0]]])
+    cropped, moved = D.zoom_crop(image, cells, 0.5, 1.0, 1.0)  # keep the bottom-right quarter
+    assert int(cropped.float().mean()) >= 199
+    assert torch.allclose(moved[0, 0], torch.tensor([0.0, 0.0]))
+    assert torch.allclose(moved[0, 1], torch.tensor([0.0, 0.0]))  # outside: clamped to the edge
+    _, same = D.zoom_crop(image, cells, 1.0, 0.3, 0.7)
+    assert torch.allclose(same, cells)
+
+
+def test_colour_jitter_keeps_shape_and_range_and_varies() -> None:
+    image = torch.randint(0, 256, (3, 8, 8), dtype=torch.uint8)
+    rng = random.Random(1)
+    outs = [D.colour_jitter(image, rng) for _ in range(4)]
+    assert all(o.shape == image.shape and o.dtype == torch.uint8 for o in outs)
+    assert any(not torch.equal(o, image) for o in outs)
+
+
+def test_flip_augmentation_never_changes_colours() -> None:
+    image = torch.randint(0, 256, (3, 8, 8), dtype=torch.uint8)
+    cells = torch.tensor([[[1.0, 2.0]]])
+    rng = random.Random(0)
+    for _ in range(6):
+        out, _ = D.augment(image, cells, "flip", rng)
+        assert torch.equal(out, image) or torch.equal(out, image.flip(-1))
