@@ -450,6 +450,7 @@ fn a_nan_action_holds_until_the_policy_is_sane_again() {
         Box::new(replay(true)),
         RuntimeOptions {
             policy: Some(Box::new(policy)),
+            ..RuntimeOptions::default()
         },
     )
     .unwrap();
@@ -484,6 +485,7 @@ fn a_panicking_policy_latches_the_failsafe_and_reports_an_error() {
         Box::new(replay(true)),
         RuntimeOptions {
             policy: Some(Box::new(policy)),
+            ..RuntimeOptions::default()
         },
     )
     .unwrap();

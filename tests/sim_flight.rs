@@ -16,12 +16,11 @@ use mavlink::{MavHeader, MavlinkVersion};
 
 fn fly(camera: CameraMode) -> runner::SimSummary {
     let config = SimConfig::default_config().expect("embedded sim.toml is valid");
-    let mut model = runner::load_model(&config).expect("embedded model loads");
     let options = RunOptions {
         camera: Some(camera),
         ..RunOptions::default()
     };
-    runner::fly(&config, &options, &mut model).expect("the flight runs")
+    runner::fly(&config, &options).expect("the flight runs")
 }
 
 /// One lock-step flight of the default world with the active camera (~30 s of wall time).

@@ -52,7 +52,6 @@ pub fn run(args: SimArgs) -> Result<()> {
         }
         None => SimConfig::default_config()?,
     };
-    let mut model = runner::load_model(&config)?;
     let mut options = RunOptions {
         world: args.world.clone(),
         camera: args.camera.map(|c| match c {
@@ -66,9 +65,9 @@ pub fn run(args: SimArgs) -> Result<()> {
     };
     if args.compare {
         options.camera = Some(CameraMode::Static);
-        let stat = runner::fly(&config, &options, &mut model)?;
+        let stat = runner::fly(&config, &options)?;
         options.camera = Some(CameraMode::Active);
-        let active = runner::fly(&config, &options, &mut model)?;
+        let active = runner::fly(&config, &options)?;
         if args.json {
             println!(
                 "{}",
@@ -80,7 +79,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             print!("{}", runner::format_comparison(&stat, &active));
         }
     } else {
-        let summary = runner::fly(&config, &options, &mut model)?;
+        let summary = runner::fly(&config, &options)?;
         if args.json {
             println!("{}", serde_json::to_string(&summary)?);
         } else {

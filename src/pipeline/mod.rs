@@ -49,6 +49,26 @@ pub type BoxedPolicy = Box<dyn Policy + Send>;
 pub struct RuntimeOptions {
     /// Runs this policy instead of `[policy]`'s reactive controller.
     pub policy: Option<BoxedPolicy>,
+    /// Drives the policy from outside: one step per message instead of `[runtime]
+    /// policy_rate_hz` on the wall clock (the simulator's lock-step; a frame-synchronous rig).
+    /// When the sender is dropped the policy falls back to its own timer.
+    pub policy_ticks: Option<crossbeam_channel::Receiver<()>>,
+    /// The mission's current waypoint (NED metres), as a mission planner hands it on;
+    /// `[runtime] goal_ned_m` until the first one is published.
+    pub waypoints: Option<LatestReader<nalgebra::Vector3<f32>>>,
+    /// Makes [`Runtime::take_observers`] return readers of the pipeline's slots.
+    pub observe: bool,
+}
+
+/// Readers of the pipeline's own hand-off slots, for whoever watches the flight (the
+/// simulator, a ground-station bridge). They are extra readers of latest-value slots, so a
+/// watcher that falls behind only skips values and never slows a thread.
+pub struct Observers {
+    pub attention: Option<LatestReader<AttentionOut>>,
+    pub commands: LatestReader<VelocityCommand>,
+    pub telemetry: LatestReader<Telemetry>,
+    pub gimbal_commands: Option<Subscriber<Stamped<GimbalCommand>>>,
+    pub gimbal_feedback: Option<Subscriber<Stamped<GimbalFeedback>>>,
 }
 
 /// One camera frame as handed on, stamped when it arrived.
@@ -58,12 +78,41 @@ struct FrameOut {
     at: Instant,
 }
 
-/// One frame's attention: the frame it was computed on and its heatmap over the colour image.
+/// One frame's attention: the frame it was computed on, its scanpath (colour-image pixels) and
+/// its heatmap over the colour image.
 #[derive(Clone)]
-struct AttentionOut {
+pub struct AttentionOut {
     frame: FrameOut,
-    heatmap: Arc<Vec<f32>>,
+    maps: Arc<AttentionMaps>,
     at: Instant,
+}
+
+/// The reusable buffers of one [`AttentionOut`].
+struct AttentionMaps {
+    heatmap: Vec<f32>,
+    fixations: Vec<[f32; 2]>,
+}
+
+impl AttentionOut {
+    /// The camera frame GazeLNN saw.
+    pub fn frame(&self) -> &Frame {
+        &self.frame.frame
+    }
+
+    /// The fixation heatmap at `[attention] heatmap_width x heatmap_height`, row-major.
+    pub fn heatmap(&self) -> &[f32] {
+        &self.maps.heatmap
+    }
+
+    /// The predicted fixations in the frame's colour pixels, in order.
+    pub fn fixations(&self) -> &[[f32; 2]] {
+        &self.maps.fixations
+    }
+
+    /// When the prediction was published.
+    pub fn at(&self) -> Instant {
+        self.at
+    }
 }
 
 /// Reuses `Arc`s that readers have let go of, so the steady state allocates nothing.
@@ -247,6 +296,7 @@ pub struct Runtime {
     supervisor: Option<JoinHandle<Option<SupervisorOut>>>,
     logger: Option<JoinHandle<flightlog::LogTotals>>,
     link_stats: Arc<Mutex<LinkStats>>,
+    observers: Option<Observers>,
 }
 
 impl Runtime {
@@ -336,11 +386,14 @@ impl Runtime {
         let mut attention = LatestWriter::<AttentionOut>::new();
         let attention_for_policy = attention.reader();
         let attention_for_supervisor = attention.reader();
+        let attention_for_observer = options.observe.then(|| attention.reader());
         let mut commands = LatestWriter::<VelocityCommand>::new();
         let commands_for_link = commands.reader();
+        let commands_for_observer = options.observe.then(|| commands.reader());
         let mut telemetry = LatestWriter::<Telemetry>::new();
         let telemetry_for_policy = telemetry.reader();
         let telemetry_for_supervisor = telemetry.reader();
+        let telemetry_for_observer = options.observe.then(|| telemetry.reader());
         let mut health = LatestWriter::<FlightHealth>::new();
         let health_for_supervisor = health.reader();
 
@@ -355,7 +408,7 @@ impl Runtime {
         )
         .context("cannot start the MAVLink link")?;
 
-        let (gimbal, gimbal_commands, gimbal_feedback) = match &config.gimbal {
+        let (gimbal, mut gimbal_commands, gimbal_feedback) = match &config.gimbal {
             Some(gimbal_config) => {
                 let (command_pub, command_sub) = crate::gimbal::latest::<Stamped<GimbalCommand>>();
                 let (feedback_pub, feedback_sub) =
@@ -365,6 +418,16 @@ impl Runtime {
                 (Some(thread), Some(command_pub), Some(feedback_sub))
             }
             None => (None, None, None),
+        };
+        let observers = match (commands_for_observer, telemetry_for_observer) {
+            (Some(commands), Some(telemetry)) => Some(Observers {
+                attention: attention_for_observer,
+                commands,
+                telemetry,
+                gimbal_commands: gimbal_commands.as_mut().map(Publisher::subscribe),
+                gimbal_feedback: gimbal_feedback.clone(),
+            }),
+            _ => None,
         };
 
         let logger = std::thread::Builder::new()
@@ -414,7 +477,10 @@ impl Runtime {
                 policy,
                 shaper,
                 period: Duration::from_secs_f64(1.0 / config.runtime.policy_rate_hz),
+                ticks: options.policy_ticks,
                 goal: nalgebra::Vector3::from(config.runtime.goal_ned_m),
+                waypoints: options.waypoints,
+                last_attention: None,
                 attention_enabled,
                 heatmap_size: (
                     config.attention.heatmap_width,
@@ -466,7 +532,13 @@ impl Runtime {
             supervisor: Some(supervisor),
             logger: Some(logger),
             link_stats,
+            observers,
         })
+    }
+
+    /// The readers asked for with [`RuntimeOptions::observe`] (once).
+    pub fn take_observers(&mut self) -> Option<Observers> {
+        self.observers.take()
     }
 
     /// The current failsafe state, counters and errors.
@@ -624,7 +696,11 @@ fn attention_loop(
     log: &LogSender,
 ) {
     let len = width as usize * height as usize;
-    let mut heatmaps = Ring::new(|| vec![0.0f32; len], 4);
+    let make = || AttentionMaps {
+        heatmap: vec![0.0f32; len],
+        fixations: Vec::with_capacity(8),
+    };
+    let mut ring = Ring::new(make, 4);
     let mut image = image::RgbImage::new(1, 1);
     while !shared.stopping() {
         let Some(input) = frames.wait_newer(Duration::from_millis(50)).cloned() else {
@@ -643,15 +719,16 @@ fn attention_loop(
                 continue;
             }
         };
-        let slot = heatmaps.take(|| vec![0.0; len]);
-        let heatmap = Arc::get_mut(slot).expect("the ring hands out unshared slots");
-        scanpath.heatmap_into(width as usize, height as usize, sigma, heatmap);
+        let slot = ring.take(make);
+        let maps = Arc::get_mut(slot).expect("the ring hands out unshared slots");
+        scanpath.heatmap_into(width as usize, height as usize, sigma, &mut maps.heatmap);
+        maps.fixations.clone_from(&scanpath.fixations);
         let at = Instant::now();
         log.timing(Stage::Attention, at, at - begun);
         shared.attended_frames.fetch_add(1, Ordering::Relaxed);
         out.publish(AttentionOut {
             frame: input,
-            heatmap: slot.clone(),
+            maps: slot.clone(),
             at,
         });
     }
@@ -662,7 +739,11 @@ struct PolicyThread {
     policy: BoxedPolicy,
     shaper: crate::policy::ActionShaper,
     period: Duration,
+    ticks: Option<crossbeam_channel::Receiver<()>>,
     goal: nalgebra::Vector3<f32>,
+    waypoints: Option<LatestReader<nalgebra::Vector3<f32>>>,
+    /// When the attention output used last was published: each heatmap steers the camera once.
+    last_attention: Option<Instant>,
     attention_enabled: bool,
     heatmap_size: (u32, u32),
     frames: LatestReader<FrameOut>,
@@ -681,11 +762,9 @@ impl PolicyThread {
         let mut was_holding = true;
         let mut failed = false;
         while !self.shared.stopping() {
-            let now = Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
+            if !self.wait_for_tick(&mut next) {
+                continue;
             }
-            next = (next + self.period).max(Instant::now());
             let word = self.shared.failsafe.load(Ordering::Acquire);
             let holding = failed || word & HOLD_BIT != 0;
             if holding && !was_holding {
@@ -730,6 +809,27 @@ impl PolicyThread {
         }
     }
 
+    /// Waits for the next step: an external tick, or the timer. `false`: no tick yet (look at
+    /// the stop flag again).
+    fn wait_for_tick(&mut self, next: &mut Instant) -> bool {
+        if let Some(ticks) = &self.ticks {
+            match ticks.recv_timeout(Duration::from_millis(50)) {
+                Ok(()) => return true,
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) => return false,
+                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
+                    self.ticks = None;
+                    *next = Instant::now();
+                }
+            }
+        }
+        let now = Instant::now();
+        if *next > now {
+            std::thread::sleep(*next - now);
+        }
+        *next = (*next + self.period).max(Instant::now());
+        true
+    }
+
     fn publish_gimbal(&mut self, command: GimbalCommand, at: Instant) {
         if let Some(publisher) = &mut self.gimbal_commands {
             publisher.publish(Stamped { value: command, at });
@@ -748,12 +848,25 @@ impl PolicyThread {
     /// One step from the newest inputs; `None` when there is nothing to act on or the action
     /// was unusable.
     fn step(&mut self) -> Option<(VelocityCommand, GimbalCommand)> {
-        let (frame, heatmap) = if self.attention_enabled {
-            let a = self.attention.latest()?.clone();
-            (a.frame, Some(a.heatmap))
+        // A heatmap is used once: the policy aims relative to the current camera angles, so
+        // an old one would repeat the same turn. Without a fresh one, the newest frame's depth
+        // and no heatmap (the camera holds where it is).
+        let fresh = if self.attention_enabled {
+            let a = self.attention.latest()?;
+            (self.last_attention != Some(a.at)).then(|| a.clone())
         } else {
-            (self.frames.latest()?.clone(), None)
+            None
         };
+        let (frame, maps) = match fresh {
+            Some(a) => {
+                self.last_attention = Some(a.at);
+                (a.frame, Some(a.maps))
+            }
+            None => (self.frames.latest()?.clone(), None),
+        };
+        if let Some(waypoint) = self.waypoints.as_mut().and_then(|w| w.get()) {
+            self.goal = waypoint;
+        }
         let telemetry = self.telemetry.latest().copied().unwrap_or_default();
         let (roll, pitch, _) = telemetry.attitude.euler_angles();
         let state = RobotState {
@@ -782,9 +895,9 @@ impl PolicyThread {
             }
         };
         let (hw, hh) = self.heatmap_size;
-        let heatmap_ref = heatmap
+        let heatmap_ref = maps
             .as_ref()
-            .and_then(|h| HeatmapRef::new(hw, hh, h).ok());
+            .and_then(|m| HeatmapRef::new(hw, hh, &m.heatmap).ok());
         let obs = match self.builder.build(ObservationInputs {
             depth,
             heatmap: heatmap_ref,

@@ -2,10 +2,14 @@
 //! camera pose the simulator last published (vehicle pose x servo angles), RGB and Z16 depth at
 //! the same resolution from the same optical centre (so depth-to-colour is the identity).
 //!
-//! The pose is shared through a [`PoseSlot`], which the simulator updates every step; frames
-//! carry the sim time of that pose as their stamp, so a lock-step run stamps in sim time.
+//! The [`Shutter`] says when it captures: on the simulator's request with the pose of that
+//! instant (lock-step), or at a fixed rate from the newest pose in a [`PoseSlot`] (real time).
+//! Frames carry the sim time of their pose as their stamp.
 
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender};
 
 use crate::camera::{CameraError, CameraSource, Frame as CameraFrame, FrameStatus, SourceInfo};
 use crate::perception::{CameraModelConfig, ExtrinsicsConfig, PinholeIntrinsics};
@@ -62,17 +66,43 @@ pub fn camera_model(intrinsics: &Intrinsics) -> CameraModelConfig {
 }
 
 /// Renders frames of `world` at the pose in a [`PoseSlot`].
+/// One rendered frame with the simulator's ground truth (pose, surface ids) and its cost.
+pub struct TruthFrame {
+    pub seq: u64,
+    pub frame: RenderedFrame,
+    pub render_ms: f64,
+}
+
+/// When the simulated camera captures.
+pub enum Shutter {
+    /// One frame per pose sent, blocking until it comes (lock-step: the simulator picks the
+    /// instant of every frame). The sender dropped ends the stream.
+    OnRequest(Receiver<StampedPose>),
+    /// Frames at a fixed wall-clock period from the newest pose (real time).
+    Paced { pose: PoseSlot, period: Duration },
+}
+
+/// The simulated D455 as a [`CameraSource`]: what the runtime's camera thread reads. Each
+/// rendered frame (with its pose and surface ids, the simulator's ground truth) also goes to
+/// `truth`, so the simulator can count voxels without reaching into the runtime.
 pub struct SimCamera {
     world: Arc<World>,
     renderer: Renderer,
     rendered: RenderedFrame,
-    pose: PoseSlot,
+    shutter: Shutter,
+    next_capture: Option<Instant>,
+    truth: Option<Sender<TruthFrame>>,
     info: SourceInfo,
     seq: u64,
 }
 
 impl SimCamera {
-    pub fn new(world: Arc<World>, renderer: Renderer, pose: PoseSlot) -> Self {
+    pub fn new(
+        world: Arc<World>,
+        renderer: Renderer,
+        shutter: Shutter,
+        truth: Option<Sender<TruthFrame>>,
+    ) -> Self {
         let i = renderer.intrinsics;
         let info = SourceInfo {
             description: format!(
@@ -83,26 +113,42 @@ impl SimCamera {
             colour_height: i.height,
             depth_width: i.width,
             depth_height: i.height,
-            fps: None,
+            fps: match &shutter {
+                Shutter::Paced { period, .. } => Some(1.0 / period.as_secs_f32()),
+                Shutter::OnRequest(_) => None,
+            },
             model: Some(camera_model(&i)),
         };
         Self {
             rendered: renderer.new_frame(),
             world,
             renderer,
-            pose,
+            shutter,
+            next_capture: None,
+            truth,
             info,
             seq: 0,
         }
     }
 
-    /// The last rendered frame with its pose and surface ids (for voxel statistics).
     pub fn rendered(&self) -> &RenderedFrame {
         &self.rendered
     }
 
-    pub fn pose_slot(&self) -> &PoseSlot {
-        &self.pose
+    /// The pose of the next capture, waiting for it as the shutter says; `None`: no more.
+    fn next_pose(&mut self) -> Option<StampedPose> {
+        match &self.shutter {
+            Shutter::OnRequest(requests) => requests.recv().ok(),
+            Shutter::Paced { pose, period } => {
+                let now = Instant::now();
+                let due = self.next_capture.unwrap_or(now);
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
+                self.next_capture = Some((due + *period).max(Instant::now()));
+                Some(pose.get())
+            }
+        }
     }
 }
 
@@ -112,10 +158,14 @@ impl CameraSource for SimCamera {
     }
 
     fn next_frame(&mut self, into: &mut CameraFrame) -> Result<FrameStatus, CameraError> {
-        let StampedPose { pose, stamp_ns } = self.pose.get();
+        let Some(StampedPose { pose, stamp_ns }) = self.next_pose() else {
+            return Ok(FrameStatus::EndOfStream);
+        };
+        let begun = Instant::now();
         self.renderer
             .render_into(&self.world, &pose, &mut self.rendered)
             .map_err(|e| CameraError::Unsupported(format!("simulated camera: {e}")))?;
+        let render_ms = begun.elapsed().as_secs_f64() * 1e3;
         let (w, h) = (self.info.colour_width, self.info.colour_height);
         into.resize_colour(w, h);
         into.resize_depth(w, h);
@@ -123,6 +173,14 @@ impl CameraSource for SimCamera {
         into.depth_mm_mut().copy_from_slice(&self.rendered.depth_mm);
         into.seq = self.seq;
         into.stamp_ns = stamp_ns;
+        if let Some(truth) = &self.truth {
+            // The simulator may have stopped listening; the camera goes on either way.
+            let _ = truth.send(TruthFrame {
+                seq: self.seq,
+                frame: self.rendered.clone(),
+                render_ms,
+            });
+        }
         self.seq += 1;
         Ok(FrameStatus::Frame)
     }
@@ -144,11 +202,20 @@ mod tests {
             0.0,
             &GimbalMount::default(),
         );
-        let slot = PoseSlot::new(StampedPose {
-            pose: ahead,
-            stamp_ns: 5,
-        });
-        let mut camera = SimCamera::new(world.clone(), renderer, slot.clone());
+        let (requests, shutter) = crossbeam_channel::unbounded();
+        let (truth_tx, truth) = crossbeam_channel::unbounded();
+        let mut camera = SimCamera::new(
+            world.clone(),
+            renderer,
+            Shutter::OnRequest(shutter),
+            Some(truth_tx),
+        );
+        requests
+            .send(StampedPose {
+                pose: ahead,
+                stamp_ns: 5,
+            })
+            .unwrap();
         let mut frame = CameraFrame::default();
         camera.next_frame(&mut frame).unwrap();
         assert_eq!(frame.colour_size(), (64, 36));
@@ -159,13 +226,23 @@ mod tests {
 
         let mut turned = ahead;
         turned.yaw += std::f64::consts::FRAC_PI_2;
-        slot.set(StampedPose {
-            pose: turned,
-            stamp_ns: 9,
-        });
+        requests
+            .send(StampedPose {
+                pose: turned,
+                stamp_ns: 9,
+            })
+            .unwrap();
         camera.next_frame(&mut frame).unwrap();
         assert_eq!((frame.seq, frame.stamp_ns), (1, 9));
         assert_ne!(frame.depth_mm(), &first[..], "a new pose gives a new view");
         assert_eq!(camera.rendered().pose, turned);
+        let last = truth.try_iter().last().unwrap();
+        assert_eq!((last.seq, last.frame.pose), (1, turned));
+
+        drop(requests);
+        assert_eq!(
+            camera.next_frame(&mut frame).unwrap(),
+            FrameStatus::EndOfStream
+        );
     }
 }

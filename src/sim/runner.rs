@@ -1,29 +1,33 @@
-//! `gazepilot sim`: flies the runtime's flight code path against the simulated peers.
+//! `gazepilot sim`: flies the runtime against simulated peers.
 //!
-//! The peers speak the real protocols: the runtime's [`FlightLink`] talks MAVLink over UDP
-//! loopback to a [`Px4Endpoint`], and its [`GimbalThread`] talks SCS over a pseudo-terminal to
-//! [`SimServos`]. The camera is a [`SimCamera`]. The attention/policy steps (GazeLNN,
-//! [`ObservationBuilder`], [`ReactivePolicy`], [`ActionShaper`]) run in this loop, in the order
-//! the runtime runs them. `pipeline::Runtime`'s own camera/attention/policy threads are not used
-//! yet: this loop calls the same library pieces in one thread so it can hold them in lock-step.
+//! The runtime is [`pipeline::Runtime`](crate::pipeline::Runtime), started as `gazepilot run`
+//! starts it: its camera thread reads a [`SimCamera`], its GazeLNN, policy and supervisor threads
+//! run unchanged, its MAVLink thread talks to a [`Px4Endpoint`] over UDP loopback and its serial
+//! thread to [`SimServos`] over a pseudo-terminal. The simulator only adds what a mission
+//! planner would (the next waypoint) and watches the runtime's slots through its observers.
 //!
 //! # Time and determinism
 //! Sim time advances in fixed steps (`step_ms`). Each step the simulated PX4 first receives
-//! what the runtime sent; in **lock-step** mode the step waits (wall clock, bounded) for
+//! what the runtime sent. In **lock-step** mode the camera captures on request and the policy
+//! steps on an external tick, and each step waits (wall clock, bounded) for
 //! - at least one new setpoint from the runtime's MAVLink thread,
-//! - after each policy tick: a setpoint carrying the new command and servo goals carrying the
-//!   new gimbal command,
-//! - before each policy tick: the runtime's telemetry holding the newest ODOMETRY and its serial
-//!   thread holding the newest potentiometer readings.
+//! - before each policy tick: the runtime's telemetry holding the newest ODOMETRY, its serial
+//!   thread holding the newest potentiometer readings, and GazeLNN's prediction on the frame
+//!   just captured;
+//! - after each tick: a setpoint carrying the new command at PX4 and the new servo goals on
+//!   the bus.
 //!
-//! With those hand-offs the run is a function of (config, world, seed) once the runtime has
-//! engaged offboard: the mission clock starts at engagement, and everything after it (servo
-//! noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time only. Not
-//! deterministic: when engagement happens in wall time (which does not change the mission),
-//! wall-clock figures (latencies, real gaps between setpoints) and any run where a hand-off wait
-//! timed out (`sync_timeouts` > 0 in the summary; the step then goes on with what arrived).
-//! **Real-time** mode paces sim time to the wall clock and does not wait for hand-offs.
+//! With those hand-offs the mission is a function of (config, world, seed): the mission clock
+//! starts at engagement, and everything after it (servo noise, vehicle motion, rendered frames,
+//! GazeLNN inputs) depends on sim time only. Not deterministic: when engagement happens in wall
+//! time, wall-clock figures (latencies, gaps between setpoints), the supervisor's data ages
+//! (wall clock, as in flight: a machine too slow for real time could trip a stale-data hold,
+//! counted in `failsafe_events`), and any run where a hand-off wait timed out (`sync_timeouts`
+//! > 0; the step then goes on with what arrived). **Real-time** mode paces sim time to the wall
+//! clock, lets the camera run at the policy rate and the policy on its own timer, and waits for
+//! nothing.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -33,20 +37,16 @@ use image::{Rgb, RgbImage};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::attention::{AttentionConfig, GazeLnn};
-use crate::camera::{CameraSource, Frame as CameraFrame};
-use crate::flight::{
-    FlightConfig, FlightHealth, FlightLink, LatestWriter, LinkIo, Telemetry, VelocityCommand,
-};
-use crate::gimbal::{self, GimbalCommand, GimbalConfig, GimbalFeedback, GimbalThread, Stamped};
-use crate::perception::{
-    BodyTilt, CameraAngles, DepthImageRef, HeatmapRef, MountConfig, PerceptionConfig,
-};
-use crate::policy::{
-    CameraMode, ObservationBuilder, ObservationInputs, Policy, PolicyConfig, RobotState,
-};
+use crate::camera::Frame as CameraFrame;
+use crate::config::{AttentionSection, Config, FailsafeConfig, LogConfig, RuntimeConfig};
+use crate::flight::FlightConfig;
+use crate::gimbal::GimbalConfig;
+use crate::perception::{MountConfig, PerceptionConfig};
+use crate::pipeline::latest::LatestWriter;
+use crate::pipeline::{Runtime, RuntimeOptions};
+use crate::policy::{CameraMode, PolicyConfig};
 
-use super::camera::{camera_model, PoseSlot, SimCamera, StampedPose};
+use super::camera::{PoseSlot, Shutter, SimCamera, StampedPose, TruthFrame};
 use super::px4::{Px4Endpoint, Px4Rules};
 use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Renderer};
 use super::servos::{ServoParams, SimServos};
@@ -58,9 +58,6 @@ use super::world::World;
 /// The embedded default config, so `gazepilot sim` works from any directory.
 pub const DEFAULT_CONFIG: &str = include_str!("../../firmware-config/sim.toml");
 
-/// Size of the fixation heatmap handed to the policy and used for the fixation grid.
-const HEATMAP_W: usize = 96;
-const HEATMAP_H: usize = 54;
 /// Longest wall-clock wait for one hand-off in lock-step mode.
 const SYNC_TIMEOUT: Duration = Duration::from_millis(250);
 /// Clearance added to the vehicle radius when planning the route (doors leave little), and
@@ -91,8 +88,6 @@ pub struct SimSettings {
     pub step_ms: u64,
     /// Policy ticks per sim second.
     pub policy_hz: f64,
-    /// GazeLNN runs on every n-th policy tick (it costs ~35 ms a frame on a small CPU).
-    pub attention_every: u32,
     pub camera_width: u32,
     pub camera_height: u32,
     /// The goal counts as reached within this horizontal distance.
@@ -115,7 +110,6 @@ impl Default for SimSettings {
             clock: ClockMode::LockStep,
             step_ms: 20,
             policy_hz: 10.0,
-            attention_every: 3,
             camera_width: 192,
             camera_height: 108,
             goal_radius_m: 0.75,
@@ -137,9 +131,10 @@ pub struct SimConfig {
     /// by the simulator (it plays PX4 on loopback and lets the runtime engage).
     pub flight: FlightConfig,
     pub policy: PolicyConfig,
-    /// `camera` is replaced by the simulated camera's model.
+    /// `camera` is replaced by the simulated camera's model, `mount` by its gimbal's.
     pub perception: PerceptionConfig,
-    pub attention: AttentionConfig,
+    pub attention: AttentionSection,
+    pub failsafe: FailsafeConfig,
 }
 
 impl SimConfig {
@@ -175,12 +170,6 @@ impl SimConfig {
                 s.policy_hz
             );
         }
-        check(
-            "sim.attention_every",
-            f64::from(s.attention_every),
-            1.0,
-            100.0,
-        )?;
         check("sim.goal_radius_m", s.goal_radius_m, 0.1, 5.0)?;
         check("sim.voxel_size_m", s.voxel_size_m, 0.05, 2.0)?;
         check(
@@ -200,9 +189,6 @@ impl SimConfig {
         self.perception
             .validate()
             .map_err(|e| e.within("perception"))?;
-        self.attention
-            .validate()
-            .map_err(|e| anyhow::anyhow!("attention: {e}"))?;
         Ok(())
     }
 }
@@ -250,9 +236,13 @@ impl Latency {
 
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct StageLatency {
+    /// Ray casting one frame (the simulator's cost, not the runtime's).
     pub render: Latency,
+    /// The runtime's stages, from its flight-log timings.
     pub attention: Latency,
     pub policy: Latency,
+    /// Frame arrival to the setpoint built from it.
+    pub end_to_end: Latency,
 }
 
 /// What one flight did.
@@ -280,8 +270,14 @@ pub struct SimSummary {
     pub max_setpoint_gap_sim_ms: f64,
     pub frames: u64,
     pub attention_frames: u64,
-    /// Frames the policy could not use (a rejected action or observation).
+    /// Camera frames the runtime never saw (sequence gaps).
     pub dropped_frames: u64,
+    /// Policy steps whose observation or action the runtime rejected.
+    pub rejected_actions: u64,
+    /// Policy steps flown as hold (before engagement and under a failsafe).
+    pub held_steps: u64,
+    /// Failsafe transitions the runtime's supervisor logged.
+    pub failsafe_events: usize,
     /// Lock-step hand-off waits that timed out (0 = the run was deterministic).
     pub sync_timeouts: u64,
     pub latency: StageLatency,
@@ -290,15 +286,6 @@ pub struct SimSummary {
     pub voxels: HitSummary,
     pub fixation: HitSummary,
     pub wall_s: f64,
-}
-
-/// Everything one flight needs that outlives it (the model is loaded once for `--compare`).
-pub fn load_model(config: &SimConfig) -> Result<GazeLnn> {
-    GazeLnn::load(
-        &crate::attention::ModelSource::Embedded,
-        config.attention.clone(),
-    )
-    .context("loading the embedded GazeLNN model")
 }
 
 /// Collected along the flight for `--out`.
@@ -310,6 +297,7 @@ struct Recording {
 
 /// Lock-step helper: spin on `condition` (pumping the PX4 endpoint) until it holds or times out.
 fn wait_until(
+    what: &str,
     px4: &mut Px4Endpoint,
     now: Duration,
     vehicle: &Vehicle,
@@ -325,14 +313,121 @@ fn wait_until(
         }
         if start.elapsed() > SYNC_TIMEOUT {
             *timeouts += 1;
+            if timeouts.is_power_of_two() {
+                tracing::warn!(
+                    timeouts = *timeouts,
+                    "lock-step: no {what} within {SYNC_TIMEOUT:?}; going on"
+                );
+            }
             return;
         }
         std::thread::sleep(Duration::from_micros(300));
     }
 }
 
+/// The runtime's own config for a flight against the simulator: the sim file's runtime
+/// tables, plus what only the simulator knows (its PX4's address, its servo bus, its camera
+/// mount) and permission to arm and engage, which a simulated PX4 can safely give.
+fn runtime_config(
+    config: &SimConfig,
+    policy: PolicyConfig,
+    px4_connection: String,
+    servo_port: &Path,
+    mount: &GimbalMount,
+    goal: Vector3<f64>,
+    flight_log: Option<PathBuf>,
+) -> Result<Config> {
+    let s = &config.sim;
+    let stream_hz = 1000.0 / s.step_ms as f64;
+    let mut flight = config.flight.clone();
+    flight.connection = px4_connection;
+    flight.allow_offboard = true;
+    flight.allow_arm = true;
+    // One telemetry sample per stream per step, all from the same vehicle state.
+    flight.telemetry.odometry_hz = stream_hz;
+    flight.telemetry.local_position_ned_hz = stream_hz;
+    flight.telemetry.attitude_quaternion_hz = stream_hz;
+    let mut gimbal = GimbalConfig::with_port(servo_port.to_path_buf());
+    gimbal.yaw.limit_deg = f64::from(policy.limits.camera_yaw_limit_deg);
+    gimbal.pitch.limit_deg = f64::from(policy.limits.camera_pitch_limit_deg);
+    let mut perception = config.perception.clone();
+    perception.mount = MountConfig {
+        pivot_in_body_m: mount.offset.map(|v| v as f32),
+        camera_from_pivot_m: [0.0; 3],
+    };
+    Ok(Config {
+        attention: config.attention.clone(),
+        perception,
+        policy,
+        flight,
+        gimbal: Some(gimbal),
+        failsafe: config.failsafe,
+        log: LogConfig { flight_log },
+        runtime: RuntimeConfig {
+            policy_rate_hz: s.policy_hz,
+            goal_ned_m: goal.cast::<f32>().into(),
+        },
+        ..Config::default()
+    })
+}
+
+/// Rendered frames waiting for the attention output that tells which heatmap they were seen
+/// through; the voxel statistics take them in order.
+struct VoxelFeed {
+    stats: VoxelStatistics,
+    pending: VecDeque<TruthFrame>,
+    /// The newest heatmap: frames GazeLNN skipped are counted through it (real time).
+    mask: Option<Vec<f32>>,
+    threshold: f32,
+    /// `[attention] heatmap_width x heatmap_height`.
+    heatmap_size: (u32, u32),
+    render_ms: Vec<f64>,
+}
+
+impl VoxelFeed {
+    fn rendered(&mut self, frame: TruthFrame) {
+        self.render_ms.push(frame.render_ms);
+        self.pending.push_back(frame);
+    }
+
+    /// Counts every pending frame up to `seq`, the one GazeLNN saw through `heatmap`.
+    fn attended(&mut self, seq: u64, heatmap: &[f32]) -> Result<()> {
+        while self.pending.front().is_some_and(|f| f.seq < seq) {
+            let frame = self.pending.pop_front().expect("checked");
+            self.add(&frame.frame)?;
+        }
+        self.mask = Some(heatmap.to_vec());
+        if self.pending.front().is_some_and(|f| f.seq == seq) {
+            let frame = self.pending.pop_front().expect("checked");
+            self.add(&frame.frame)?;
+        }
+        Ok(())
+    }
+
+    fn add(&mut self, frame: &super::render::Frame) -> Result<()> {
+        let mask = match &self.mask {
+            Some(heatmap) => Some(HeatmapMask::new(
+                heatmap,
+                self.heatmap_size.0,
+                self.heatmap_size.1,
+                self.threshold,
+            )?),
+            None => None,
+        };
+        self.stats.add_frame(frame, mask.as_ref());
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<()> {
+        while let Some(frame) = self.pending.pop_front() {
+            self.add(&frame.frame)?;
+        }
+        Ok(())
+    }
+}
+
 /// Flies one mission and returns its summary.
-pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Result<SimSummary> {
+pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
     let wall_start = Instant::now();
     let s = &config.sim;
     let world_name = options.world.clone().unwrap_or_else(|| s.world.clone());
@@ -344,6 +439,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         policy_config.camera_mode = mode;
     }
     let lock_step = s.clock == ClockMode::LockStep;
+    let tag = format!("{:?}", policy_config.camera_mode).to_lowercase();
 
     let world = Arc::new(World::generate(&world_name, seed)?);
     let intrinsics = Intrinsics::d455(s.camera_width, s.camera_height)?;
@@ -360,48 +456,30 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
             &mount,
         )
     };
+
+    // The simulated D455: on request (lock-step) or at the policy rate (real time).
     let pose_slot = PoseSlot::new(StampedPose {
         pose: pose_of(&vehicle, 0.0, 0.0),
         stamp_ns: 0,
     });
-    let mut camera = SimCamera::new(world.clone(), renderer, pose_slot.clone());
+    let (frame_requests, shutter) = if lock_step {
+        let (requests, shutter) = crossbeam_channel::unbounded();
+        (Some(requests), Shutter::OnRequest(shutter))
+    } else {
+        let period = Duration::from_secs_f64(1.0 / s.policy_hz);
+        let pose = pose_slot.clone();
+        (None, Shutter::Paced { pose, period })
+    };
+    let (truth_tx, truth) = crossbeam_channel::unbounded();
+    let camera = SimCamera::new(world.clone(), renderer, shutter, Some(truth_tx));
 
-    // The simulated PX4 and the runtime's MAVLink link.
+    // The simulated PX4 on UDP loopback and the two servos on a pseudo-terminal.
     let mut px4 = Px4Endpoint::bind(0, Px4Rules::default()).context("binding the simulated PX4")?;
-    let step = Duration::from_millis(s.step_ms);
-    let stream_hz = 1000.0 / s.step_ms as f64;
-    let mut flight = config.flight.clone();
-    flight.connection = px4.connection_string()?;
-    flight.allow_offboard = true;
-    flight.allow_arm = true;
-    // One telemetry sample per stream per step, all from the same vehicle state.
-    flight.telemetry.odometry_hz = stream_hz;
-    flight.telemetry.local_position_ned_hz = stream_hz;
-    flight.telemetry.attitude_quaternion_hz = stream_hz;
-    let mut commands = LatestWriter::<VelocityCommand>::new();
-    let mut telemetry_out = LatestWriter::<Telemetry>::new();
-    let mut telemetry = telemetry_out.reader();
-    let mut health_out = LatestWriter::<FlightHealth>::new();
-    let mut health = health_out.reader();
-    let link = FlightLink::start(
-        &flight,
-        LinkIo {
-            commands: commands.reader(),
-            telemetry: telemetry_out,
-            health: health_out,
-            setpoint_log: None,
-        },
-    )
-    .context("starting the runtime's MAVLink link")?;
-
-    // The simulated servos and the runtime's serial thread.
-    let mut gimbal_config = GimbalConfig::with_port(PathBuf::new());
-    let yaw_id = gimbal_config.yaw.servo_id;
-    let pitch_id = gimbal_config.pitch.servo_id;
-    let centre = gimbal_config.yaw.offset_counts;
+    let centre = GimbalConfig::with_port(PathBuf::new()).yaw.offset_counts;
+    let defaults = GimbalConfig::with_port(PathBuf::new());
     let mut servos = SimServos::spawn(
-        yaw_id,
-        pitch_id,
+        defaults.yaw.servo_id,
+        defaults.pitch.servo_id,
         centre,
         ServoParams {
             max_speed_counts_s: s.servo_max_speed_counts_s,
@@ -409,34 +487,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         },
         seed,
     )?;
-    gimbal_config.port = servos.path().to_path_buf();
-    gimbal_config.yaw.limit_deg = f64::from(policy_config.limits.camera_yaw_limit_deg);
-    gimbal_config.pitch.limit_deg = f64::from(policy_config.limits.camera_pitch_limit_deg);
-    gimbal_config
-        .validate()
-        .map_err(|e| anyhow::anyhow!("simulated gimbal config: {e}"))?;
-    let yaw_cal = gimbal_config.yaw.calibration();
-    let pitch_cal = gimbal_config.pitch.calibration();
-    let (mut gimbal_commands, gimbal_sub) = gimbal::latest::<Stamped<GimbalCommand>>();
-    let (gimbal_pub, mut gimbal_feedback) = gimbal::latest::<Stamped<GimbalFeedback>>();
-    let gimbal_thread = GimbalThread::spawn(&gimbal_config, gimbal_sub, gimbal_pub)
-        .context("starting the runtime's servo thread on the simulated bus")?;
 
-    // The attention/policy steps, configured for the simulated camera.
-    let mut perception = config.perception.clone();
-    perception.camera = camera_model(&intrinsics);
-    perception.mount = MountConfig {
-        pivot_in_body_m: mount.offset.map(|v| v as f32),
-        camera_from_pivot_m: [0.0; 3],
-    };
-    let mut observations = ObservationBuilder::new(&perception).map_err(|e| anyhow::anyhow!(e))?;
-    let mut policy = policy_config
-        .reactive_policy()
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let mut shaper = policy_config
-        .action_shaper()
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let mut stats = VoxelStatistics::new(s.voxel_size_m)?;
     // The mission: waypoints along a collision-free route (the reactive policy is local; a
     // drone's mission planner hands it the next waypoint the same way).
     let route = world
@@ -448,15 +499,68 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         .with_context(|| format!("world {world_name} seed {seed} has no free route"))?;
     let mut route_index = 0usize;
 
+    // The runtime, exactly as `gazepilot run` starts it, with the simulator as its peers.
+    let runtime_config = runtime_config(
+        config,
+        policy_config,
+        px4.connection_string()?,
+        servos.path(),
+        &mount,
+        world.goal,
+        options
+            .out_dir
+            .as_ref()
+            .map(|dir| dir.join(format!("flightlog-{tag}.jsonl"))),
+    )?;
+    if let Some(dir) = &options.out_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let gimbal_config = runtime_config.gimbal.clone().expect("set above");
+    let (yaw_cal, pitch_cal) = (
+        gimbal_config.yaw.calibration(),
+        gimbal_config.pitch.calibration(),
+    );
+    let (ticks, tick_rx) = if lock_step {
+        let (ticks, rx) = crossbeam_channel::unbounded();
+        (Some(ticks), Some(rx))
+    } else {
+        (None, None)
+    };
+    let mut waypoints = LatestWriter::<Vector3<f32>>::new();
+    let waypoint_reader = waypoints.reader();
+    let mut runtime = Runtime::start_with(
+        runtime_config,
+        Box::new(camera),
+        RuntimeOptions {
+            policy: None,
+            policy_ticks: tick_rx,
+            waypoints: Some(waypoint_reader),
+            observe: true,
+        },
+    )
+    .context("starting the runtime against the simulator")?;
+    let mut watch = runtime.take_observers().expect("observe was asked for");
+    let mut attention_watch = watch
+        .attention
+        .take()
+        .context("the sim config turns GazeLNN off ([attention] enabled = false)")?;
+    let mut gimbal_commands = watch
+        .gimbal_commands
+        .take()
+        .expect("a gimbal is configured");
+    let mut gimbal_feedback = watch
+        .gimbal_feedback
+        .take()
+        .expect("a gimbal is configured");
+
+    let step = Duration::from_millis(s.step_ms);
+    let stream_hz = 1000.0 / s.step_ms as f64;
     let steps_per_tick = (stream_hz / s.policy_hz).round() as u64;
     let max_mission_steps = (seconds * stream_hz).ceil() as u64;
     // Engagement should take a few seconds; give up well after the runtime's own retries.
     let max_preroll_steps = (30.0 * stream_hz) as u64;
-    let strip_every = (max_mission_steps
-        / steps_per_tick
-        / u64::from(s.attention_every)
-        / u64::from(s.strip_frames.max(1)))
-    .max(1);
+    let strip_every =
+        (max_mission_steps / steps_per_tick / u64::from(s.strip_frames.max(1))).max(1);
 
     let progress = options.progress.then(|| {
         let bar = indicatif::ProgressBar::new(max_mission_steps);
@@ -464,35 +568,46 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
             indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {msg} ({elapsed})")
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
-        bar.set_prefix(format!("sim {world_name} {:?}", policy_config.camera_mode));
+        bar.set_prefix(format!("sim {world_name} {tag}"));
         bar
     });
 
-    let mut cam_frame = CameraFrame::default();
-    let mut heatmap = vec![0.0f32; HEATMAP_W * HEATMAP_H];
-    let mut have_heatmap = false;
-    let mut fixations: Vec<[f32; 2]> = Vec::new();
+    let mut feed = VoxelFeed {
+        stats: VoxelStatistics::new(s.voxel_size_m)?,
+        pending: VecDeque::new(),
+        mask: None,
+        threshold: s.fixation_threshold,
+        heatmap_size: (
+            config.attention.heatmap_width,
+            config.attention.heatmap_height,
+        ),
+        render_ms: Vec::new(),
+    };
     let mut recording = Recording {
         trajectory: Vec::new(),
         headings: Vec::new(),
         strip: Vec::new(),
     };
-    let (mut render_ms, mut attention_ms, mut policy_ms) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut frames, mut attention_frames, mut dropped, mut sync_timeouts) = (0u64, 0u64, 0, 0);
+    let mut last_attended: Option<u64> = None;
+    let (mut requested_frames, mut sync_timeouts) = (0u64, 0u64);
     let mut sim_time = Duration::ZERO;
     let mut mission_steps = 0u64;
     let mut preroll_steps = 0u64;
     let mut mission_start = None;
     let mut goal_reached = false;
-    let mut last_command: Option<VelocityCommand> = None;
 
-    loop {
+    let outcome: Result<()> = loop {
         // 1. The simulated PX4 receives what the runtime sent.
         let received_before = px4.sim.stats().setpoints;
         if lock_step {
-            wait_until(&mut px4, sim_time, &vehicle, &mut sync_timeouts, |p| {
-                p.sim.stats().setpoints > received_before
-            });
+            wait_until(
+                "setpoint",
+                &mut px4,
+                sim_time,
+                &vehicle,
+                &mut sync_timeouts,
+                |p| p.sim.stats().setpoints > received_before,
+            );
         } else {
             let due = wall_start + sim_time;
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
@@ -500,192 +615,192 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
             }
             px4.pump(sim_time, vehicle.state(), &vehicle.attitude());
         }
+        if let Some(error) = runtime.failure() {
+            break Err(anyhow::anyhow!("the runtime failed: {error}"));
+        }
 
-        // 2. Before engagement: hold, and let PX4's rules and the runtime's engage logic run.
+        // 2. Before engagement the vehicle waits on the ground for PX4's rules and the
+        // runtime's engage logic (the runtime streams its hold setpoints meanwhile).
         if mission_start.is_none() {
-            let engaged = health.latest().is_some_and(|h| h.engaged);
-            if engaged && px4.sim.armed() && px4.sim.in_offboard() {
+            if px4.sim.armed() && px4.sim.in_offboard() {
                 mission_start = Some(sim_time);
             } else {
-                commands.publish(VelocityCommand::hold(Instant::now()));
+                if let Some(ticks) = &ticks {
+                    if preroll_steps.is_multiple_of(steps_per_tick) {
+                        let _ = ticks.send(());
+                    }
+                }
                 preroll_steps += 1;
                 if preroll_steps > max_preroll_steps {
-                    bail!(
+                    break Err(anyhow::anyhow!(
                         "the runtime did not engage offboard within {} s of sim time (PX4 stats {:?}); see the log",
                         max_preroll_steps / stream_hz as u64,
                         px4.sim.stats()
-                    );
+                    ));
                 }
                 sim_time += step;
                 continue;
             }
         }
 
-        // 3. A policy tick: camera frame, GazeLNN, observation, policy, action.
+        // 3. A policy tick: the mission's waypoint, a frame at this instant's camera pose; in
+        // lock-step the runtime's GazeLNN, policy, MAVLink and serial threads each finish
+        // their part of the tick before sim time goes on.
         if mission_steps.is_multiple_of(steps_per_tick) {
             let tick = mission_steps / steps_per_tick;
-            if lock_step {
-                if let Some(odometry_us) = px4.sim.last_odometry_us() {
-                    wait_until(&mut px4, sim_time, &vehicle, &mut sync_timeouts, |_| {
-                        telemetry
-                            .latest()
-                            .is_some_and(|t| t.autopilot_time_us >= odometry_us)
-                    });
-                }
-                let readings = servos.readings();
-                wait_until(&mut px4, sim_time, &vehicle, &mut sync_timeouts, |_| {
-                    gimbal_feedback.latest().is_some_and(|f| {
-                        f.value.yaw.reading.map(|r| r.raw) == Some(readings[0])
-                            && f.value.pitch.reading.map(|r| r.raw) == Some(readings[1])
-                    })
-                });
-            }
+            waypoints.publish(next_waypoint(
+                &route,
+                &mut route_index,
+                &vehicle,
+                world.goal,
+            ));
             let [pan_raw, tilt_raw] = servos.positions();
-            let pan_deg = raw_to_angle(&yaw_cal, pan_raw);
-            let tilt_deg = raw_to_angle(&pitch_cal, tilt_raw);
-            let pose = pose_of(&vehicle, pan_deg, tilt_deg);
-            pose_slot.set(StampedPose {
+            let pose = pose_of(
+                &vehicle,
+                raw_to_angle(&yaw_cal, pan_raw),
+                raw_to_angle(&pitch_cal, tilt_raw),
+            );
+            let stamped = StampedPose {
                 pose,
                 stamp_ns: sim_time.as_nanos() as u64,
-            });
-            let t = Instant::now();
-            camera.next_frame(&mut cam_frame)?;
-            render_ms.push(ms_since(t));
-            frames += 1;
-
-            let attention_tick = tick.is_multiple_of(u64::from(s.attention_every));
-            if attention_tick {
-                let t = Instant::now();
-                let image = cam_frame.to_rgb_image();
-                let scanpath = model.predict(&image).context("GazeLNN on a sim frame")?;
-                scanpath.heatmap_into(
-                    HEATMAP_W,
-                    HEATMAP_H,
-                    config.attention.heatmap_sigma,
-                    &mut heatmap,
-                );
-                fixations.clone_from(&scanpath.fixations);
-                attention_ms.push(ms_since(t));
-                attention_frames += 1;
-                have_heatmap = true;
-            }
-            let mask = HeatmapMask::new(
-                &heatmap,
-                HEATMAP_W as u32,
-                HEATMAP_H as u32,
-                s.fixation_threshold,
-            )?;
-            stats.add_frame(camera.rendered(), have_heatmap.then_some(&mask));
-            if options.out_dir.is_some()
-                && attention_tick
-                && recording.strip.len() < s.strip_frames as usize
-                && (tick / u64::from(s.attention_every)).is_multiple_of(strip_every)
-            {
-                recording
-                    .strip
-                    .push(strip_row(&cam_frame, &fixations, &heatmap));
-            }
-
-            let t = Instant::now();
-            let tel = telemetry.latest().cloned().unwrap_or_default();
-            let (roll, pitch, _) = tel.attitude.euler_angles();
-            let measured = gimbal_feedback
-                .latest()
-                .and_then(|f| f.value.angles_deg())
-                .unwrap_or((0.0, 0.0));
-            let inputs = ObservationInputs {
-                depth: DepthImageRef::new(s.camera_width, s.camera_height, cam_frame.depth_mm())?,
-                // Only a fresh prediction: the policy aims relative to the current camera
-                // angles, so re-using an old heatmap would repeat the same turn each tick.
-                heatmap: attention_tick
-                    .then(|| HeatmapRef::new(HEATMAP_W as u32, HEATMAP_H as u32, &heatmap))
-                    .transpose()?,
-                state: RobotState {
-                    position_ned_m: tel.position_ned,
-                    velocity_ned_m_s: tel.velocity_ned,
-                    yaw_rad: tel.yaw,
-                    tilt: BodyTilt {
-                        roll_rad: roll,
-                        pitch_rad: pitch,
-                    },
-                },
-                goal_ned_m: next_waypoint(&route, &mut route_index, &vehicle, world.goal),
-                camera: CameraAngles {
-                    yaw_rad: (measured.0 as f32).to_radians(),
-                    pitch_rad: (measured.1 as f32).to_radians(),
-                },
             };
-            let shaped = match observations.build(inputs) {
-                Ok(obs) => {
-                    let action = policy.act(obs);
-                    shaper.shape(&action, tel.yaw).ok()
-                }
-                Err(_) => None,
-            };
-            policy_ms.push(ms_since(t));
-            let (command, gimbal_command) = match shaped {
-                Some(shaped) => (
-                    VelocityCommand {
-                        vn: shaped.setpoint.velocity_ned_m_s.x,
-                        ve: shaped.setpoint.velocity_ned_m_s.y,
-                        vd: shaped.setpoint.velocity_ned_m_s.z,
-                        yaw_rate: shaped.setpoint.yaw_rate_rad_s,
-                        stamp: Instant::now(),
-                    },
-                    GimbalCommand {
-                        yaw_deg: f64::from(shaped.camera.yaw_rad.to_degrees()),
-                        pitch_deg: f64::from(shaped.camera.pitch_rad.to_degrees()),
-                    },
-                ),
-                None => {
-                    dropped += 1;
-                    (
-                        VelocityCommand::hold(Instant::now()),
-                        GimbalCommand {
-                            yaw_deg: 0.0,
-                            pitch_deg: 0.0,
+            match (&frame_requests, &ticks) {
+                (Some(frame_requests), Some(ticks)) => {
+                    // The runtime holds the newest odometry and potentiometer readings.
+                    if let Some(odometry_us) = px4.sim.last_odometry_us() {
+                        wait_until(
+                            "telemetry",
+                            &mut px4,
+                            sim_time,
+                            &vehicle,
+                            &mut sync_timeouts,
+                            |_| {
+                                watch
+                                    .telemetry
+                                    .latest()
+                                    .is_some_and(|t| t.autopilot_time_us >= odometry_us)
+                            },
+                        );
+                    }
+                    let readings = servos.readings();
+                    wait_until(
+                        "servo feedback",
+                        &mut px4,
+                        sim_time,
+                        &vehicle,
+                        &mut sync_timeouts,
+                        |_| {
+                            gimbal_feedback.latest().is_some_and(|f| {
+                                f.value.yaw.reading.map(|r| r.raw) == Some(readings[0])
+                                    && f.value.pitch.reading.map(|r| r.raw) == Some(readings[1])
+                            })
                         },
-                    )
+                    );
+                    // The frame, and GazeLNN's prediction on it.
+                    let _ = frame_requests.send(stamped);
+                    let seq = requested_frames;
+                    requested_frames += 1;
+                    wait_until(
+                        "GazeLNN output",
+                        &mut px4,
+                        sim_time,
+                        &vehicle,
+                        &mut sync_timeouts,
+                        |_| {
+                            attention_watch
+                                .latest()
+                                .is_some_and(|a| a.frame().seq >= seq)
+                        },
+                    );
+                    // The policy step, its setpoint at PX4 and its servo goals on the bus.
+                    let ticked = Instant::now();
+                    let _ = ticks.send(());
+                    wait_until(
+                        "policy command",
+                        &mut px4,
+                        sim_time,
+                        &vehicle,
+                        &mut sync_timeouts,
+                        |_| watch.commands.latest().is_some_and(|c| c.stamp > ticked),
+                    );
+                    if let Some(command) = watch.commands.latest().copied() {
+                        wait_until(
+                            "setpoint with the command",
+                            &mut px4,
+                            sim_time,
+                            &vehicle,
+                            &mut sync_timeouts,
+                            |p| {
+                                let sp = p.sim.last_setpoint();
+                                sp.velocity
+                                    == Vector3::new(
+                                        f64::from(command.vn),
+                                        f64::from(command.ve),
+                                        f64::from(command.vd),
+                                    )
+                                    && sp.yaw_rate == f64::from(command.yaw_rate)
+                            },
+                        );
+                    }
+                    wait_until(
+                        "gimbal command",
+                        &mut px4,
+                        sim_time,
+                        &vehicle,
+                        &mut sync_timeouts,
+                        |_| gimbal_commands.latest().is_some_and(|c| c.at > ticked),
+                    );
+                    if let Some(command) = gimbal_commands.latest().map(|c| c.value) {
+                        let goals = [
+                            yaw_cal.angle_to_raw(command.yaw_deg),
+                            pitch_cal.angle_to_raw(command.pitch_deg),
+                        ];
+                        wait_until(
+                            "servo goals",
+                            &mut px4,
+                            sim_time,
+                            &vehicle,
+                            &mut sync_timeouts,
+                            |_| servos.goals() == goals,
+                        );
+                    }
                 }
-            };
-            commands.publish(command);
-            gimbal_commands.publish(Stamped::now(gimbal_command));
-            last_command = Some(command);
-            if lock_step {
-                let goals = [
-                    yaw_cal.angle_to_raw(gimbal_command.yaw_deg),
-                    pitch_cal.angle_to_raw(gimbal_command.pitch_deg),
-                ];
-                wait_until(&mut px4, sim_time, &vehicle, &mut sync_timeouts, |p| {
-                    let sp = p.sim.last_setpoint();
-                    sp.velocity
-                        == Vector3::new(
-                            f64::from(command.vn),
-                            f64::from(command.ve),
-                            f64::from(command.vd),
-                        )
-                        && sp.yaw_rate == f64::from(command.yaw_rate)
-                });
-                wait_until(&mut px4, sim_time, &vehicle, &mut sync_timeouts, |_| {
-                    servos.goals() == goals
-                });
+                _ => pose_slot.set(stamped),
             }
             recording.trajectory.push(vehicle.state().position);
             recording.headings.push((pose.position, pose.yaw));
-        } else if let Some(command) = last_command {
-            // Keep the command fresh for the runtime's staleness check between ticks.
-            if !lock_step {
-                commands.publish(VelocityCommand {
-                    stamp: Instant::now(),
-                    ..command
-                });
+
+            // What the camera rendered and what GazeLNN made of it, for the voxel grids.
+            for frame in truth.try_iter() {
+                feed.rendered(frame);
+            }
+            let fresh = attention_watch
+                .latest()
+                .filter(|a| last_attended.is_none_or(|seen| a.frame().seq > seen));
+            if let Some(attended) = fresh {
+                let seq = attended.frame().seq;
+                last_attended = Some(seq);
+                if let Err(error) = feed.attended(seq, attended.heatmap()) {
+                    break Err(error);
+                }
+                if options.out_dir.is_some()
+                    && recording.strip.len() < s.strip_frames as usize
+                    && tick.is_multiple_of(strip_every)
+                {
+                    recording.strip.push(strip_row(
+                        attended.frame(),
+                        attended.fixations(),
+                        attended.heatmap(),
+                        feed.heatmap_size,
+                    ));
+                }
             }
         }
 
         // 4. Physics.
-        vehicle
-            .set_setpoint(px4.sim.vehicle_setpoint())
-            .context("the simulated PX4's setpoint")?;
+        if let Err(error) = vehicle.set_setpoint(px4.sim.vehicle_setpoint()) {
+            break Err(anyhow::Error::new(error).context("the simulated PX4's setpoint"));
+        }
         vehicle.advance(&world, step.as_secs_f64());
         servos.step(step.as_secs_f64());
         sim_time += step;
@@ -703,22 +818,43 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         }
         if to_goal < s.goal_radius_m {
             goal_reached = true;
-            break;
+            break Ok(());
         }
         if mission_steps >= max_mission_steps {
-            break;
+            break Ok(());
         }
-    }
+    };
     if let Some(bar) = &progress {
         bar.finish_and_clear();
     }
+    // End the camera stream and the external clock, then stop the runtime (link last).
+    drop(frame_requests);
+    drop(ticks);
+    let runtime_summary = runtime.stop();
+    outcome?;
+    if let Some(error) = runtime_summary.errors.first() {
+        bail!("the runtime reported an error: {error}");
+    }
+    for frame in truth.try_iter() {
+        feed.rendered(frame);
+    }
+    feed.finish()?;
     recording.trajectory.push(vehicle.state().position);
 
-    let link_stats = link.stop().context("stopping the MAVLink link")?;
-    drop(gimbal_thread.stop());
     let wall = wall_start.elapsed().as_secs_f64();
-    let summary = stats.summary();
+    let summary = feed.stats.summary();
     let px4_stats = px4.sim.stats();
+    let stage = |name: &str| {
+        runtime_summary
+            .latency
+            .iter()
+            .find(|l| l.stage == name)
+            .map_or_else(Latency::default, |l| Latency {
+                p50_ms: l.p50_ms,
+                p99_ms: l.p99_ms,
+                samples: l.count,
+            })
+    };
     let result = SimSummary {
         world: world_name,
         seed,
@@ -733,17 +869,21 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         offboard_rejected: px4_stats.offboard_rejected,
         offboard_losses: px4_stats.offboard_losses,
         setpoints_received: px4_stats.setpoints,
-        setpoint_rate_hz: link_stats.setpoints_sent as f64 / wall.max(1e-9),
-        max_setpoint_gap_ms: link_stats.max_setpoint_gap.as_secs_f64() * 1e3,
+        setpoint_rate_hz: runtime_summary.setpoint_rate_hz,
+        max_setpoint_gap_ms: runtime_summary.max_setpoint_gap_ms,
         max_setpoint_gap_sim_ms: px4_stats.max_setpoint_gap.as_secs_f64() * 1e3,
-        frames,
-        attention_frames,
-        dropped_frames: dropped,
+        frames: runtime_summary.frames,
+        attention_frames: runtime_summary.attended_frames,
+        dropped_frames: runtime_summary.dropped_frames,
+        rejected_actions: runtime_summary.rejected_actions,
+        held_steps: runtime_summary.held_steps,
+        failsafe_events: runtime_summary.failsafe_events.len(),
         sync_timeouts,
         latency: StageLatency {
-            render: Latency::of(&mut render_ms),
-            attention: Latency::of(&mut attention_ms),
-            policy: Latency::of(&mut policy_ms),
+            render: Latency::of(&mut feed.render_ms),
+            attention: stage("attention"),
+            policy: stage("policy"),
+            end_to_end: stage("end_to_end"),
         },
         voxels_total: summary.all.voxels,
         fixation_voxels: summary.fixation.voxels,
@@ -752,7 +892,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions, model: &mut GazeLnn) -> Res
         wall_s: wall,
     };
     if let Some(dir) = &options.out_dir {
-        write_outputs(dir, &world, &stats, &recording, &result)?;
+        write_outputs(dir, &world, &feed.stats, &recording, &result)?;
     }
     Ok(result)
 }
@@ -780,20 +920,22 @@ fn next_waypoint(
     }
 }
 
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
-}
-
 /// The calibration's raw-to-angle for a fractional (true) servo position.
 fn raw_to_angle(cal: &crate::gimbal::AxisCalibration, raw: f64) -> f64 {
     f64::from(cal.direction.signum()) * (raw - f64::from(cal.offset_counts)) / cal.counts_per_degree
 }
 
 /// One strip row: RGB with the scanpath and heatmap, depth, heatmap.
-fn strip_row(frame: &CameraFrame, fixations: &[[f32; 2]], heatmap: &[f32]) -> RgbImage {
+fn strip_row(
+    frame: &CameraFrame,
+    fixations: &[[f32; 2]],
+    heatmap: &[f32],
+    (heatmap_w, heatmap_h): (u32, u32),
+) -> RgbImage {
     let (w, h) = frame.colour_size();
+    let (hw, hh) = (heatmap_w as usize, heatmap_h as usize);
     let mut rgb = frame.to_rgb_image();
-    crate::viz::overlay_heatmap(&mut rgb, heatmap, HEATMAP_W, HEATMAP_H);
+    crate::viz::overlay_heatmap(&mut rgb, heatmap, hw, hh);
     crate::viz::draw_scanpath(&mut rgb, fixations);
     let mut row = RgbImage::new(w * 3, h);
     image::imageops::replace(&mut row, &rgb, 0, 0);
@@ -808,9 +950,9 @@ fn strip_row(frame: &CameraFrame, fixations: &[[f32; 2]], heatmap: &[f32]) -> Rg
                 (255.0 * (1.0 - (f32::from(d) / 8000.0).min(1.0))) as u8
             };
             row.put_pixel(w + x, y, Rgb([v, v, v]));
-            let hx = (x as usize * HEATMAP_W / w as usize).min(HEATMAP_W - 1);
-            let hy = (y as usize * HEATMAP_H / h as usize).min(HEATMAP_H - 1);
-            row.put_pixel(2 * w + x, y, crate::viz::ramp(heatmap[hy * HEATMAP_W + hx]));
+            let hx = (x as usize * hw / w as usize).min(hw - 1);
+            let hy = (y as usize * hh / h as usize).min(hh - 1);
+            row.put_pixel(2 * w + x, y, crate::viz::ramp(heatmap[hy * hw + hx]));
         }
     }
     row
@@ -866,8 +1008,8 @@ pub fn format_summary(s: &SimSummary) -> String {
         "world {} seed {} camera {:?} ({:?})\n\
          goal reached: {}  time {:.1} s  path {:.1} m  collisions {}  min obstacle distance {:.2} m\n\
          offboard engaged: {} (rejected {}, losses {})  setpoints {:.1} Hz, max gap {:.0} ms wall / {:.0} ms sim\n\
-         frames {} (GazeLNN {}), dropped {}, lock-step sync timeouts {}\n\
-         latency: render {}; attention {}; policy {}\n\
+         frames {} (GazeLNN {}), dropped {}, rejected {}, held steps {}, failsafe events {}, lock-step sync timeouts {}\n\
+         latency: render {}; attention {}; policy {}; frame to setpoint {}\n\
          full grid:     {}\n\
          fixation grid: {}\n\
          wall time {:.1} s",
@@ -889,10 +1031,14 @@ pub fn format_summary(s: &SimSummary) -> String {
         s.frames,
         s.attention_frames,
         s.dropped_frames,
+        s.rejected_actions,
+        s.held_steps,
+        s.failsafe_events,
         s.sync_timeouts,
         lat(&s.latency.render),
         lat(&s.latency.attention),
         lat(&s.latency.policy),
+        lat(&s.latency.end_to_end),
         hits(&s.voxels),
         hits(&s.fixation),
         s.wall_s,
