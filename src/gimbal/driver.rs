@@ -25,17 +25,34 @@ use super::scs::{self, FrameError, PacketParser, ReplyError};
 pub trait ServoPort: Read + Write + Send {
     /// Longest time the next `read` may wait before failing with `TimedOut`.
     fn set_read_timeout(&mut self, timeout: Duration) -> io::Result<()>;
+    /// Drops bytes received but not yet read; returns how many (as far as the port knows).
+    fn discard_input(&mut self) -> io::Result<usize>;
+}
+
+fn discard_serial_input(port: &mut dyn serialport::SerialPort) -> io::Result<usize> {
+    let pending = port.bytes_to_read().map_err(io::Error::from)?;
+    port.clear(serialport::ClearBuffer::Input)
+        .map_err(io::Error::from)?;
+    Ok(pending as usize)
 }
 
 impl ServoPort for serialport::TTYPort {
     fn set_read_timeout(&mut self, timeout: Duration) -> io::Result<()> {
         serialport::SerialPort::set_timeout(self, timeout).map_err(io::Error::from)
     }
+
+    fn discard_input(&mut self) -> io::Result<usize> {
+        discard_serial_input(self)
+    }
 }
 
 impl ServoPort for Box<dyn serialport::SerialPort> {
     fn set_read_timeout(&mut self, timeout: Duration) -> io::Result<()> {
         self.set_timeout(timeout).map_err(io::Error::from)
+    }
+
+    fn discard_input(&mut self) -> io::Result<usize> {
+        discard_serial_input(self.as_mut())
     }
 }
 
@@ -109,6 +126,8 @@ pub struct BusCounters {
     pub bad_replies: u64,
     /// Bytes skipped outside any frame.
     pub garbage_bytes: u64,
+    /// Bytes of late replies dropped before a request (each would answer the wrong request).
+    pub stale_bytes: u64,
     pub io_errors: u64,
 }
 
@@ -311,6 +330,10 @@ impl<P: ServoPort> GimbalDriver<P> {
                 return ReadOutcome::Failed;
             }
         };
+        // A reply that came after its read timed out would answer this request instead, and
+        // every later read would then lag one reply behind: start each exchange empty.
+        let stale = self.parser.clear() + self.port.discard_input().unwrap_or(0);
+        self.counters.stale_bytes += stale as u64;
         if let Err(e) = self.port.write_all(&self.tx[..n]) {
             self.counters.io_errors += 1;
             tracing::debug!("gimbal: read request to servo {id} failed: {e}");
@@ -548,6 +571,12 @@ mod tests {
         fn set_read_timeout(&mut self, _: Duration) -> io::Result<()> {
             Ok(())
         }
+
+        fn discard_input(&mut self) -> io::Result<usize> {
+            let n = self.pending.len();
+            self.pending.clear();
+            Ok(n)
+        }
     }
 
     fn driver() -> GimbalDriver<LoopbackPort> {
@@ -577,6 +606,28 @@ mod tests {
         assert!((pitch - 30.0).abs() < 0.5 / cal_pitch.counts_per_degree + 1e-9);
         assert_eq!(fb.counters.reads_ok, 2);
         assert!(!fb.servo_timeout());
+    }
+
+    #[test]
+    fn a_late_reply_is_dropped_instead_of_answering_the_next_read() {
+        let mut d = driver();
+        // A yaw reply from an earlier, timed-out exchange still waits in the input.
+        d.port.bus.servo_mut(1).unwrap().follow_goal = false;
+        d.port.bus.servo_mut(1).unwrap().set_present_position(100);
+        let mut late = Vec::new();
+        let n = scs::encode_read_present_position(&mut d.tx, 1).unwrap();
+        d.port.stream.feed(&mut d.port.bus, &d.tx[..n], &mut late);
+        d.port.pending.extend(late.iter().copied());
+        d.port.bus.servo_mut(1).unwrap().set_present_position(700);
+
+        let fb = d.cycle(GimbalCommand::default());
+        assert_eq!(
+            fb.yaw.reading.map(|r| r.raw),
+            Some(700),
+            "the current position"
+        );
+        assert_eq!(fb.counters.stale_bytes, late.len() as u64);
+        assert_eq!(fb.counters.reads_ok, 2);
     }
 
     #[test]

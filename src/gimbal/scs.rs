@@ -310,6 +310,13 @@ impl PacketParser {
         self.end - self.start
     }
 
+    /// Drops everything buffered; returns how many bytes that was.
+    pub fn clear(&mut self) -> usize {
+        let n = self.buffered();
+        self.skip(n);
+        n
+    }
+
     /// Total bytes skipped as garbage (outside any frame) since creation.
     pub fn discarded_bytes(&self) -> u64 {
         self.discarded
