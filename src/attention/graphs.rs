@@ -114,6 +114,61 @@ impl Graphs {
     }
 }
 
+/// Time spent in one node of an optimised plan, summed over the profiled runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeTime {
+    pub graph: &'static str,
+    pub node: String,
+    pub op: String,
+    pub total: std::time::Duration,
+}
+
+impl Graphs {
+    /// Runs the encoder and one step `runs` times each, timing every node of their plans.
+    pub fn profile(
+        &mut self,
+        image: TValue,
+        step_inputs: [TValue; 4],
+        runs: usize,
+    ) -> Result<Vec<NodeTime>, AttentionError> {
+        let mut times: Vec<NodeTime> = Vec::new();
+        let mut timed = |graph: &'static str,
+                         state: &mut TypedSimpleState,
+                         inputs: TVec<TValue>|
+         -> Result<(), AttentionError> {
+            state.run_plan_with_eval(inputs, |ctx, op_state, node, input| {
+                let begun = std::time::Instant::now();
+                let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
+                let spent = begun.elapsed();
+                match times
+                    .iter_mut()
+                    .find(|t| t.graph == graph && t.node == node.name)
+                {
+                    Some(t) => t.total += spent,
+                    None => times.push(NodeTime {
+                        graph,
+                        node: node.name.clone(),
+                        op: node.op().name().to_string(),
+                        total: spent,
+                    }),
+                }
+                out
+            })?;
+            Ok(())
+        };
+        for _ in 0..runs {
+            timed("encoder", &mut self.encoder, tvec![image.clone()])?;
+            timed(
+                "step",
+                &mut self.step,
+                step_inputs.iter().cloned().collect(),
+            )?;
+        }
+        times.sort_by(|a, b| b.total.cmp(&a.total));
+        Ok(times)
+    }
+}
+
 fn read(path: &Path) -> Result<Vec<u8>, AttentionError> {
     std::fs::read(path).map_err(|source| AttentionError::Read {
         path: path.to_path_buf(),

@@ -6,7 +6,7 @@ mod graphs;
 mod heatmap;
 mod preprocess;
 
-pub use graphs::{embedded_manifest, embedded_sha256, ModelMeta, ModelSource};
+pub use graphs::{embedded_manifest, embedded_sha256, ModelMeta, ModelSource, NodeTime};
 pub use heatmap::render_heatmap;
 pub use preprocess::Resampler;
 
@@ -226,6 +226,21 @@ impl GazeLnn {
     pub fn bench_encoder(&mut self) -> Result<f32, AttentionError> {
         let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
         Ok(floats(&features)?[0])
+    }
+
+    /// Per-node times of the encoder and one step over `runs` runs each, slowest first
+    /// (`gazepilot latency --profile`): where the time goes on this machine.
+    pub fn profile(&mut self, runs: usize) -> Result<Vec<NodeTime>, AttentionError> {
+        let (h, w) = (self.graphs.meta.map_height, self.graphs.meta.map_width);
+        let features = Tensor::zero::<f32>(&[1, 1, h, w])?;
+        let step_inputs = [
+            features.into(),
+            TValue::from_const(self.prior.clone()),
+            TValue::from_const(self.zero_hidden.clone()),
+            TValue::from_const(self.dt.clone()),
+        ];
+        let image = TValue::from_const(self.image.clone());
+        self.graphs.profile(image, step_inputs, runs)
     }
 
     /// One CfC step from the prior with zero features (for benchmarks).

@@ -17,6 +17,9 @@ pub struct LatencyArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
+    /// Also time every node of the optimised plans and print the N slowest (0: all).
+    #[arg(long, value_name = "N")]
+    profile: Option<usize>,
 }
 
 pub fn run(args: LatencyArgs) -> Result<()> {
@@ -68,6 +71,50 @@ pub fn run(args: LatencyArgs) -> Result<()> {
         println!("  one CfC step     {step_ms:8.2} ms");
         println!("  8-fixation frame {frame_ms:8.2} ms  (the graphs: encoder + 8 steps)");
         println!("  with resizing    {full_ms:8.2} ms  (an 800x600 RGB frame in, preprocessing included)");
+    }
+    if let Some(top) = args.profile {
+        print_profile(&mut model, args.runs, top)?;
+    }
+    Ok(())
+}
+
+/// The slowest nodes of both plans, with their share of each graph's time per run.
+fn print_profile(model: &mut GazeLnn, runs: usize, top: usize) -> Result<()> {
+    let times = model.profile(runs).context("profiling the plans")?;
+    let graph_total = |graph: &str| -> f64 {
+        times
+            .iter()
+            .filter(|t| t.graph == graph)
+            .map(|t| t.total.as_secs_f64())
+            .sum()
+    };
+    let totals = [
+        ("encoder", graph_total("encoder")),
+        ("step", graph_total("step")),
+    ];
+    eprintln!("per-node time (mean of {runs} runs; timing adds a little overhead per node)");
+    eprintln!(
+        "{:<8} {:>9} {:>6}  {:<24} node",
+        "graph", "ms", "share", "op"
+    );
+    let shown = if top == 0 { times.len() } else { top };
+    for t in times.iter().take(shown) {
+        let total = totals
+            .iter()
+            .find(|(g, _)| *g == t.graph)
+            .map_or(1.0, |(_, s)| *s);
+        let secs = t.total.as_secs_f64();
+        eprintln!(
+            "{:<8} {:>9.3} {:>5.1}%  {:<24} {}",
+            t.graph,
+            secs * 1e3 / runs as f64,
+            100.0 * secs / total.max(1e-12),
+            t.op,
+            t.node
+        );
+    }
+    for (graph, total) in totals {
+        eprintln!("{graph:<8} {:>9.3} total", total * 1e3 / runs as f64);
     }
     Ok(())
 }

@@ -13,8 +13,13 @@
 //!   falling to 0 at the stop distance, so the vehicle never drives into what it sees while it
 //!   may still slide along it;
 //! - yaw toward the goal; the camera at the heatmap's weighted centre (active) or forward (static).
+//!   The active camera keeps an inhibition of return in the world frame, as human gaze does:
+//!   heatmap cells whose world direction lies near one of the last aims are discounted, so the
+//!   camera moves on to salient regions it has not looked at instead of tracking one object.
 
-use nalgebra::{Vector2, Vector3};
+use std::collections::VecDeque;
+
+use nalgebra::{Rotation3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::action::{Action, ActionLimits};
@@ -64,6 +69,11 @@ pub struct ReactiveConfig {
     /// Heatmap cells below this fraction of the peak do not pull the camera (keeps it on the
     /// strongest region rather than on the mean of diffuse mass).
     pub heatmap_peak_fraction: f32,
+    /// Angular radius (Gaussian sigma) around each recent aim within which heatmap cells are
+    /// discounted; 0 turns the inhibition of return off.
+    pub inhibition_of_return_deg: f32,
+    /// How many recent aims (policy steps) the inhibition of return remembers.
+    pub inhibition_memory_steps: u32,
 }
 
 impl Default for ReactiveConfig {
@@ -83,6 +93,8 @@ impl Default for ReactiveConfig {
             braking_half_angle_deg: 30.0,
             yaw_gain_per_s: 1.0,
             heatmap_peak_fraction: 0.5,
+            inhibition_of_return_deg: 10.0,
+            inhibition_memory_steps: 20,
         }
     }
 }
@@ -131,6 +143,18 @@ impl ReactiveConfig {
             self.heatmap_peak_fraction,
             0.0,
             0.99,
+        )?;
+        check_range(
+            "inhibition_of_return_deg",
+            self.inhibition_of_return_deg,
+            0.0,
+            90.0,
+        )?;
+        check_range(
+            "inhibition_memory_steps",
+            self.inhibition_memory_steps as f32,
+            0.0,
+            600.0,
         )
     }
 }
@@ -157,6 +181,8 @@ pub struct ReactivePolicy {
     limits: ActionLimits,
     camera_mode: CameraMode,
     passing_side: Option<Side>,
+    /// Unit directions (NED, world-aligned) of the last aims, newest last.
+    recent_aims: VecDeque<Vector3<f32>>,
 }
 
 impl ReactivePolicy {
@@ -173,6 +199,7 @@ impl ReactivePolicy {
             limits,
             camera_mode,
             passing_side: None,
+            recent_aims: VecDeque::new(),
         })
     }
 
@@ -321,9 +348,40 @@ impl ReactivePolicy {
         Some((direction, largest, slide))
     }
 
-    /// Camera angles that put the heatmap's weighted centre on the optical axis, within the
-    /// gimbal limits; the current angles when the heatmap is empty.
-    fn aim_camera(&self, obs: &Observation) -> CameraAngles {
+    /// How much of a cell pointing along `direction` (unit, world frame) survives the
+    /// inhibition of return: 1 far from every recent aim, near 0 on one.
+    fn not_yet_attended(&self, direction: &Vector3<f32>) -> f32 {
+        let sigma = self.config.inhibition_of_return_deg.to_radians();
+        if sigma <= 0.0 {
+            return 1.0;
+        }
+        let nearest = self
+            .recent_aims
+            .iter()
+            .map(|aim| aim.dot(direction).clamp(-1.0, 1.0).acos())
+            .fold(f32::INFINITY, f32::min);
+        if nearest.is_finite() {
+            1.0 - (-0.5 * (nearest / sigma).powi(2)).exp()
+        } else {
+            1.0
+        }
+    }
+
+    fn remember_aim(&mut self, direction: Vector3<f32>) {
+        let memory = self.config.inhibition_memory_steps as usize;
+        if memory == 0 {
+            return;
+        }
+        while self.recent_aims.len() >= memory {
+            self.recent_aims.pop_front();
+        }
+        self.recent_aims.push_back(direction);
+    }
+
+    /// Camera angles that put the weighted centre of the heatmap's strong, not yet attended
+    /// cells on the optical axis, within the gimbal limits; the current angles when nothing
+    /// qualifies.
+    fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
         let width = obs.depth.width() as usize;
         let peak = obs
             .heatmap
@@ -336,23 +394,39 @@ impl ReactivePolicy {
             return fallback;
         }
         let threshold = self.config.heatmap_peak_fraction * peak;
+        // Optical ray -> vehicle (yaw-only) frame -> world-aligned NED.
+        let camera_to_vehicle = gimbal_rotation(obs.camera) * optical_to_gimbal();
+        let vehicle_to_world = Rotation3::from_axis_angle(&Vector3::z_axis(), obs.state.yaw_rad);
+        let to_world = vehicle_to_world * camera_to_vehicle;
         let (mut total, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64);
         for (index, &value) in obs.heatmap.iter().enumerate() {
             // Weights relative to the threshold, so cells just above it barely count.
             if value.is_finite() && value > threshold {
-                let weight = (value - threshold) as f64;
+                let (u, v) = ((index % width) as f32, (index / width) as f32);
+                let seen = match self.recent_aims.is_empty() {
+                    true => 1.0,
+                    false => {
+                        self.not_yet_attended(&(to_world * obs.intrinsics.ray(u, v)).normalize())
+                    }
+                };
+                let weight = f64::from((value - threshold) * seen);
                 total += weight;
-                su += weight * (index % width) as f64;
-                sv += weight * (index / width) as f64;
+                su += weight * f64::from(u);
+                sv += weight * f64::from(v);
             }
         }
-        if total <= 0.0 {
+        if total <= 1e-9 {
             return fallback;
         }
         let ray = obs.intrinsics.ray((su / total) as f32, (sv / total) as f32);
-        let direction: Vector3<f32> = gimbal_rotation(obs.camera) * (optical_to_gimbal() * ray);
+        let direction: Vector3<f32> = camera_to_vehicle * ray;
         match CameraAngles::pointing_along(&direction) {
-            Some(target) => self.limits.clamp_camera(target).0,
+            Some(target) => {
+                let aimed = self.limits.clamp_camera(target).0;
+                let axis = gimbal_rotation(aimed) * optical_to_gimbal() * Vector3::z();
+                self.remember_aim((vehicle_to_world * axis).normalize());
+                aimed
+            }
             None => fallback,
         }
     }
@@ -361,6 +435,7 @@ impl ReactivePolicy {
 impl Policy for ReactivePolicy {
     fn reset(&mut self) {
         self.passing_side = None;
+        self.recent_aims.clear();
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
@@ -578,6 +653,35 @@ mod tests {
             policy(CameraMode::Static).act(&obs).camera,
             CameraAngles::CENTRED
         );
+    }
+
+    #[test]
+    fn the_active_camera_moves_on_from_what_it_just_looked_at() {
+        let mut looking = policy(CameraMode::Active);
+        let mut obs = observation([10.0, 0.0, 0.0], 0.0);
+        hot_square(&mut obs, 71, 26);
+        let first = looking.act(&obs).camera;
+        // With the camera there, that region sits on the optical axis; an equally salient one
+        // lies atan(0.5) = 26.6 degrees to its left.
+        let mut next = observation([10.0, 0.0, 0.0], 0.0);
+        next.camera = first;
+        hot_square(&mut next, 47, 26);
+        hot_square(&mut next, 23, 26);
+        let without_memory = policy(CameraMode::Active).act(&next).camera;
+        let moved_on = looking.act(&next).camera;
+        let left = first.yaw_rad - 0.5f32.atan();
+        assert!(
+            (moved_on.yaw_rad - left).abs() < 0.03,
+            "{first:?} -> {moved_on:?}"
+        );
+        // A policy that has not looked yet aims between the two.
+        assert!(
+            without_memory.yaw_rad > left + 0.15 && without_memory.yaw_rad < first.yaw_rad - 0.15,
+            "{without_memory:?}"
+        );
+        // Reset (a failsafe hold) forgets what was looked at.
+        looking.reset();
+        assert_eq!(looking.act(&next).camera, without_memory);
     }
 
     #[test]
