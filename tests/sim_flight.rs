@@ -1,5 +1,5 @@
-//! The simulator against the runtime's flight code path (lock-step), and the simulated PX4's
-//! offboard-loss rule seen from a MAVLink client on UDP.
+//! The simulator against the runtime itself (`pipeline::Runtime`, in lock-step and in real
+//! time), and the simulated PX4's offboard-loss rule seen from a MAVLink client on UDP.
 
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
@@ -23,6 +23,25 @@ fn fly(camera: CameraMode) -> runner::SimSummary {
     runner::fly(&config, &options).expect("the flight runs")
 }
 
+/// Real time: the runtime's own timers drive the camera and the policy (the flight setting).
+/// A short flight; what it checks does not depend on how fast this machine is.
+#[test]
+fn in_real_time_the_runtime_flies_on_its_own_timers() {
+    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    let options = RunOptions {
+        clock: Some(runner::ClockMode::RealTime),
+        seconds: Some(10.0),
+        ..RunOptions::default()
+    };
+    let s = runner::fly(&config, &options).expect("the flight runs");
+    let what = format!("{s:#?}");
+    assert!(s.offboard_engaged, "{what}");
+    assert_eq!((s.offboard_losses, s.collisions), (0, 0), "{what}");
+    assert!(s.path_length_m > 1.0, "it flew, {what}");
+    assert!(s.attention_frames > 0 && s.voxels_total > 0, "{what}");
+    assert_eq!(s.sync_timeouts, 0, "real time waits for nothing, {what}");
+}
+
 /// One lock-step flight of the default world with the active camera (~30 s of wall time).
 #[test]
 fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
@@ -44,8 +63,9 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
 }
 
 /// The paper's comparison on the default world and seed. Ignored: with the reactive policy
-/// and the current 5-epoch model the active camera does not yet beat the static one reliably
-/// (see the sim report); run with `cargo test --release --test sim_flight -- --ignored`.
+/// and the current model (its fixations cluster near the image centre) the active camera sees
+/// fewer fixation-grid voxels than the static one in the corridor (0.79-0.89x, see the README);
+/// run with `cargo test --release --test sim_flight -- --ignored`.
 #[test]
 #[ignore = "active camera does not yet reliably see more fixation voxels than static"]
 fn active_camera_sees_more_fixation_voxels_than_static() {

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use gazepilot::policy::CameraMode;
-use gazepilot::sim::runner::{self, RunOptions, SimConfig};
+use gazepilot::sim::runner::{self, ClockMode, RunOptions, SimConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum CameraArg {
@@ -13,6 +13,14 @@ pub enum CameraArg {
     Active,
     /// Fixed forward, the paper's baseline.
     Static,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ClockArg {
+    /// Sim time waits for every hand-off of the runtime: deterministic, as fast as it can.
+    LockStep,
+    /// Sim time follows the wall clock; the runtime runs on its own timers (the demo).
+    RealTime,
 }
 
 #[derive(Debug, Args)]
@@ -38,6 +46,9 @@ pub struct SimArgs {
     /// Fly the static and then the active camera on the same world and seed, side by side.
     #[arg(long)]
     pub compare: bool,
+    /// lock-step or real-time (default: the config's sim.clock).
+    #[arg(long, value_enum)]
+    pub clock: Option<ClockArg>,
     /// World and noise seed (default: the config's).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -60,6 +71,10 @@ pub fn run(args: SimArgs) -> Result<()> {
         }),
         seconds: args.seconds,
         seed: args.seed,
+        clock: args.clock.map(|c| match c {
+            ClockArg::LockStep => ClockMode::LockStep,
+            ClockArg::RealTime => ClockMode::RealTime,
+        }),
         out_dir: args.out.clone(),
         progress: !args.json,
     };

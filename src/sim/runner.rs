@@ -207,6 +207,7 @@ pub struct RunOptions {
     pub camera: Option<CameraMode>,
     pub seconds: Option<f64>,
     pub seed: Option<u64>,
+    pub clock: Option<ClockMode>,
     pub out_dir: Option<PathBuf>,
     pub progress: bool,
 }
@@ -438,7 +439,8 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
     if let Some(mode) = options.camera {
         policy_config.camera_mode = mode;
     }
-    let lock_step = s.clock == ClockMode::LockStep;
+    let clock = options.clock.unwrap_or(s.clock);
+    let lock_step = clock == ClockMode::LockStep;
     let tag = format!("{:?}", policy_config.camera_mode).to_lowercase();
 
     let world = Arc::new(World::generate(&world_name, seed)?);
@@ -859,7 +861,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         world: world_name,
         seed,
         camera: policy_config.camera_mode,
-        clock: s.clock,
+        clock,
         goal_reached,
         time_s: mission_steps as f64 / stream_hz,
         path_length_m: vehicle.path_length(),
