@@ -26,7 +26,7 @@ pub use depth::{
     DepthConfig, DepthFrame, DepthImageRef, DepthProcessor, InvalidFill, PoolingMethod,
 };
 pub use frames::{BodyTilt, CameraAngles, MountConfig};
-pub use occupancy::{Obstacle, OccupancyBuilder, OccupancyConfig, OccupancyGrid};
+pub use occupancy::{Obstacle, ObstacleMemory, OccupancyBuilder, OccupancyConfig, OccupancyGrid};
 pub use registration::{HeatmapRef, HeatmapRegistrar};
 
 /// A configuration value outside what is allowed, with the key's path so a user can find it.

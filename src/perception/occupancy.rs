@@ -9,8 +9,10 @@
 //! body -> vehicle (roll and pitch removed) with nalgebra, kept if its height relative to the
 //! vehicle lies in the configured band (so the floor and the ceiling are not obstacles), and
 //! counted in its grid cell. A cell is occupied once it has `min_hits` points, which rejects the
-//! odd stray return. The grid is rebuilt from every frame (memoryless): it knows what the camera
-//! sees now, which is why the camera's direction matters.
+//! odd stray return. The grid is rebuilt from every frame, and an [`ObstacleMemory`] then puts
+//! back the cells found occupied in the last `memory_frames` frames, carried through the
+//! vehicle's motion in a world-aligned grid: an active camera may look away from what lies
+//! ahead without the policy forgetting it (0 frames: memoryless, only what the camera sees now).
 
 use nalgebra::{Point3, Vector2};
 use serde::{Deserialize, Serialize};
@@ -31,6 +33,8 @@ pub struct OccupancyConfig {
     pub height_band_m: [f32; 2],
     /// Points needed before a cell counts as occupied.
     pub min_hits: u16,
+    /// Frames for which a cell seen occupied stays in the grid after the camera looked away.
+    pub memory_frames: u32,
 }
 
 impl Default for OccupancyConfig {
@@ -42,6 +46,8 @@ impl Default for OccupancyConfig {
             resolution_m: 0.25,
             height_band_m: [-0.5, 0.5],
             min_hits: 2,
+            // 2 s at the 10 Hz policy rate.
+            memory_frames: 20,
         }
     }
 }
@@ -64,6 +70,13 @@ impl OccupancyConfig {
                 "height_band_m[1]",
                 high,
                 format!("a finite number in (height_band_m[0] = {low}, 10]"),
+            ));
+        }
+        if self.memory_frames > 600 {
+            return Err(ConfigValueError::new(
+                "memory_frames",
+                self.memory_frames,
+                "an integer in [0, 600] (0: memoryless)",
             ));
         }
         if self.min_hits == 0 {
@@ -157,6 +170,18 @@ impl OccupancyGrid {
             (row as f32 + 0.5 - self.cells_forward as f32 / 2.0) * self.resolution_m,
             (column as f32 + 0.5 - self.cells_lateral as f32 / 2.0) * self.resolution_m,
         )
+    }
+
+    /// Marks the cell holding `(x, y)` occupied (at least `min_hits`); false outside the grid.
+    pub fn mark_occupied(&mut self, x: f32, y: f32) -> bool {
+        match self.cell_of(x, y) {
+            Some((row, column)) => {
+                let hits = &mut self.hits[(row * self.cells_lateral + column) as usize];
+                *hits = (*hits).max(self.min_hits);
+                true
+            }
+            None => false,
+        }
     }
 
     /// Counts one point; returns false (and ignores it) outside the grid or for NaN.
@@ -296,6 +321,55 @@ impl OccupancyBuilder {
 
     fn new_grid_len(&self) -> usize {
         self.config.cells_forward as usize * self.config.cells_lateral as usize
+    }
+}
+
+/// Occupied cells of recent frames in a world-aligned (north, east) grid of the occupancy grid's
+/// resolution, each with the frame it was last seen in.
+#[derive(Debug, Clone, Default)]
+pub struct ObstacleMemory {
+    frames: u32,
+    frame: u64,
+    cells: std::collections::HashMap<(i32, i32), u64>,
+}
+
+impl ObstacleMemory {
+    pub fn new(frames: u32) -> Self {
+        Self {
+            frames,
+            ..Self::default()
+        }
+    }
+
+    /// Remembers `grid`'s occupied cells (the vehicle at `position_ned` with `yaw_rad`), forgets
+    /// cells older than the memory, and marks the remembered ones occupied in `grid`.
+    pub fn update(&mut self, grid: &mut OccupancyGrid, position_ned: Vector2<f32>, yaw_rad: f32) {
+        if self.frames == 0 {
+            return;
+        }
+        self.frame += 1;
+        let resolution = grid.resolution_m();
+        let (sin, cos) = yaw_rad.sin_cos();
+        let to_world = |v: Vector2<f32>| {
+            position_ned + Vector2::new(cos * v.x - sin * v.y, sin * v.x + cos * v.y)
+        };
+        let frame = self.frame;
+        for centre in grid.occupied_cells() {
+            let w = to_world(centre) / resolution;
+            self.cells
+                .insert((w.x.floor() as i32, w.y.floor() as i32), frame);
+        }
+        let oldest = frame.saturating_sub(u64::from(self.frames));
+        self.cells.retain(|_, seen| *seen > oldest);
+        for (&(north, east), &seen) in &self.cells {
+            if seen == frame {
+                continue;
+            }
+            let world = Vector2::new(north as f32 + 0.5, east as f32 + 0.5) * resolution;
+            let d = world - position_ned;
+            // World -> vehicle: the inverse yaw rotation.
+            grid.mark_occupied(cos * d.x + sin * d.y, -sin * d.x + cos * d.y);
+        }
     }
 }
 
@@ -501,5 +575,50 @@ mod tests {
             "{}",
             err.allowed
         );
+    }
+
+    #[test]
+    fn remembered_obstacles_follow_the_vehicle_and_fade_out() {
+        let config = OccupancyConfig::default();
+        let mut memory = ObstacleMemory::new(3);
+        let mut grid = OccupancyGrid::new(&config);
+        // A pole 3 m ahead of a vehicle at the origin facing north.
+        grid.insert(3.0, 0.0);
+        grid.insert(3.0, 0.0);
+        memory.update(&mut grid, Vector2::zeros(), 0.0);
+        let occupied = |grid: &OccupancyGrid| grid.occupied_cells().collect::<Vec<_>>();
+        assert_eq!(occupied(&grid).len(), 1);
+        // The camera looks away (an empty frame) while the vehicle moves 1 m north and turns to
+        // face east: the pole, 2 m north of it, is now on its left, at (0, -2).
+        grid.clear();
+        memory.update(
+            &mut grid,
+            Vector2::new(1.0, 0.0),
+            std::f32::consts::FRAC_PI_2,
+        );
+        let cells = occupied(&grid);
+        assert_eq!(cells.len(), 1, "{cells:?}");
+        assert!(
+            (cells[0] - Vector2::new(0.0, -2.0)).norm() < config.resolution_m,
+            "{cells:?}"
+        );
+        // Not seen again: gone after 3 frames.
+        for _ in 0..2 {
+            grid.clear();
+            memory.update(
+                &mut grid,
+                Vector2::new(1.0, 0.0),
+                std::f32::consts::FRAC_PI_2,
+            );
+        }
+        assert!(occupied(&grid).is_empty());
+        // Memoryless: nothing is put back.
+        let mut none = ObstacleMemory::new(0);
+        grid.insert(3.0, 0.0);
+        grid.insert(3.0, 0.0);
+        none.update(&mut grid, Vector2::zeros(), 0.0);
+        grid.clear();
+        none.update(&mut grid, Vector2::zeros(), 0.0);
+        assert!(occupied(&grid).is_empty());
     }
 }

@@ -6,8 +6,8 @@ use nalgebra::Vector3;
 use crate::perception::frames::vehicle_to_local_ned;
 use crate::perception::{
     BodyTilt, CameraAngles, ConfigValueError, DepthFrame, DepthImageRef, DepthProcessor,
-    HeatmapRef, HeatmapRegistrar, OccupancyBuilder, OccupancyGrid, PerceptionConfig,
-    PerceptionError, PinholeIntrinsics,
+    HeatmapRef, HeatmapRegistrar, ObstacleMemory, OccupancyBuilder, OccupancyGrid,
+    PerceptionConfig, PerceptionError, PinholeIntrinsics,
 };
 
 /// The vehicle's state from telemetry, in LOCAL_NED (north, east, down; metres, m/s, radians).
@@ -65,6 +65,7 @@ pub struct ObservationBuilder {
     depth: DepthProcessor,
     registrar: HeatmapRegistrar,
     occupancy: OccupancyBuilder,
+    memory: ObstacleMemory,
     observation: Observation,
 }
 
@@ -98,6 +99,7 @@ impl ObservationBuilder {
             depth,
             registrar,
             occupancy,
+            memory: ObstacleMemory::new(config.occupancy.memory_frames),
             observation,
         })
     }
@@ -122,6 +124,12 @@ impl ObservationBuilder {
             inputs.state.tilt,
             &mut obs.occupancy,
         )?;
+        let position = inputs.state.position_ned_m;
+        self.memory.update(
+            &mut obs.occupancy,
+            nalgebra::Vector2::new(position.x, position.y),
+            inputs.state.yaw_rad,
+        );
         obs.state = inputs.state;
         obs.goal_ned_m = inputs.goal_ned_m;
         obs.camera = inputs.camera;
