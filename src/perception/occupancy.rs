@@ -12,7 +12,8 @@
 //! odd stray return. The grid is rebuilt from every frame, and an [`ObstacleMemory`] then puts
 //! back the cells found occupied in the last `memory_frames` frames, carried through the
 //! vehicle's motion in a world-aligned grid: an active camera may look away from what lies
-//! ahead without the policy forgetting it (0 frames: memoryless, only what the camera sees now).
+//! ahead without the policy forgetting it (0 frames, the default: memoryless, only what the
+//! camera sees now).
 
 use nalgebra::{Point3, Vector2};
 use serde::{Deserialize, Serialize};
@@ -46,8 +47,10 @@ impl Default for OccupancyConfig {
             resolution_m: 0.25,
             height_band_m: [-0.5, 0.5],
             min_hits: 2,
-            // 2 s at the 10 Hz policy rate.
-            memory_frames: 20,
+            // Memoryless: with 20 frames (2 s) the reactive policy flew the sim's corridor
+            // slower and stalled in its warehouse (the remembered cells crowd its potential
+            // field); a policy that plans around a map would want it on.
+            memory_frames: 0,
         }
     }
 }
