@@ -164,7 +164,7 @@ impl Graphs {
                 step_inputs.iter().cloned().collect(),
             )?;
         }
-        times.sort_by(|a, b| b.total.cmp(&a.total));
+        times.sort_by_key(|t| std::cmp::Reverse(t.total));
         Ok(times)
     }
 }

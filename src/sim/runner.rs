@@ -22,10 +22,10 @@
 //! GazeLNN inputs) depends on sim time only. Not deterministic: when engagement happens in wall
 //! time, wall-clock figures (latencies, gaps between setpoints), the supervisor's data ages
 //! (wall clock, as in flight: a machine too slow for real time could trip a stale-data hold,
-//! counted in `failsafe_events`), and any run where a hand-off wait timed out (`sync_timeouts`
-//! > 0; the step then goes on with what arrived). **Real-time** mode paces sim time to the wall
-//! clock, lets the camera run at the policy rate and the policy on its own timer, and waits for
-//! nothing.
+//! counted in `failsafe_events`), and any run where a hand-off wait timed out (a non-zero
+//! `sync_timeouts`; the step then goes on with what arrived). **Real-time** mode paces sim time
+//! to the wall clock, lets the camera run at the policy rate and the policy on its own timer,
+//! and waits for nothing.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
