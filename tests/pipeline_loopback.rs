@@ -42,6 +42,8 @@ fn fixture() -> &'static Path {
 #[derive(Default)]
 struct Px4Switches {
     heartbeat: AtomicBool,
+    /// LOCAL_POSITION_NED and ATTITUDE_QUATERNION.
+    telemetry: AtomicBool,
     offboard: AtomicBool,
     armed: AtomicBool,
 }
@@ -85,6 +87,7 @@ impl Px4StandIn {
         );
         let switches = Arc::new(Px4Switches::default());
         switches.heartbeat.store(true, Ordering::SeqCst);
+        switches.telemetry.store(true, Ordering::SeqCst);
         let setpoints = Arc::new(Mutex::new(Vec::new()));
         let stop = Arc::new(AtomicBool::new(false));
         let rx = {
@@ -136,22 +139,24 @@ impl Px4StandIn {
                             }),
                         );
                     }
-                    let _ = connection.send(
-                        &header,
-                        &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                            time_boot_ms: tick as u32 * 20,
-                            z: -1.0,
-                            ..Default::default()
-                        }),
-                    );
-                    let _ = connection.send(
-                        &header,
-                        &MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                            time_boot_ms: tick as u32 * 20,
-                            q1: 1.0,
-                            ..Default::default()
-                        }),
-                    );
+                    if switches.telemetry.load(Ordering::SeqCst) {
+                        let _ = connection.send(
+                            &header,
+                            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                                time_boot_ms: tick as u32 * 20,
+                                z: -1.0,
+                                ..Default::default()
+                            }),
+                        );
+                        let _ = connection.send(
+                            &header,
+                            &MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                                time_boot_ms: tick as u32 * 20,
+                                q1: 1.0,
+                                ..Default::default()
+                            }),
+                        );
+                    }
                     tick += 1;
                     std::thread::sleep(Duration::from_millis(20));
                 }
@@ -195,6 +200,8 @@ impl Drop for Px4StandIn {
 struct PausableCamera {
     inner: ReplaySource,
     paused: Arc<AtomicBool>,
+    /// Frames keep coming but with an empty colour image, on which GazeLNN fails.
+    blank: Arc<AtomicBool>,
 }
 
 impl CameraSource for PausableCamera {
@@ -210,7 +217,11 @@ impl CameraSource for PausableCamera {
                 message: "paused by the test".into(),
             });
         }
-        self.inner.next_frame(into)
+        let status = self.inner.next_frame(into)?;
+        if self.blank.load(Ordering::SeqCst) {
+            into.resize_colour(0, 0);
+        }
+        Ok(status)
     }
 }
 
@@ -295,9 +306,11 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
     let px4 = Px4StandIn::start();
     let servos = PtyServoBus::spawn(ServoBusEmulator::pan_tilt(1, 2)).unwrap();
     let paused = Arc::new(AtomicBool::new(false));
+    let blank = Arc::new(AtomicBool::new(false));
     let camera = PausableCamera {
         inner: replay(true),
         paused: paused.clone(),
+        blank: blank.clone(),
     };
     let dir = tempfile::tempdir().unwrap();
     let mut config = test_config(px4.port, true);
@@ -346,6 +359,24 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
     paused.store(false, Ordering::SeqCst);
     wait_flying(&runtime, "camera_stale");
 
+    // Stale attention: frames still arrive, but GazeLNN has nothing to say about them.
+    blank.store(true, Ordering::SeqCst);
+    let seen = wait_reason(&runtime, "attention_stale");
+    assert!(
+        !runtime.status().reasons.contains(&"camera_stale"),
+        "only attention is stale"
+    );
+    assert_holding_setpoints(&px4, seen, "stale attention");
+    blank.store(false, Ordering::SeqCst);
+    wait_flying(&runtime, "attention_stale");
+
+    // Stale telemetry: PX4's position and attitude stop (its heartbeat goes on).
+    px4.switches.telemetry.store(false, Ordering::SeqCst);
+    let seen = wait_reason(&runtime, "telemetry_stale");
+    assert_holding_setpoints(&px4, seen, "stale telemetry");
+    px4.switches.telemetry.store(true, Ordering::SeqCst);
+    wait_flying(&runtime, "telemetry_stale");
+
     // Servo timeout: the pan servo stops answering.
     servos.bus().servo_mut(1).unwrap().silent = true;
     wait_reason(&runtime, "servo_timeout");
@@ -369,6 +400,8 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
     assert!(summary.errors.is_empty(), "{:?}", summary.errors);
     for reason in [
         "camera_stale",
+        "attention_stale",
+        "telemetry_stale",
         "servo_timeout",
         "left_offboard",
         "heartbeat_lost",

@@ -702,6 +702,7 @@ fn attention_loop(
     };
     let mut ring = Ring::new(make, 4);
     let mut image = image::RgbImage::new(1, 1);
+    let mut errors = 0u64;
     while !shared.stopping() {
         let Some(input) = frames.wait_newer(Duration::from_millis(50)).cloned() else {
             continue;
@@ -715,7 +716,12 @@ fn attention_loop(
         let scanpath = match model.predict(&image) {
             Ok(scanpath) => scanpath,
             Err(error) => {
-                tracing::warn!("attention: {error}");
+                // Logged at 1, 2, 4, 8... failures: a camera feeding bad frames must not flood
+                // the log while the stale-attention failsafe holds.
+                errors += 1;
+                if errors.is_power_of_two() {
+                    tracing::warn!(errors, "attention: {error}");
+                }
                 continue;
             }
         };
