@@ -175,28 +175,25 @@ impl OccupancyGrid {
         )
     }
 
+    /// The hit count of the cell holding `(x, y)`, if inside the grid.
+    fn hits_at(&mut self, x: f32, y: f32) -> Option<&mut u16> {
+        let (row, column) = self.cell_of(x, y)?;
+        Some(&mut self.hits[(row * self.cells_lateral + column) as usize])
+    }
+
     /// Marks the cell holding `(x, y)` occupied (at least `min_hits`); false outside the grid.
     pub fn mark_occupied(&mut self, x: f32, y: f32) -> bool {
-        match self.cell_of(x, y) {
-            Some((row, column)) => {
-                let hits = &mut self.hits[(row * self.cells_lateral + column) as usize];
-                *hits = (*hits).max(self.min_hits);
-                true
-            }
-            None => false,
-        }
+        let min_hits = self.min_hits;
+        self.hits_at(x, y)
+            .map(|hits| *hits = (*hits).max(min_hits))
+            .is_some()
     }
 
     /// Counts one point; returns false (and ignores it) outside the grid or for NaN.
     pub fn insert(&mut self, x: f32, y: f32) -> bool {
-        match self.cell_of(x, y) {
-            Some((row, column)) => {
-                let hits = &mut self.hits[(row * self.cells_lateral + column) as usize];
-                *hits = hits.saturating_add(1);
-                true
-            }
-            None => false,
-        }
+        self.hits_at(x, y)
+            .map(|hits| *hits = hits.saturating_add(1))
+            .is_some()
     }
 
     pub fn hit_count(&self, row: u32, column: u32) -> u16 {
