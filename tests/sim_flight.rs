@@ -23,6 +23,31 @@ fn fly(camera: CameraMode) -> runner::SimSummary {
     runner::fly(&config, &options).expect("the flight runs")
 }
 
+/// Lock-step is a function of world and seed: two short flights agree to the last bit on
+/// everything that happened after engagement.
+#[test]
+fn lock_step_flights_of_one_seed_are_identical() {
+    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    let options = RunOptions {
+        seconds: Some(4.0),
+        ..RunOptions::default()
+    };
+    let a = runner::fly(&config, &options).expect("the first flight runs");
+    let b = runner::fly(&config, &options).expect("the second flight runs");
+    assert_eq!(a.sync_timeouts + b.sync_timeouts, 0, "{a:#?}\n{b:#?}");
+    let mission = |s: &runner::SimSummary| {
+        (
+            s.path_length_m.to_bits(),
+            s.min_obstacle_distance_m.to_bits(),
+            s.voxels_total,
+            s.fixation_voxels,
+            s.attention_frames > 0,
+        )
+    };
+    assert_eq!(mission(&a), mission(&b), "{a:#?}\n{b:#?}");
+    assert!(a.path_length_m > 1.0, "it flew, {a:#?}");
+}
+
 /// Real time: the runtime's own timers drive the camera and the policy (the flight setting).
 /// A short flight; what it checks does not depend on how fast this machine is.
 #[test]

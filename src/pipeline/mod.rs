@@ -67,6 +67,8 @@ pub struct Observers {
     pub attention: Option<LatestReader<AttentionOut>>,
     pub commands: LatestReader<VelocityCommand>,
     pub telemetry: LatestReader<Telemetry>,
+    /// The MAVLink link's view of PX4 (heartbeat, offboard, engaged).
+    pub health: LatestReader<FlightHealth>,
     pub gimbal_commands: Option<Subscriber<Stamped<GimbalCommand>>>,
     pub gimbal_feedback: Option<Subscriber<Stamped<GimbalFeedback>>>,
 }
@@ -396,6 +398,7 @@ impl Runtime {
         let telemetry_for_observer = options.observe.then(|| telemetry.reader());
         let mut health = LatestWriter::<FlightHealth>::new();
         let health_for_supervisor = health.reader();
+        let health_for_observer = options.observe.then(|| health.reader());
 
         let link = FlightLink::start(
             &config.flight,
@@ -419,11 +422,16 @@ impl Runtime {
             }
             None => (None, None, None),
         };
-        let observers = match (commands_for_observer, telemetry_for_observer) {
-            (Some(commands), Some(telemetry)) => Some(Observers {
+        let observers = match (
+            commands_for_observer,
+            telemetry_for_observer,
+            health_for_observer,
+        ) {
+            (Some(commands), Some(telemetry), Some(health)) => Some(Observers {
                 attention: attention_for_observer,
                 commands,
                 telemetry,
+                health,
                 gimbal_commands: gimbal_commands.as_mut().map(Publisher::subscribe),
                 gimbal_feedback: gimbal_feedback.clone(),
             }),

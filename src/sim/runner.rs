@@ -621,14 +621,38 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
             break Err(anyhow::anyhow!("the runtime failed: {error}"));
         }
 
-        // 2. Before engagement the vehicle waits on the ground for PX4's rules and the
-        // runtime's engage logic (the runtime streams its hold setpoints meanwhile).
+        // 2. Before the mission the vehicle waits on the ground for PX4's rules, the runtime's
+        // engage logic and its supervisor's release; the camera and the policy already run,
+        // from the start pose. The mission clock starts once all of that has happened, so
+        // when it did in wall time does not change the mission.
         if mission_start.is_none() {
-            if px4.sim.armed() && px4.sim.in_offboard() {
+            let engaged = watch.health.latest().is_some_and(|h| h.engaged);
+            if px4.sim.armed() && px4.sim.in_offboard() && engaged && !runtime.status().holding {
                 mission_start = Some(sim_time);
+                // The frames of the wait on the ground are not part of the mission's grids.
+                truth.try_iter().for_each(drop);
+                last_attended = attention_watch.latest().map(|a| a.frame().seq);
             } else {
-                if let Some(ticks) = &ticks {
+                if let (Some(frame_requests), Some(ticks)) = (&frame_requests, &ticks) {
                     if preroll_steps.is_multiple_of(steps_per_tick) {
+                        let _ = frame_requests.send(StampedPose {
+                            pose: pose_of(&vehicle, 0.0, 0.0),
+                            stamp_ns: sim_time.as_nanos() as u64,
+                        });
+                        let seq = requested_frames;
+                        requested_frames += 1;
+                        wait_until(
+                            "GazeLNN output",
+                            &mut px4,
+                            sim_time,
+                            &vehicle,
+                            &mut sync_timeouts,
+                            |_| {
+                                attention_watch
+                                    .latest()
+                                    .is_some_and(|a| a.frame().seq >= seq)
+                            },
+                        );
                         let _ = ticks.send(());
                     }
                 }
