@@ -41,7 +41,6 @@ fn lock_step_flights_of_one_seed_are_identical() {
             s.min_obstacle_distance_m.to_bits(),
             s.voxels_total,
             s.fixation_voxels,
-            s.attention_frames > 0,
         )
     };
     assert_eq!(mission(&a), mission(&b), "{a:#?}\n{b:#?}");

@@ -18,11 +18,13 @@
 //!   the bus.
 //!
 //! With those hand-offs the mission is a function of (config, world, seed): the mission clock
-//! starts at engagement, and everything after it (servo noise, vehicle motion, rendered frames,
-//! GazeLNN inputs) depends on sim time only. Not deterministic: when engagement happens in wall
-//! time, wall-clock figures (latencies, gaps between setpoints), the supervisor's data ages
-//! (wall clock, as in flight: a machine too slow for real time could trip a stale-data hold,
-//! counted in `failsafe_events`), and any run where a hand-off wait timed out (a non-zero
+//! starts once PX4 is in offboard and armed, the runtime's link is engaged and its supervisor
+//! has released the hold (the camera and GazeLNN already run on the ground), and everything
+//! after it (servo noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time
+//! only. Not deterministic: how long the wait on the ground takes in wall time, wall-clock
+//! figures (latencies, gaps between setpoints, `held_steps` and `failsafe_events`, which count
+//! the wait on the ground), a mid-mission failsafe on a machine too slow for the widened data
+//! ages of `sim.toml`, and any run where a hand-off wait timed out (a non-zero
 //! `sync_timeouts`; the step then goes on with what arrived). **Real-time** mode paces sim time
 //! to the wall clock, lets the camera run at the policy rate and the policy on its own timer,
 //! and waits for nothing.
