@@ -88,7 +88,8 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
 
 /// The paper's comparison on the default world and seed. Ignored: with the reactive policy
 /// and the current model (its fixations cluster near the image centre) the active camera sees
-/// fewer fixation-grid voxels than the static one in the corridor (0.79-0.89x, see the README);
+/// fewer fixation-grid voxels than the static one in the corridor (0.79-0.89x over session 2's
+/// builds, see the README);
 /// run with `cargo test --release --test sim_flight -- --ignored`.
 #[test]
 #[ignore = "active camera does not yet reliably see more fixation voxels than static"]
