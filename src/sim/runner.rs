@@ -44,8 +44,8 @@ use crate::config::{AttentionSection, Config, FailsafeConfig, LogConfig, Runtime
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{MountConfig, PerceptionConfig};
-use crate::pipeline::latest::LatestWriter;
-use crate::pipeline::{Runtime, RuntimeOptions};
+use crate::pipeline::latest::{LatestReader, LatestWriter};
+use crate::pipeline::{AttentionOut, Runtime, RuntimeOptions};
 use crate::policy::{CameraMode, PolicyConfig};
 
 use super::camera::{PoseSlot, Shutter, SimCamera, StampedPose, TruthFrame};
@@ -429,6 +429,30 @@ impl VoxelFeed {
     }
 }
 
+/// Lock-step: asks the camera for frame number `next_seq` at `pose` (stamped with `now`) and
+/// waits for GazeLNN's prediction on it.
+#[allow(clippy::too_many_arguments)]
+fn capture_and_attend(
+    requests: &crossbeam_channel::Sender<StampedPose>,
+    pose: CameraPose,
+    next_seq: &mut u64,
+    attention: &mut LatestReader<AttentionOut>,
+    px4: &mut Px4Endpoint,
+    now: Duration,
+    vehicle: &Vehicle,
+    timeouts: &mut u64,
+) {
+    let _ = requests.send(StampedPose {
+        pose,
+        stamp_ns: now.as_nanos() as u64,
+    });
+    let seq = *next_seq;
+    *next_seq += 1;
+    wait_until("GazeLNN output", px4, now, vehicle, timeouts, |_| {
+        attention.latest().is_some_and(|a| a.frame().seq >= seq)
+    });
+}
+
 /// Flies one mission and returns its summary.
 pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
     let wall_start = Instant::now();
@@ -637,23 +661,15 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
             } else {
                 if let (Some(frame_requests), Some(ticks)) = (&frame_requests, &ticks) {
                     if preroll_steps.is_multiple_of(steps_per_tick) {
-                        let _ = frame_requests.send(StampedPose {
-                            pose: pose_of(&vehicle, 0.0, 0.0),
-                            stamp_ns: sim_time.as_nanos() as u64,
-                        });
-                        let seq = requested_frames;
-                        requested_frames += 1;
-                        wait_until(
-                            "GazeLNN output",
+                        capture_and_attend(
+                            frame_requests,
+                            pose_of(&vehicle, 0.0, 0.0),
+                            &mut requested_frames,
+                            &mut attention_watch,
                             &mut px4,
                             sim_time,
                             &vehicle,
                             &mut sync_timeouts,
-                            |_| {
-                                attention_watch
-                                    .latest()
-                                    .is_some_and(|a| a.frame().seq >= seq)
-                            },
                         );
                         let _ = ticks.send(());
                     }
@@ -688,10 +704,6 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
                 raw_to_angle(&yaw_cal, pan_raw),
                 raw_to_angle(&pitch_cal, tilt_raw),
             );
-            let stamped = StampedPose {
-                pose,
-                stamp_ns: sim_time.as_nanos() as u64,
-            };
             match (&frame_requests, &ticks) {
                 (Some(frame_requests), Some(ticks)) => {
                     // The runtime holds the newest odometry and potentiometer readings.
@@ -725,20 +737,15 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
                         },
                     );
                     // The frame, and GazeLNN's prediction on it.
-                    let _ = frame_requests.send(stamped);
-                    let seq = requested_frames;
-                    requested_frames += 1;
-                    wait_until(
-                        "GazeLNN output",
+                    capture_and_attend(
+                        frame_requests,
+                        pose,
+                        &mut requested_frames,
+                        &mut attention_watch,
                         &mut px4,
                         sim_time,
                         &vehicle,
                         &mut sync_timeouts,
-                        |_| {
-                            attention_watch
-                                .latest()
-                                .is_some_and(|a| a.frame().seq >= seq)
-                        },
                     );
                     // The policy step, its setpoint at PX4 and its servo goals on the bus.
                     let ticked = Instant::now();
@@ -793,7 +800,10 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
                         );
                     }
                 }
-                _ => pose_slot.set(stamped),
+                _ => pose_slot.set(StampedPose {
+                    pose,
+                    stamp_ns: sim_time.as_nanos() as u64,
+                }),
             }
             recording.trajectory.push(vehicle.state().position);
             recording.headings.push((pose.position, pose.yaw));
