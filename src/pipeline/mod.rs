@@ -781,7 +781,10 @@ impl PolicyThread {
             }
             let word = self.shared.failsafe.load(Ordering::Acquire);
             let holding = failed || word & HOLD_BIT != 0;
-            if holding && !was_holding {
+            // Both ways: what it learned before a hold is stale, and what it saw during one
+            // (on the ground, before engagement) must not shape the flight that follows, so a
+            // flight does not depend on how long the hold lasted.
+            if holding != was_holding {
                 self.policy.reset();
                 self.shaper.reset();
             }

@@ -19,8 +19,8 @@
 //!
 //! With those hand-offs the mission is a function of (config, world, seed): the mission clock
 //! starts once PX4 is in offboard and armed, the runtime's link is engaged and its supervisor
-//! has released the hold (the camera and GazeLNN already run on the ground), and everything
-//! after it (servo noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time
+//! has released the hold (the camera and GazeLNN already run on the ground; the policy takes
+//! its first step on the mission's first tick, from a clean state), and everything after it (servo noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time
 //! only. Not deterministic: how long the wait on the ground takes in wall time, wall-clock
 //! figures (latencies, gaps between setpoints, `held_steps` and `failsafe_events`, which count
 //! the wait on the ground), a mid-mission failsafe on a machine too slow for the widened data
@@ -60,8 +60,11 @@ use super::world::World;
 /// The embedded default config, so `gazepilot sim` works from any directory.
 pub const DEFAULT_CONFIG: &str = include_str!("../../firmware-config/sim.toml");
 
-/// Longest wall-clock wait for one hand-off in lock-step mode.
-const SYNC_TIMEOUT: Duration = Duration::from_millis(250);
+/// Longest wall-clock wait for one hand-off in lock-step mode. Hand-offs normally take a few
+/// milliseconds (GazeLNN about 40 here); a timeout makes the run depend on the machine's load,
+/// so the limit is well above what a loaded 2-core machine needs (250 ms was not: runs beside
+/// a build timed out on servo replies and drifted from the unloaded run).
+const SYNC_TIMEOUT: Duration = Duration::from_secs(2);
 /// Clearance added to the vehicle radius when planning the route (doors leave little), and
 /// the planner's cell (as the world generator checks it).
 const ROUTE_MARGIN_M: f64 = 0.0;
@@ -353,6 +356,16 @@ fn runtime_config(
     let mut gimbal = GimbalConfig::with_port(servo_port.to_path_buf());
     gimbal.yaw.limit_deg = f64::from(policy.limits.camera_yaw_limit_deg);
     gimbal.pitch.limit_deg = f64::from(policy.limits.camera_pitch_limit_deg);
+    // The simulated servos answer from a thread of this process: on a loaded machine a reply
+    // can miss flight's 4 ms read timeout and an axis its 100 ms servo timeout, which would hold
+    // the vehicle for a scheduling delay. The widest read timeout the serial cycle allows, and
+    // the servo timeout the sim's failsafe allows the feedback anyway.
+    let period_ms = 1000.0 / gimbal.rate_hz;
+    gimbal.read_timeout_ms = (period_ms / 2.0).floor() as u64;
+    gimbal.servo_timeout_ms = config
+        .failsafe
+        .servo_feedback_max_age_ms
+        .max(gimbal.servo_timeout_ms);
     let mut perception = config.perception.clone();
     perception.mount = MountConfig {
         pivot_in_body_m: mount.offset.map(|v| v as f32),
@@ -659,7 +672,10 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
                 truth.try_iter().for_each(drop);
                 last_attended = attention_watch.latest().map(|a| a.frame().seq);
             } else {
-                if let (Some(frame_requests), Some(ticks)) = (&frame_requests, &ticks) {
+                // Frames keep the camera and attention fresh for the supervisor's release; the
+                // policy is not ticked, so it takes its first step on the mission's first tick
+                // whenever the release came in wall time.
+                if let Some(frame_requests) = &frame_requests {
                     if preroll_steps.is_multiple_of(steps_per_tick) {
                         capture_and_attend(
                             frame_requests,
@@ -671,7 +687,6 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
                             &vehicle,
                             &mut sync_timeouts,
                         );
-                        let _ = ticks.send(());
                     }
                 }
                 preroll_steps += 1;
