@@ -16,6 +16,10 @@
 //!   The active camera keeps an inhibition of return in the world frame, as human gaze does:
 //!   heatmap cells whose world direction lies near one of the last aims are discounted, so the
 //!   camera moves on to salient regions it has not looked at instead of tracking one object.
+//!   When what is salient has been looked at already, or lies beyond the gimbal's reach, the
+//!   camera makes an exploratory saccade to the level direction in its range it has looked at
+//!   least recently. Without it GazeLNN's lean toward one side of the image walks the camera
+//!   to that side's limit, where it stays.
 
 use std::collections::VecDeque;
 
@@ -55,6 +59,10 @@ pub struct ReactiveConfig {
     pub influence_radius_m: f32,
     /// Obstacles at or inside this distance push with full weight.
     pub safety_radius_m: f32,
+    /// Obstacles farther than this from the line toward the goal are beside the path (a door's
+    /// jambs, a corridor's walls): they push only sideways, centring the vehicle, and never
+    /// back. Without it a door narrower than twice the influence radius repels the vehicle.
+    pub passage_half_width_m: f32,
     /// Repulsion at full weight, as a multiple of the cruise speed.
     pub repulsion_gain: f32,
     /// Sliding along an obstacle at full weight, as a multiple of the cruise speed.
@@ -74,6 +82,10 @@ pub struct ReactiveConfig {
     pub inhibition_of_return_deg: f32,
     /// How many recent aims (policy steps) the inhibition of return remembers.
     pub inhibition_memory_steps: u32,
+    /// Explore when less than this share of the heatmap's salience survives the inhibition of
+    /// return, or when the salient region is out of the gimbal's reach and the nearest reachable
+    /// aim is as little novel; 0 turns exploration off.
+    pub explore_below_novelty: f32,
 }
 
 impl Default for ReactiveConfig {
@@ -86,6 +98,7 @@ impl Default for ReactiveConfig {
             max_vertical_speed_m_s: 0.5,
             influence_radius_m: 2.5,
             safety_radius_m: 0.6,
+            passage_half_width_m: 0.5,
             repulsion_gain: 1.5,
             tangential_gain: 0.8,
             slow_down_distance_m: 3.0,
@@ -95,6 +108,7 @@ impl Default for ReactiveConfig {
             heatmap_peak_fraction: 0.5,
             inhibition_of_return_deg: 10.0,
             inhibition_memory_steps: 20,
+            explore_below_novelty: 0.3,
         }
     }
 }
@@ -120,6 +134,7 @@ impl ReactiveConfig {
                 ),
             ));
         }
+        check_positive("passage_half_width_m", self.passage_half_width_m, 10.0)?;
         check_range("repulsion_gain", self.repulsion_gain, 0.0, 10.0)?;
         check_range("tangential_gain", self.tangential_gain, 0.0, 10.0)?;
         check_range("stop_distance_m", self.stop_distance_m, 0.0, 20.0)?;
@@ -155,6 +170,12 @@ impl ReactiveConfig {
             self.inhibition_memory_steps as f32,
             0.0,
             600.0,
+        )?;
+        check_range(
+            "explore_below_novelty",
+            self.explore_below_novelty,
+            0.0,
+            1.0,
         )
     }
 }
@@ -183,6 +204,10 @@ pub struct ReactivePolicy {
     passing_side: Option<Side>,
     /// Unit directions (NED, world-aligned) of the last aims, newest last.
     recent_aims: VecDeque<Vector3<f32>>,
+    /// An exploratory saccade under way: its target (vehicle frame) and the steps left before
+    /// it is given up. Saccades are ballistic: the heatmaps of a camera in motion do not
+    /// redirect them.
+    saccade: Option<(CameraAngles, u32)>,
 }
 
 impl ReactivePolicy {
@@ -200,6 +225,7 @@ impl ReactivePolicy {
             camera_mode,
             passing_side: None,
             recent_aims: VecDeque::new(),
+            saccade: None,
         })
     }
 
@@ -284,7 +310,17 @@ impl ReactivePolicy {
             let weight = ((c.influence_radius_m - distance) / span)
                 .clamp(0.0, 1.0)
                 .powi(2);
-            sum -= cell / distance * weight;
+            let away = -cell / distance;
+            let push = match goal_direction {
+                // Beside the path: only the sideways part of the push.
+                Some(goal)
+                    if (goal.x * cell.y - goal.y * cell.x).abs() >= c.passage_half_width_m =>
+                {
+                    away - goal * away.dot(&goal)
+                }
+                _ => away,
+            };
+            sum += push * weight;
             total += weight;
             largest = largest.max(weight);
             if let Some(goal) = goal_direction {
@@ -355,16 +391,21 @@ impl ReactivePolicy {
         if sigma <= 0.0 {
             return 1.0;
         }
-        let nearest = self
-            .recent_aims
-            .iter()
-            .map(|aim| aim.dot(direction).clamp(-1.0, 1.0).acos())
-            .fold(f32::INFINITY, f32::min);
+        let nearest = self.angle_to_recent_aims(direction);
         if nearest.is_finite() {
             1.0 - (-0.5 * (nearest / sigma).powi(2)).exp()
         } else {
             1.0
         }
+    }
+
+    /// The angle (radians) from `direction` (unit, world frame) to the nearest recent aim;
+    /// infinite when there is none.
+    fn angle_to_recent_aims(&self, direction: &Vector3<f32>) -> f32 {
+        self.recent_aims
+            .iter()
+            .map(|aim| aim.dot(direction).clamp(-1.0, 1.0).acos())
+            .fold(f32::INFINITY, f32::min)
     }
 
     fn remember_aim(&mut self, direction: Vector3<f32>) {
@@ -379,8 +420,9 @@ impl ReactivePolicy {
     }
 
     /// Camera angles that put the weighted centre of the heatmap's strong, not yet attended
-    /// cells on the optical axis, within the gimbal limits; the current angles when nothing
-    /// qualifies.
+    /// cells on the optical axis, within the gimbal limits; an exploratory saccade when that
+    /// would look at nothing new (see the module docs); the current angles when the heatmap is
+    /// empty.
     fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
         let width = obs.depth.width() as usize;
         let peak = obs
@@ -390,6 +432,14 @@ impl ReactivePolicy {
             .filter(|v| v.is_finite())
             .fold(0.0f32, f32::max);
         let fallback = self.limits.clamp_camera(obs.camera).0;
+        if let Some((target, steps_left)) = self.saccade.take() {
+            let arrived = (target.yaw_rad - obs.camera.yaw_rad).abs() <= SACCADE_ARRIVED_RAD
+                && (target.pitch_rad - obs.camera.pitch_rad).abs() <= SACCADE_ARRIVED_RAD;
+            if !arrived && steps_left > 0 {
+                self.saccade = Some((target, steps_left - 1));
+                return target;
+            }
+        }
         if peak <= 0.0 || width == 0 {
             return fallback;
         }
@@ -398,7 +448,7 @@ impl ReactivePolicy {
         let camera_to_vehicle = gimbal_rotation(obs.camera) * optical_to_gimbal();
         let vehicle_to_world = Rotation3::from_axis_angle(&Vector3::z_axis(), obs.state.yaw_rad);
         let to_world = vehicle_to_world * camera_to_vehicle;
-        let (mut total, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut raw_total, mut total, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         for (index, &value) in obs.heatmap.iter().enumerate() {
             // Weights relative to the threshold, so cells just above it barely count.
             if value.is_finite() && value > threshold {
@@ -409,33 +459,95 @@ impl ReactivePolicy {
                         self.not_yet_attended(&(to_world * obs.intrinsics.ray(u, v)).normalize())
                     }
                 };
-                let weight = f64::from((value - threshold) * seen);
-                total += weight;
-                su += weight * f64::from(u);
-                sv += weight * f64::from(v);
+                let weight = f64::from(value - threshold);
+                raw_total += weight;
+                total += weight * f64::from(seen);
+                su += weight * f64::from(seen) * f64::from(u);
+                sv += weight * f64::from(seen) * f64::from(v);
             }
         }
-        if total <= 1e-9 {
-            return fallback;
-        }
-        let ray = obs.intrinsics.ray((su / total) as f32, (sv / total) as f32);
-        let direction: Vector3<f32> = camera_to_vehicle * ray;
-        match CameraAngles::pointing_along(&direction) {
-            Some(target) => {
-                let aimed = self.limits.clamp_camera(target).0;
-                let axis = gimbal_rotation(aimed) * optical_to_gimbal() * Vector3::z();
-                self.remember_aim((vehicle_to_world * axis).normalize());
-                aimed
+        let explore_below = f64::from(self.config.explore_below_novelty);
+        let salient_aim = match total > 1e-9 {
+            true => {
+                let ray = obs.intrinsics.ray((su / total) as f32, (sv / total) as f32);
+                CameraAngles::pointing_along(&(camera_to_vehicle * ray))
             }
-            None => fallback,
+            false => None,
+        };
+        let aim = match salient_aim {
+            Some(target) if total >= explore_below * raw_total => {
+                let (aimed, pitch_clamped, yaw_clamped) = self.limits.clamp_camera(target);
+                let out_of_reach = (pitch_clamped || yaw_clamped)
+                    && self.not_yet_attended(&self.world_axis(aimed, obs.state.yaw_rad))
+                        < explore_below as f32;
+                match out_of_reach {
+                    true => self.explore(obs.state.yaw_rad, fallback),
+                    false => aimed,
+                }
+            }
+            _ if explore_below > 0.0 => self.explore(obs.state.yaw_rad, fallback),
+            _ => return fallback,
+        };
+        self.remember_aim(self.world_axis(aim, obs.state.yaw_rad));
+        aim
+    }
+
+    /// The optical axis (unit, world-aligned NED) of the camera at `angles` on a vehicle at `yaw`.
+    fn world_axis(&self, angles: CameraAngles, yaw: f32) -> Vector3<f32> {
+        let vehicle_to_world = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
+        (vehicle_to_world * gimbal_rotation(angles) * optical_to_gimbal() * Vector3::z())
+            .normalize()
+    }
+
+    /// Launches an exploratory saccade to the least attended aim.
+    fn explore(&mut self, yaw: f32, current: CameraAngles) -> CameraAngles {
+        let target = self.least_attended_aim(yaw, current);
+        self.saccade = Some((target, SACCADE_MAX_STEPS));
+        target
+    }
+
+    /// The level aim within the yaw limits whose direction is farthest from every remembered
+    /// aim (the one looked along least recently); ties go to the aim nearest `current`.
+    fn least_attended_aim(&self, yaw: f32, current: CameraAngles) -> CameraAngles {
+        let limit = self.limits.camera_yaw_limit_deg.to_radians();
+        let mut best: Option<(f32, CameraAngles)> = None;
+        for i in 0..=EXPLORE_CANDIDATES {
+            let aim = CameraAngles {
+                pitch_rad: 0.0,
+                yaw_rad: -limit + 2.0 * limit * i as f32 / EXPLORE_CANDIDATES as f32,
+            };
+            let distance = self.angle_to_recent_aims(&self.world_axis(aim, yaw));
+            let better = match best {
+                None => true,
+                Some((d, b)) => {
+                    distance > d + 1e-4
+                        || (distance >= d - 1e-4
+                            && (aim.yaw_rad - current.yaw_rad).abs()
+                                < (b.yaw_rad - current.yaw_rad).abs())
+                }
+            };
+            if better {
+                best = Some((distance, aim));
+            }
         }
+        best.map_or(current, |(_, aim)| aim)
     }
 }
+
+/// A saccade has arrived when the gimbal reads within this of its target on both axes.
+const SACCADE_ARRIVED_RAD: f32 = 0.05;
+
+/// Policy steps a saccade may take before it is given up (a gimbal that cannot get there).
+const SACCADE_MAX_STEPS: u32 = 10;
+
+/// Level aims tried by an exploratory saccade, spread evenly over the yaw range (+1).
+const EXPLORE_CANDIDATES: usize = 12;
 
 impl Policy for ReactivePolicy {
     fn reset(&mut self) {
         self.passing_side = None;
         self.recent_aims.clear();
+        self.saccade = None;
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
@@ -612,6 +724,26 @@ mod tests {
     }
 
     #[test]
+    fn a_door_on_the_way_is_flown_through_not_pushed_back_from() {
+        // A wall 0.6 m ahead with a 1.3 m door on the line to the goal: the jambs are beside
+        // the path, so they do not push back (a plain potential field backs off here).
+        let mut obs = observation([10.0, 0.0, 0.0], 0.0);
+        add_wall(&mut obs, [0.6, -3.0], [0.6, -0.65]);
+        add_wall(&mut obs, [0.6, 0.65], [0.6, 3.0]);
+        let through = policy(CameraMode::Static).act(&obs).velocity_m_s;
+        assert!(through.x > 0.9, "{through:?}");
+        assert!(through.y.abs() < 0.05, "{through:?}");
+        // 0.3 m off the door's centre line the near jamb is on the path: the vehicle slows and
+        // moves over toward the middle instead of flying into it.
+        let mut off_centre = observation([10.0, 0.3, 0.0], 0.0);
+        add_wall(&mut off_centre, [0.6, -3.0], [0.6, -0.35]);
+        add_wall(&mut off_centre, [0.6, 0.95], [0.6, 3.0]);
+        let centring = policy(CameraMode::Static).act(&off_centre).velocity_m_s;
+        assert!(centring.x >= 0.0 && centring.x < 0.5, "{centring:?}");
+        assert!(centring.y > 0.03, "{centring:?}");
+    }
+
+    #[test]
     fn obstacles_behind_do_not_slow_the_vehicle() {
         let mut obs = observation([10.0, 0.0, 0.0], 0.0);
         add_wall(&mut obs, [-1.5, -3.0], [-1.5, 3.0]);
@@ -682,6 +814,65 @@ mod tests {
         // Reset (a failsafe hold) forgets what was looked at.
         looking.reset();
         assert_eq!(looking.act(&next).camera, without_memory);
+    }
+
+    #[test]
+    fn once_the_salient_region_has_been_looked_at_the_camera_explores_both_sides() {
+        let limit = ActionLimits::default().camera_yaw_limit_deg.to_radians();
+        let mut looking = policy(CameraMode::Active);
+        let mut obs = observation([10.0, 0.0, 0.0], 0.0);
+        hot_square(&mut obs, 47, 26); // on the optical axis
+        let first = looking.act(&obs).camera;
+        assert!(first.yaw_rad.abs() < 1e-5, "{first:?}");
+        // The same region again: it has been seen, so the camera turns to a side it has not
+        // looked at (both are as far; the tie goes to the first candidate, the left limit)...
+        let second = looking.act(&obs).camera;
+        assert!((second.yaw_rad + limit).abs() < 1e-5, "{second:?}");
+        assert_eq!(second.pitch_rad, 0.0);
+        // The saccade is ballistic: half way there, a new salient region does not redirect it.
+        let mut on_the_way = observation([10.0, 0.0, 0.0], 0.0);
+        on_the_way.camera = CameraAngles {
+            pitch_rad: 0.0,
+            yaw_rad: -limit / 2.0,
+        };
+        hot_square(&mut on_the_way, 80, 10);
+        assert_eq!(looking.act(&on_the_way).camera, second);
+        // ...and from there, with the heatmap again on what it now looks at, to the other side.
+        obs.camera = second;
+        let third = looking.act(&obs).camera;
+        assert!((third.yaw_rad - limit).abs() < 1e-5, "{third:?}");
+        // With exploration off it keeps tracking the region.
+        let mut tracking = ReactivePolicy::new(
+            ReactiveConfig {
+                explore_below_novelty: 0.0,
+                ..ReactiveConfig::default()
+            },
+            ActionLimits::default(),
+            CameraMode::Active,
+        )
+        .unwrap();
+        let mut centred = observation([10.0, 0.0, 0.0], 0.0);
+        hot_square(&mut centred, 47, 26);
+        tracking.act(&centred);
+        assert!(tracking.act(&centred).camera.yaw_rad.abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_salient_region_beyond_the_gimbal_limit_sends_the_camera_to_the_other_side() {
+        let limit = ActionLimits::default().camera_yaw_limit_deg.to_radians();
+        let mut looking = policy(CameraMode::Active);
+        let mut obs = observation([10.0, 0.0, 0.0], 0.0);
+        obs.camera = CameraAngles {
+            pitch_rad: 0.0,
+            yaw_rad: -limit,
+        };
+        hot_square(&mut obs, 2, 26); // 43 degrees further left than the limit
+                                     // The first time the limit is an aim it has not looked at: it goes there.
+        let first = looking.act(&obs).camera;
+        assert!((first.yaw_rad + limit).abs() < 1e-5, "{first:?}");
+        // Pinned at the limit it has just looked along, it explores the far side instead.
+        let second = looking.act(&obs).camera;
+        assert!((second.yaw_rad - limit).abs() < 1e-5, "{second:?}");
     }
 
     #[test]
