@@ -6,6 +6,8 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use gazepilot::policy::CameraMode;
 use gazepilot::sim::runner::{self, ClockMode, RunOptions, SimConfig};
+use gazepilot::sim::sweep::{self, ComparedPair};
+use gazepilot::sim::LAYOUTS;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum CameraArg {
@@ -52,6 +54,23 @@ pub struct SimArgs {
     /// World and noise seed (default: the config's).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// With --compare: fly every one of these seeds (comma-separated, e.g. 1,2,3) and print
+    /// one table with the median ratios.
+    #[arg(
+        long,
+        value_name = "LIST",
+        requires = "compare",
+        conflicts_with = "seed"
+    )]
+    pub seeds: Option<String>,
+    /// With --compare: fly every one of these worlds (comma-separated, or "all").
+    #[arg(
+        long,
+        value_name = "LIST",
+        requires = "compare",
+        conflicts_with = "world"
+    )]
+    pub worlds: Option<String>,
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
@@ -78,6 +97,9 @@ pub fn run(args: SimArgs) -> Result<()> {
         out_dir: args.out.clone(),
         progress: !args.json,
     };
+    if args.compare && (args.seeds.is_some() || args.worlds.is_some()) {
+        return sweep(&config, options, &args);
+    }
     if args.compare {
         options.camera = Some(CameraMode::Static);
         let stat = runner::fly(&config, &options)?;
@@ -100,6 +122,59 @@ pub fn run(args: SimArgs) -> Result<()> {
         } else {
             println!("{}", runner::format_summary(&summary));
         }
+    }
+    Ok(())
+}
+
+/// `--compare` over `--worlds` x `--seeds`: every pair, then the medians.
+fn sweep(config: &SimConfig, mut options: RunOptions, args: &SimArgs) -> Result<()> {
+    let worlds = match args.worlds.as_deref() {
+        None => vec![config.sim.world.clone()],
+        Some("all") => LAYOUTS.iter().map(|w| w.to_string()).collect(),
+        Some(list) => sweep::parse_list(list, "--worlds").map_err(anyhow::Error::msg)?,
+    };
+    let seeds: Vec<u64> = match args.seeds.as_deref() {
+        None => vec![config.sim.seed],
+        Some(list) => sweep::parse_list(list, "--seeds")
+            .map_err(anyhow::Error::msg)?
+            .iter()
+            .map(|s| {
+                s.parse::<u64>().map_err(|_| {
+                    anyhow::anyhow!("--seeds: {s:?} is not a seed (expected 0, 1, 2, ...)")
+                })
+            })
+            .collect::<Result<_>>()?,
+    };
+    let out_root = options.out_dir.take();
+    let mut pairs = Vec::new();
+    for world in &worlds {
+        for &seed in &seeds {
+            options.world = Some(world.clone());
+            options.seed = Some(seed);
+            options.out_dir = out_root.as_ref().map(|d| d.join(format!("{world}-{seed}")));
+            if !args.json {
+                eprintln!(
+                    "[{}/{}] {world} seed {seed}",
+                    pairs.len() + 1,
+                    worlds.len() * seeds.len()
+                );
+            }
+            options.camera = Some(CameraMode::Static);
+            let stat = runner::fly(config, &options)?;
+            options.camera = Some(CameraMode::Active);
+            let active = runner::fly(config, &options)?;
+            pairs.push(ComparedPair {
+                world: world.clone(),
+                seed,
+                stat,
+                active,
+            });
+        }
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&pairs)?);
+    } else {
+        print!("{}", sweep::format_sweep(&pairs));
     }
     Ok(())
 }

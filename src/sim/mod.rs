@@ -22,6 +22,7 @@ pub mod render;
 pub mod rng;
 pub mod runner;
 pub mod servos;
+pub mod sweep;
 pub mod texture;
 pub mod topdown;
 pub mod vehicle;
