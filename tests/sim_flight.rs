@@ -86,16 +86,18 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
     assert!(s.voxels_total > 0 && s.fixation_voxels > 0, "{what}");
 }
 
-/// The paper's comparison on the default world and seed. Ignored: with the reactive policy
-/// and the current model (its fixations cluster near the image centre) the active camera sees
-/// fewer fixation-grid voxels than the static one in the corridor (0.79-0.89x over session 2's
-/// builds, see the README);
-/// run with `cargo test --release --test sim_flight -- --ignored`.
+/// The paper's comparison on the default world and seed: the active camera, aimed at
+/// GazeLNN's fixations with inhibition of return and exploratory saccades, sees more of the
+/// world through the fixation heatmap than the fixed forward camera (about 1.1x here; every
+/// world and seed of session 3's sweep is in the README).
 #[test]
-#[ignore = "active camera does not yet reliably see more fixation voxels than static"]
 fn active_camera_sees_more_fixation_voxels_than_static() {
     let active = fly(CameraMode::Active);
     let stat = fly(CameraMode::Static);
+    assert!(
+        active.goal_reached && stat.goal_reached,
+        "{active:#?}\n{stat:#?}"
+    );
     assert!(
         active.fixation_voxels > stat.fixation_voxels,
         "active {} vs static {} fixation-grid voxels",

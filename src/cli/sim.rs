@@ -101,19 +101,16 @@ pub fn run(args: SimArgs) -> Result<()> {
         return sweep(&config, options, &args);
     }
     if args.compare {
-        options.camera = Some(CameraMode::Static);
-        let stat = runner::fly(&config, &options)?;
-        options.camera = Some(CameraMode::Active);
-        let active = runner::fly(&config, &options)?;
+        let pair = fly_pair(&config, &mut options)?;
         if args.json {
             println!(
                 "{}",
-                serde_json::json!({ "static": stat, "active": active })
+                serde_json::json!({ "static": pair.stat, "active": pair.active })
             );
         } else {
-            println!("{}\n", runner::format_summary(&stat));
-            println!("{}\n", runner::format_summary(&active));
-            print!("{}", runner::format_comparison(&stat, &active));
+            println!("{}\n", runner::format_summary(&pair.stat));
+            println!("{}\n", runner::format_summary(&pair.active));
+            print!("{}", runner::format_comparison(&pair.stat, &pair.active));
         }
     } else {
         let summary = runner::fly(&config, &options)?;
@@ -159,16 +156,7 @@ fn sweep(config: &SimConfig, mut options: RunOptions, args: &SimArgs) -> Result<
                     worlds.len() * seeds.len()
                 );
             }
-            options.camera = Some(CameraMode::Static);
-            let stat = runner::fly(config, &options)?;
-            options.camera = Some(CameraMode::Active);
-            let active = runner::fly(config, &options)?;
-            pairs.push(ComparedPair {
-                world: world.clone(),
-                seed,
-                stat,
-                active,
-            });
+            pairs.push(fly_pair(config, &mut options)?);
         }
     }
     if args.json {
@@ -177,4 +165,18 @@ fn sweep(config: &SimConfig, mut options: RunOptions, args: &SimArgs) -> Result<
         print!("{}", sweep::format_sweep(&pairs));
     }
     Ok(())
+}
+
+/// The static and then the active camera on the world and seed of `options`.
+fn fly_pair(config: &SimConfig, options: &mut RunOptions) -> Result<ComparedPair> {
+    options.camera = Some(CameraMode::Static);
+    let stat = runner::fly(config, options)?;
+    options.camera = Some(CameraMode::Active);
+    let active = runner::fly(config, options)?;
+    Ok(ComparedPair {
+        world: active.world.clone(),
+        seed: active.seed,
+        stat,
+        active,
+    })
 }
