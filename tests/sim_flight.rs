@@ -14,10 +14,13 @@ use gazepilot::sim::{Vehicle, VehicleParams, World};
 use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::{MavHeader, MavlinkVersion};
 
-fn fly(camera: CameraMode) -> runner::SimSummary {
+/// A lock-step flight of the embedded config, in `world` at seed 1 (the default world if None).
+fn fly(camera: CameraMode, world: Option<&str>) -> runner::SimSummary {
     let config = SimConfig::default_config().expect("embedded sim.toml is valid");
     let options = RunOptions {
         camera: Some(camera),
+        world: world.map(str::to_string),
+        seed: Some(1),
         ..RunOptions::default()
     };
     runner::fly(&config, &options).expect("the flight runs")
@@ -69,7 +72,7 @@ fn in_real_time_the_runtime_flies_on_its_own_timers() {
 /// One lock-step flight of the default world with the active camera (~30 s of wall time).
 #[test]
 fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
-    let s = fly(CameraMode::Active);
+    let s = fly(CameraMode::Active, None);
     let what = format!("{s:#?}");
     assert!(
         s.offboard_engaged,
@@ -86,14 +89,16 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
     assert!(s.voxels_total > 0 && s.fixation_voxels > 0, "{what}");
 }
 
-/// The paper's comparison on the default world and seed: the active camera, aimed at
-/// GazeLNN's fixations with inhibition of return and exploratory saccades, sees more of the
-/// world through the fixation heatmap than the fixed forward camera (about 1.1x here; every
-/// world and seed of session 3's sweep is in the README).
+/// The paper's comparison: on the same world and seed the active camera, aimed at GazeLNN's
+/// fixations with inhibition of return and exploratory saccades, sees more of the world through
+/// the fixation heatmap than the fixed forward camera. Flown in the warehouse, where the margin
+/// (1.31x at seed 1) leaves room for another CPU's rounding to change a chaotic flight; the
+/// README's sweep has every world and seed (the active camera saw more in all nine pairs, the
+/// default corridor's seed 1 by 1.03x only).
 #[test]
 fn active_camera_sees_more_fixation_voxels_than_static() {
-    let active = fly(CameraMode::Active);
-    let stat = fly(CameraMode::Static);
+    let active = fly(CameraMode::Active, Some("warehouse"));
+    let stat = fly(CameraMode::Static, Some("warehouse"));
     assert!(
         active.goal_reached && stat.goal_reached,
         "{active:#?}\n{stat:#?}"
