@@ -21,6 +21,10 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::attention::{AttentionConfig, ModelSource};
+
+/// Where `gazepilot run` and `gazepilot record` look for the flight config by default (the
+/// path the deployment guide installs it to).
+pub const DEFAULT_CONFIG_PATH: &str = "/etc/gazepilot/flight.toml";
 use crate::camera::CameraConfig;
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;

@@ -16,7 +16,7 @@ pub struct RecordArgs {
         long,
         short,
         value_name = "FILE",
-        default_value = "/etc/gazepilot/flight.toml"
+        default_value = gazepilot::config::DEFAULT_CONFIG_PATH
     )]
     pub config: PathBuf,
     /// The new recording directory (camera.json, frames.jsonl, rgb/, depth/); replay it with

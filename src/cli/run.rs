@@ -22,7 +22,7 @@ pub struct RunArgs {
         long,
         short,
         value_name = "FILE",
-        default_value = "/etc/gazepilot/flight.toml"
+        default_value = gazepilot::config::DEFAULT_CONFIG_PATH
     )]
     pub config: PathBuf,
     /// Drive the servos on this serial port (adds a default `[gimbal]` if the config has none).

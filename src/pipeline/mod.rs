@@ -21,7 +21,6 @@ pub mod latest;
 pub mod supervisor;
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -1063,11 +1062,6 @@ impl SupervisorThread {
         });
         SupervisorOut { link }
     }
-}
-
-/// The config file path `gazepilot run` uses when none is given.
-pub fn default_config_path() -> PathBuf {
-    PathBuf::from("/etc/gazepilot/flight.toml")
 }
 
 #[cfg(test)]
