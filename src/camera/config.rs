@@ -358,29 +358,27 @@ mod tests {
             .unwrap();
     }
 
-    #[test]
-    fn sim_is_refused_by_open_source_with_a_pointer_to_gazepilot_sim() {
-        let config = parse("source = \"sim\"\n");
-        let err = open_source(
-            &config,
+    /// The error `open_source` gives for a config, as text.
+    fn open_error(toml: &str) -> String {
+        open_source(
+            &parse(toml),
             None,
             Arc::new(crate::camera::MonotonicClock::new()),
         )
         .err()
-        .unwrap();
-        assert!(err.to_string().contains("gazepilot sim"), "{err}");
+        .expect("the source does not open")
+        .to_string()
+    }
+
+    #[test]
+    fn sim_is_refused_by_open_source_with_a_pointer_to_gazepilot_sim() {
+        let err = open_error("source = \"sim\"\n");
+        assert!(err.contains("gazepilot sim"), "{err}");
     }
 
     #[test]
     fn open_source_reports_a_missing_replay_directory() {
-        let config = parse("source = \"replay\"\n[replay]\ndir = \"/nonexistent/rec\"\n");
-        let err = open_source(
-            &config,
-            None,
-            Arc::new(crate::camera::MonotonicClock::new()),
-        )
-        .err()
-        .unwrap();
-        assert!(err.to_string().contains("/nonexistent/rec"), "{err}");
+        let err = open_error("source = \"replay\"\n[replay]\ndir = \"/nonexistent/rec\"\n");
+        assert!(err.contains("/nonexistent/rec"), "{err}");
     }
 }
