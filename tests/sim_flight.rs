@@ -214,3 +214,48 @@ fn px4_leaves_offboard_about_one_second_after_the_setpoints_stop() {
     receive(&client, &mut mode, &mut acks);
     assert_eq!(mode, Some((px4_mode::AUTO, AUTO_LOITER_SUB_MODE)));
 }
+
+/// `gazepilot sim --compare --worlds --seeds`: one JSON pair per world and seed, and a bad
+/// list is refused before anything flies.
+#[test]
+fn the_sweep_flies_every_world_and_seed_and_refuses_a_bad_list_up_front() {
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_gazepilot"))
+            .args(args)
+            .output()
+            .expect("gazepilot runs")
+    };
+    let out = run(&[
+        "sim",
+        "--compare",
+        "--worlds",
+        "corridor",
+        "--seeds",
+        "1,2",
+        "--seconds",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pairs: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let pairs = pairs.as_array().expect("an array of pairs");
+    let seeds: Vec<u64> = pairs.iter().map(|p| p["seed"].as_u64().unwrap()).collect();
+    assert_eq!(seeds, [1, 2]);
+    for pair in pairs {
+        assert_eq!(pair["static"]["camera"], "static", "{pair}");
+        assert_eq!(pair["active"]["camera"], "active", "{pair}");
+        assert_eq!(pair["active"]["world"], "corridor", "{pair}");
+    }
+    let bad = run(&["sim", "--compare", "--worlds", "corridor,moon"]);
+    assert!(!bad.status.success());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        stderr.contains("\"moon\"") && stderr.contains("warehouse"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("Engaged"), "nothing flew: {stderr}");
+}

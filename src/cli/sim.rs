@@ -130,6 +130,13 @@ fn sweep(config: &SimConfig, mut options: RunOptions, args: &SimArgs) -> Result<
         Some("all") => LAYOUTS.iter().map(|w| w.to_string()).collect(),
         Some(list) => sweep::parse_list(list, "--worlds").map_err(anyhow::Error::msg)?,
     };
+    // Checked before the first flight, so a typo at the end of the list costs no flights.
+    if let Some(unknown) = worlds.iter().find(|w| !LAYOUTS.contains(&w.as_str())) {
+        anyhow::bail!(
+            "--worlds: unknown world layout {unknown:?}; expected \"all\" or a list of {}",
+            LAYOUTS.join(", ")
+        );
+    }
     let seeds: Vec<u64> = match args.seeds.as_deref() {
         None => vec![config.sim.seed],
         Some(list) => sweep::parse_list(list, "--seeds")
