@@ -23,13 +23,13 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{Rotation3, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::action::{Action, ActionLimits};
 use super::observation::Observation;
 use super::Policy;
-use crate::perception::frames::{gimbal_rotation, optical_to_gimbal};
+use crate::perception::frames::{gimbal_rotation, optical_to_gimbal, vehicle_to_local_ned};
 use crate::perception::{
     check_positive, check_range, CameraAngles, ConfigValueError, OccupancyGrid,
 };
@@ -446,8 +446,7 @@ impl ReactivePolicy {
         let threshold = self.config.heatmap_peak_fraction * peak;
         // Optical ray -> vehicle (yaw-only) frame -> world-aligned NED.
         let camera_to_vehicle = gimbal_rotation(obs.camera) * optical_to_gimbal();
-        let vehicle_to_world = Rotation3::from_axis_angle(&Vector3::z_axis(), obs.state.yaw_rad);
-        let to_world = vehicle_to_world * camera_to_vehicle;
+        let to_world = vehicle_to_local_ned(obs.state.yaw_rad) * camera_to_vehicle;
         let (mut raw_total, mut total, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         for (index, &value) in obs.heatmap.iter().enumerate() {
             // Weights relative to the threshold, so cells just above it barely count.
@@ -478,7 +477,7 @@ impl ReactivePolicy {
             Some(target) if total >= explore_below * raw_total => {
                 let (aimed, pitch_clamped, yaw_clamped) = self.limits.clamp_camera(target);
                 let out_of_reach = (pitch_clamped || yaw_clamped)
-                    && self.not_yet_attended(&self.world_axis(aimed, obs.state.yaw_rad))
+                    && self.not_yet_attended(&world_axis(aimed, obs.state.yaw_rad))
                         < explore_below as f32;
                 match out_of_reach {
                     true => self.explore(obs.state.yaw_rad, fallback),
@@ -488,15 +487,8 @@ impl ReactivePolicy {
             _ if explore_below > 0.0 => self.explore(obs.state.yaw_rad, fallback),
             _ => return fallback,
         };
-        self.remember_aim(self.world_axis(aim, obs.state.yaw_rad));
+        self.remember_aim(world_axis(aim, obs.state.yaw_rad));
         aim
-    }
-
-    /// The optical axis (unit, world-aligned NED) of the camera at `angles` on a vehicle at `yaw`.
-    fn world_axis(&self, angles: CameraAngles, yaw: f32) -> Vector3<f32> {
-        let vehicle_to_world = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
-        (vehicle_to_world * gimbal_rotation(angles) * optical_to_gimbal() * Vector3::z())
-            .normalize()
     }
 
     /// Launches an exploratory saccade to the least attended aim.
@@ -516,7 +508,7 @@ impl ReactivePolicy {
                 pitch_rad: 0.0,
                 yaw_rad: -limit + 2.0 * limit * i as f32 / EXPLORE_CANDIDATES as f32,
             };
-            let distance = self.angle_to_recent_aims(&self.world_axis(aim, yaw));
+            let distance = self.angle_to_recent_aims(&world_axis(aim, yaw));
             let better = match best {
                 None => true,
                 Some((d, b)) => {
@@ -532,6 +524,12 @@ impl ReactivePolicy {
         }
         best.map_or(current, |(_, aim)| aim)
     }
+}
+
+/// The optical axis (unit, world-aligned NED) of the camera at `angles` on a vehicle at `yaw`.
+fn world_axis(angles: CameraAngles, yaw: f32) -> Vector3<f32> {
+    (vehicle_to_local_ned(yaw) * gimbal_rotation(angles) * optical_to_gimbal() * Vector3::z())
+        .normalize()
 }
 
 /// A saccade has arrived when the gimbal reads within this of its target on both axes.
