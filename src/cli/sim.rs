@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use gazepilot::policy::CameraMode;
 use gazepilot::sim::runner::{self, ClockMode, RunOptions, SimConfig};
 use gazepilot::sim::sweep::{self, ComparedPair};
-use gazepilot::sim::LAYOUTS;
+use gazepilot::sim::{World, LAYOUTS};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum CameraArg {
@@ -131,11 +131,8 @@ fn sweep(config: &SimConfig, mut options: RunOptions, args: &SimArgs) -> Result<
         Some(list) => sweep::parse_list(list, "--worlds").map_err(anyhow::Error::msg)?,
     };
     // Checked before the first flight, so a typo at the end of the list costs no flights.
-    if let Some(unknown) = worlds.iter().find(|w| !LAYOUTS.contains(&w.as_str())) {
-        anyhow::bail!(
-            "--worlds: unknown world layout {unknown:?}; expected \"all\" or a list of {}",
-            LAYOUTS.join(", ")
-        );
+    for world in &worlds {
+        World::check_layout(world).context("--worlds")?;
     }
     let seeds: Vec<u64> = match args.seeds.as_deref() {
         None => vec![config.sim.seed],

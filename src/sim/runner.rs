@@ -20,8 +20,9 @@
 //! With those hand-offs the mission is a function of (config, world, seed): the mission clock
 //! starts once PX4 is in offboard and armed, the runtime's link is engaged and its supervisor
 //! has released the hold (the camera and GazeLNN already run on the ground; the policy takes
-//! its first step on the mission's first tick, from a clean state), and everything after it (servo noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time
-//! only. Not deterministic: how long the wait on the ground takes in wall time, wall-clock
+//! its first step on the mission's first tick, from a clean state), and everything after it
+//! (servo noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time only.
+//! Not deterministic: how long the wait on the ground takes in wall time, wall-clock
 //! figures (latencies, gaps between setpoints, `held_steps` and `failsafe_events`, which count
 //! the wait on the ground), a mid-mission failsafe on a machine too slow for the widened data
 //! ages of `sim.toml`, and any run where a hand-off wait timed out (a non-zero
@@ -661,9 +662,9 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         }
 
         // 2. Before the mission the vehicle waits on the ground for PX4's rules, the runtime's
-        // engage logic and its supervisor's release; the camera and the policy already run,
-        // from the start pose. The mission clock starts once all of that has happened, so
-        // when it did in wall time does not change the mission.
+        // engage logic and its supervisor's release; the camera and GazeLNN already run, from
+        // the start pose. The mission clock starts once all of that has happened, so when it
+        // did in wall time does not change the mission.
         if mission_start.is_none() {
             let engaged = watch.health.latest().is_some_and(|h| h.engaged);
             if px4.sim.armed() && px4.sim.in_offboard() && engaged && !runtime.status().holding {

@@ -155,17 +155,7 @@ impl World {
     /// Generates the layout `name` from `seed`, guaranteeing a free path for a vehicle of
     /// [`DEFAULT_VEHICLE_RADIUS`] at [`FLIGHT_Z`].
     pub fn generate(name: &str, seed: u64) -> Result<World, SimError> {
-        let build: fn(&mut SplitMix64) -> WorldBuilder = match name {
-            "corridor" => build_corridor,
-            "office" => build_office,
-            "warehouse" => build_warehouse,
-            other => {
-                return Err(SimError::UnknownWorld {
-                    name: other.to_string(),
-                    expected: LAYOUTS.join(", "),
-                })
-            }
-        };
+        let build = builder(name)?;
         // Random furniture can block a door; redraw (deterministically) until a path exists.
         const ATTEMPTS: u64 = 64;
         for attempt in 0..ATTEMPTS {
@@ -183,6 +173,12 @@ impl World {
             seed,
             attempts: ATTEMPTS,
         })
+    }
+
+    /// Checks that `name` is one of [`LAYOUTS`] without building it (for checking a list of
+    /// worlds before flying any).
+    pub fn check_layout(name: &str) -> Result<(), SimError> {
+        builder(name).map(|_| ())
     }
 
     /// The object behind a surface id, if it is one.
@@ -812,6 +808,19 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
         x += len + rng.range(2.5, 4.5);
     }
     b
+}
+
+/// The generator of layout `name`.
+fn builder(name: &str) -> Result<fn(&mut SplitMix64) -> WorldBuilder, SimError> {
+    match name {
+        "corridor" => Ok(build_corridor),
+        "office" => Ok(build_office),
+        "warehouse" => Ok(build_warehouse),
+        other => Err(SimError::UnknownWorld {
+            name: other.to_string(),
+            expected: LAYOUTS.join(", "),
+        }),
+    }
 }
 
 /// A 20 x 16 m office: a central corridor between two rows of rooms with doors; desks,
