@@ -33,6 +33,10 @@ fn embedded_model_matches_the_recipe_reference() {
         header["model_sha256"], manifest["files"],
         "the parity fixture was written for another model: re-export with --parity"
     );
+    assert_eq!(
+        header["first_dt"], 0.0,
+        "the fixture predates the first step's dt = 0: re-write it with export --parity-only"
+    );
     let raw = std::fs::read(fixtures().join("reference.f32")).unwrap();
     let reference: Vec<f32> = raw
         .chunks_exact(4)

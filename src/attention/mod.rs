@@ -35,7 +35,8 @@ pub enum AttentionError {
 #[serde(deny_unknown_fields, default)]
 pub struct AttentionConfig {
     /// CfC time step between fixations, in units of the training set's mean fixation duration
-    /// (1 = an average fixation, as in flight).
+    /// (1 = an average fixation, as in flight). The first step of a frame has no previous
+    /// fixation and always runs with dt = 0, as in training.
     pub dt: f32,
     /// Heatmap Gaussian sigma as a fraction of the heatmap's width.
     pub heatmap_sigma: f32,
@@ -112,6 +113,8 @@ pub struct GazeLnn {
     image: Arc<Tensor>,
     prior: Arc<Tensor>,
     zero_hidden: Arc<Tensor>,
+    /// dt of the first step (0: nothing was fixated before it) and of the later steps.
+    first_dt: Arc<Tensor>,
     dt: Arc<Tensor>,
     scanpath: Scanpath,
 }
@@ -141,6 +144,7 @@ impl GazeLnn {
             zero_hidden: Arc::new(Tensor::zero::<f32>(&[1, meta.hidden])?),
             image: Arc::new(image),
             prior: Arc::new(prior),
+            first_dt: Arc::new(Tensor::zero::<f32>(&[1, 1])?),
             dt: Arc::new(dt),
             scanpath: Scanpath {
                 fixations: Vec::with_capacity(meta.steps),
@@ -212,8 +216,11 @@ impl GazeLnn {
         let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
         let mut prev = TValue::from_const(self.prior.clone());
         let mut hidden = TValue::from_const(self.zero_hidden.clone());
-        for _ in 0..self.graphs.meta.steps {
-            let dt = TValue::from_const(self.dt.clone());
+        for step in 0..self.graphs.meta.steps {
+            // Training gives the first step dt = 0 (models/gazelnn/gazelnn/data.py); a constant
+            // dt there scored 0.392 against 0.398 on the validation split.
+            let dt = if step == 0 { &self.first_dt } else { &self.dt };
+            let dt = TValue::from_const(dt.clone());
             let (map, next_hidden) = self.graphs.step(features.clone(), prev, hidden, dt)?;
             visit(floats(&map)?);
             prev = map;

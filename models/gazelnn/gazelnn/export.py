@@ -3,7 +3,8 @@
     python -m gazelnn.export --checkpoint runs/main/best.pt --out export
 
 Also checks the graphs against PyTorch in onnxruntime and writes the parity fixture that the
-Rust tests compare against (`--parity DIR`).
+Rust tests compare against (`--parity DIR`). `--parity-only` writes that fixture from graphs
+already in `--out`, without a checkpoint (after a change to the rollout, say).
 """
 
 from __future__ import annotations
@@ -102,6 +103,12 @@ def export_graphs(model: GazeLNN, out: Path, meta: dict) -> None:
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
 
+def rollout_dts(dt: float) -> list[float]:
+    """dt of each step of a frame: 0 for the first, which follows no fixation (as in training,
+    see data.load_samples), then `dt`."""
+    return [0.0] + [dt] * (STEPS - 1)
+
+
 def run_torch(model: GazeLNN, image: torch.Tensor, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Reference 8-step rollout with the exported step (probabilities fed back)."""
     model.eval()
@@ -109,8 +116,8 @@ def run_torch(model: GazeLNN, image: torch.Tensor, dt: float) -> tuple[np.ndarra
     with torch.no_grad():
         feats = model.encoder(image)
         prev, hidden, maps = centre_map(1), torch.zeros(1, HIDDEN), []
-        for _ in range(STEPS):
-            prev, hidden = step(feats, prev, hidden, torch.full((1, 1), dt))
+        for step_dt in rollout_dts(dt):
+            prev, hidden = step(feats, prev, hidden, torch.full((1, 1), step_dt))
             maps.append(prev.numpy().copy())
     return feats.numpy().reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
 
@@ -124,9 +131,9 @@ def run_onnxruntime(folder: Path, image: np.ndarray, dt: float) -> tuple[np.ndar
     prev = centre_map(1).numpy()
     hidden = np.zeros((1, HIDDEN), np.float32)
     maps = []
-    for _ in range(STEPS):
+    for step_dt in rollout_dts(dt):
         prev, hidden = step.run(None, {"features": feats, "prev_map": prev, "hidden": hidden,
-                                       "dt": np.full((1, 1), dt, np.float32)})
+                                       "dt": np.full((1, 1), step_dt, np.float32)})
         maps.append(prev)
     return feats.reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
 
@@ -140,9 +147,16 @@ def write_parity(
     (folder / "reference.f32").write_bytes(data.tobytes())
     argmax = [int(np.argmax(m)) for m in maps]
     manifest = json.loads((model_dir / "manifest.json").read_text())
-    header = {"model_sha256": manifest["files"], "dt": dt, "features": int(feats.size), "steps": STEPS, "map": [MAP_H, MAP_W],
-              "argmax_cells": [[a // MAP_W, a % MAP_W] for a in argmax],
-              "input": "2*sin(0.05*x + 0.09*y + 1.3*c), already normalised, [1,3,256,384]"}
+    header = {
+        "model_sha256": manifest["files"],
+        "dt": dt,
+        "first_dt": rollout_dts(dt)[0],
+        "features": int(feats.size),
+        "steps": STEPS,
+        "map": [MAP_H, MAP_W],
+        "argmax_cells": [[a // MAP_W, a % MAP_W] for a in argmax],
+        "input": "2*sin(0.05*x + 0.09*y + 1.3*c), already normalised, [1,3,256,384]",
+    }
     (folder / "reference.json").write_text(json.dumps(header, indent=1) + "\n")
 
 
@@ -151,8 +165,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--checkpoint", type=Path, help="best.pt of a run (random weights if absent)")
     p.add_argument("--out", type=Path, required=True, help="folder for encoder.onnx, step.onnx")
     p.add_argument("--parity", type=Path, help="write the Rust parity fixture here")
+    p.add_argument("--parity-only", action="store_true",
+                   help="only write --parity, from the graphs already in --out")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    if args.parity_only:
+        if not args.parity:
+            p.error("--parity-only needs --parity DIR")
+        feats, maps = run_onnxruntime(args.out, synthetic_image().numpy(), dt=1.0)
+        write_parity(args.parity, feats, maps, 1.0, args.out)
+        print(f"parity fixture written to {args.parity} from {args.out}")
+        return
 
     torch.manual_seed(args.seed)
     model = GazeLNN()

@@ -49,3 +49,23 @@ def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) 
     for (name, a), b in zip(model.state_dict().items(), fresh.state_dict().values()):
         if "num_batches_tracked" not in name:
             assert torch.equal(a, b), name
+
+
+def test_reference_rollout_is_the_training_rollout_at_mean_durations(tiny_dataset: Path) -> None:
+    """The export's reference rollout (the one Rust must match) gives the first step dt = 0 like
+    the training data, so at average fixation durations it equals the training forward pass."""
+    from gazelnn import data as D
+
+    samples = D.load_samples(tiny_dataset, D.load_split(tiny_dataset, "train"), 250.0)
+    assert export.rollout_dts(1.0) == samples[0].dts[1].tolist()  # every duration is the mean
+    torch.manual_seed(0)
+    model = GazeLNN().eval()
+    image = export.synthetic_image()
+    _, maps = export.run_torch(model, image, 1.0)
+    with torch.no_grad():
+        trained = model(image, torch.tensor([export.rollout_dts(1.0)])).exp()[0].numpy()
+    assert np.abs(maps - trained).max() < 1e-6
+    # A constant dt (the rollout before this convention) gives a different first map.
+    with torch.no_grad():
+        constant = model(image, torch.ones(1, 8)).exp()[0].numpy()
+    assert np.abs(constant[0] - trained[0]).max() > 1e-6
