@@ -50,3 +50,20 @@ def kl_dtw_loss(
     lengths = mask.sum(dim=1)
     cost = kl_cost_matrix(gt_prob, pred_logp)
     return (soft_dtw(cost, lengths, gamma) / lengths.clamp_min(1)).mean()
+
+
+def step_consensus_kl_loss(
+    pred_logp: torch.Tensor, gt_prob: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """Mean over real fixations of KL(consensus_t || pred_t), consensus_t being the mean of the
+    subjects' step-t maps: the maps a decoder that takes each step's argmax wants (the batch
+    holds one image's subjects, as in training).
+
+    pred_logp [B, T, M], gt_prob [B, T, M], mask [B, T] (True on real fixations).
+    """
+    weights = mask.to(gt_prob.dtype).unsqueeze(-1)  # [B, T, 1]
+    counts = weights.sum(dim=0)  # [T, 1]
+    consensus = (gt_prob * weights).sum(dim=0) / counts.clamp_min(1)  # [T, M]
+    eps = 1e-8
+    kl = (consensus * (torch.log(consensus + eps) - pred_logp)).sum(-1)  # [B, T]
+    return (kl * mask).sum() / mask.sum().clamp_min(1)

@@ -22,7 +22,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from . import data as D
-from .loss import kl_dtw_loss
+from .loss import kl_dtw_loss, step_consensus_kl_loss
 from .model import GazeLNN, describe
 from .weights import load_backbone_weights, load_onnx_weights
 
@@ -36,6 +36,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--sigma", type=float, default=1.5, help="target Gaussian sigma in map cells")
     p.add_argument("--gamma", type=float, default=0.1, help="soft-DTW smoothing")
+    p.add_argument("--loss", choices=["kl-dtw", "step-consensus"], default="kl-dtw",
+                   help="kl-dtw: the paper's, per subject; step-consensus: KL to the mean of "
+                   "the subjects' step-t maps (what a per-step argmax decoder wants)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init-onnx", type=Path, help="warm-start from an exported model folder")
     p.add_argument("--backbone-weights", type=Path, help="ImageNet MobileNetV3-Large state dict")
@@ -92,7 +95,11 @@ def run_epoch(
         target = D.target_maps(cells, args.sigma).to(device)
         with torch.set_grad_enabled(training):
             pred = model(image, sample.dts.to(device))
-            loss = kl_dtw_loss(pred, target, sample.mask.to(device), args.gamma)
+            mask = sample.mask.to(device)
+            if args.loss == "step-consensus":
+                loss = step_consensus_kl_loss(pred, target, mask)
+            else:
+                loss = kl_dtw_loss(pred, target, mask, args.gamma)
         if training:
             optimiser.zero_grad()
             loss.backward()

@@ -3,7 +3,7 @@ from __future__ import annotations
 import torch
 
 from gazelnn.data import target_maps
-from gazelnn.loss import kl_cost_matrix, kl_dtw_loss, soft_dtw
+from gazelnn.loss import kl_cost_matrix, kl_dtw_loss, soft_dtw, step_consensus_kl_loss
 
 
 def _maps(cells: list[tuple[float, float]]) -> torch.Tensor:
@@ -56,3 +56,20 @@ def test_loss_has_gradients() -> None:
     loss = kl_dtw_loss(torch.log_softmax(logits, -1), gt, torch.ones(1, 8, dtype=torch.bool))
     loss.backward()
     assert logits.grad is not None and float(logits.grad.abs().sum()) > 0
+
+
+def test_step_consensus_is_smallest_at_the_subjects_mean_and_ignores_padding() -> None:
+    a = _maps([(5.0 + i, 5.0 + 4 * i) for i in range(8)])
+    b = _maps([(25.0 - i, 40.0 - 4 * i) for i in range(8)])
+    gt = torch.cat([a, b])  # two subjects of one image
+    mask = torch.ones(2, 8, dtype=torch.bool)
+    mean = ((a + b) / 2).log().expand(2, -1, -1)
+    at_a = a.log().expand(2, -1, -1)
+    assert float(step_consensus_kl_loss(mean, gt, mask)) < 1e-4
+    assert float(step_consensus_kl_loss(at_a, gt, mask)) > 0.5
+    # Subject b's last three steps are padding: filling them with garbage changes nothing.
+    mask[1, 5:] = False
+    garbage = gt.clone()
+    garbage[1, 5:] = _maps([(30.0, 1.0)] * 8)[0, 5:]
+    assert torch.allclose(step_consensus_kl_loss(at_a, gt, mask),
+                          step_consensus_kl_loss(at_a, garbage, mask))

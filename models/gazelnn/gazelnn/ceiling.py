@@ -1,0 +1,125 @@
+"""How far can GazeLNN's decoder go with perfect maps? A leave-one-out human ceiling.
+
+GazeLNN predicts one map per step and gazepilot takes each map's argmax with inhibition of
+return. This script replaces the network by the other subjects' fixations on the same image and
+decodes them the same way, so its score bounds what better training of this model family can
+reach with this decoder:
+
+- `per-step`: map t is a sum of Gaussians at the other subjects' t-th fixations (what a
+  perfectly trained step would predict under the KL loss to averaged targets);
+- `pooled`: every step sees all the other subjects' fixations (a perfect saliency map, no order).
+
+It writes the scanpath pairs in the schema of `gazepilot metrics` (which scores them, so both use
+one ScanMatch):
+
+    python -m gazelnn.ceiling --data ../../../shared/datasets/osie --split val --mode per-step \\
+        | ../../target/release/gazepilot metrics - | python -m gazelnn.ceiling --summarise
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+MAP_W, MAP_H = 48, 32
+STEPS = 8
+MIN_FIXATIONS = 4
+TARGET_SIGMA = 1.5  # cells, as the training targets (data.py)
+
+
+def gaussian_map(cells: list[tuple[float, float]], sigma: float = TARGET_SIGMA) -> np.ndarray:
+    """Sum of Gaussians at (row, col) positions in map cells (cell centres at +0.5)."""
+    rows = np.arange(MAP_H)[:, None] + 0.5
+    cols = np.arange(MAP_W)[None, :] + 0.5
+    out = np.zeros((MAP_H, MAP_W))
+    for r, c in cells:
+        out += np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * sigma**2))
+    return out
+
+
+def argmax_inhibited(values: np.ndarray, earlier: list[tuple[int, int]], radius: float) -> int:
+    """gazepilot's decoder: the largest cell farther than `radius` cells from every earlier
+    fixation (first on ties); the plain argmax when every cell is inhibited."""
+    flat = values.reshape(-1)
+    if radius > 0 and earlier:
+        rows, cols = np.divmod(np.arange(flat.size), MAP_W)
+        free = np.ones(flat.size, dtype=bool)
+        for r, c in earlier:
+            free &= (rows - r) ** 2 + (cols - c) ** 2 >= radius**2
+        if free.any():
+            return int(np.flatnonzero(free)[np.argmax(flat[free])])
+    return int(np.argmax(flat))
+
+
+def decode(maps: list[np.ndarray], radius: float) -> list[tuple[int, int]]:
+    chosen: list[tuple[int, int]] = []
+    for m in maps:
+        chosen.append(divmod(argmax_inhibited(m, chosen, radius), MAP_W))
+    return chosen
+
+
+def to_cell(x: float, y: float, width: float, height: float) -> tuple[float, float]:
+    """1-based dataset pixels -> (row, col) in map cells, as data.load_samples."""
+    return (y - 1.0) / height * MAP_H, (x - 1.0) / width * MAP_W
+
+
+def ceiling_pairs(data: dict, images: set[str], mode: str, radius: float) -> dict:
+    """Each kept subject's first 8 fixations (0-based px) against the scanpath decoded from
+    the other kept subjects of the same image."""
+    width, height = float(data["image_width"]), float(data["image_height"])
+    cell_w, cell_h = width / MAP_W, height / MAP_H
+    pairs = []
+    for entry in data["images"]:
+        if entry["image"] not in images:
+            continue
+        kept = [s["fixations"] for s in entry["subjects"] if len(s["fixations"]) >= MIN_FIXATIONS]
+        for i, reference in enumerate(kept):
+            others = [[to_cell(f[0], f[1], width, height) for f in o[:STEPS]]
+                      for j, o in enumerate(kept) if j != i]
+            pooled = gaussian_map([c for o in others for c in o])
+            maps = []
+            for t in range(STEPS):
+                at_t = [o[t] for o in others if len(o) > t]
+                maps.append(pooled if mode == "pooled" or not at_t else gaussian_map(at_t))
+            predicted = [[(c + 0.5) * cell_w, (r + 0.5) * cell_h, 0.0]
+                         for r, c in decode(maps, radius)]
+            truth = [[f[0] - 1.0, f[1] - 1.0, f[2]] for f in reference[:STEPS]]
+            pairs.append({"a": truth, "b": predicted})
+    return {"width": width, "height": height, "pairs": pairs}
+
+
+def summarise(lines: list[str]) -> str:
+    scores = [json.loads(line)["scanmatch"] for line in lines if line.strip()]
+    mean = sum(scores) / len(scores)
+    std = math.sqrt(sum((s - mean) ** 2 for s in scores) / len(scores))
+    return f"ScanMatch {mean:.3f} ({std:.3f}) over {len(scores)} pairs"
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--data", type=Path, help="dataset folder (fixations.json, split.json)")
+    p.add_argument("--split", default="val")
+    p.add_argument("--mode", choices=["per-step", "pooled"], default="per-step")
+    p.add_argument("--radius", type=float, default=3.0, help="inhibition radius in map cells")
+    p.add_argument("--summarise", action="store_true",
+                   help="read `gazepilot metrics` lines on stdin and print the mean ScanMatch")
+    args = p.parse_args(argv)
+    if args.summarise:
+        print(summarise(sys.stdin.readlines()))
+        return
+    if args.data is None:
+        p.error("--data is needed unless --summarise")
+    data = json.loads((args.data / "fixations.json").read_text())
+    split = json.loads((args.data / "split.json").read_text())
+    if args.split not in split:
+        p.error(f"split {args.split!r} is not in split.json (it has {', '.join(split)})")
+    json.dump(ceiling_pairs(data, set(split[args.split]), args.mode, args.radius), sys.stdout)
+
+
+if __name__ == "__main__":
+    main()
