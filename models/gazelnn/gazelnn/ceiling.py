@@ -95,6 +95,8 @@ def ceiling_pairs(data: dict, images: set[str], mode: str, radius: float) -> dic
 
 def summarise(lines: list[str]) -> str:
     scores = [json.loads(line)["scanmatch"] for line in lines if line.strip()]
+    if not scores:
+        raise SystemExit("no `gazepilot metrics` lines on stdin")
     mean = sum(scores) / len(scores)
     std = math.sqrt(sum((s - mean) ** 2 for s in scores) / len(scores))
     return f"ScanMatch {mean:.3f} ({std:.3f}) over {len(scores)} pairs"
@@ -114,10 +116,14 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.data is None:
         p.error("--data is needed unless --summarise")
+    for name in ("fixations.json", "split.json"):
+        if not (args.data / name).is_file():
+            p.error(f"{args.data / name} not found: --data wants a folder in the OSIE layout")
     data = json.loads((args.data / "fixations.json").read_text())
     split = json.loads((args.data / "split.json").read_text())
-    if args.split not in split:
-        p.error(f"split {args.split!r} is not in split.json (it has {', '.join(split)})")
+    splits = [k for k, v in split.items() if isinstance(v, list)]
+    if args.split not in splits:
+        p.error(f"split {args.split!r} is not in split.json (it has {', '.join(splits)})")
     json.dump(ceiling_pairs(data, set(split[args.split]), args.mode, args.radius), sys.stdout)
 
 

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gazelnn import ceiling as C
 
@@ -32,3 +33,5 @@ def test_per_step_ceiling_reproduces_a_scanpath_every_subject_shares() -> None:
 def test_summary_averages_the_metric_lines() -> None:
     lines = ['{"scanmatch": 0.25}', '{"scanmatch": 0.75}', ""]
     assert C.summarise(lines) == "ScanMatch 0.500 (0.250) over 2 pairs"
+    with pytest.raises(SystemExit, match="no `gazepilot metrics` lines"):
+        C.summarise([""])
