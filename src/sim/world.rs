@@ -691,66 +691,47 @@ pub fn random_poster_material(rng: &mut SplitMix64) -> Material {
     }
 }
 
-/// Posters on both faces of a straight wall segment along x at `y` (the faces are y ± half
-/// thickness), every few metres with some left out.
-fn posters_along_x(
-    b: &mut WorldBuilder,
-    rng: &mut SplitMix64,
-    y: f64,
-    x0: f64,
-    x1: f64,
-    faces: &[i8],
-) {
-    let half = WALL_THICKNESS / 2.0;
-    for &side in faces {
-        let mut x = x0 + rng.range(0.8, 2.5);
-        while x < x1 - 0.8 {
-            if rng.chance(0.6) {
-                let w = rng.range(0.8, 1.6);
-                let h = rng.range(0.7, 1.2);
-                let zc = -rng.range(1.2, 1.9);
-                let at = PosterPlacement {
-                    normal: [0, side],
-                    face: y + half * f64::from(side),
-                    along: x,
-                    z_centre: zc,
-                    width: w,
-                    height: h,
-                };
-                b.poster(at, random_poster_material(rng));
-            }
-            x += rng.range(2.5, 5.0);
-        }
-    }
+/// The horizontal axis a straight wall segment runs along.
+#[derive(Debug, Clone, Copy)]
+enum WallAxis {
+    X,
+    Y,
 }
 
-fn posters_along_y(
+/// Posters on the given faces of a straight wall segment running along `axis` from `from` to
+/// `to`, whose centre line is at `across` on the other axis (the faces are `across` ± half the
+/// thickness), every few metres with some left out.
+fn posters_along(
     b: &mut WorldBuilder,
     rng: &mut SplitMix64,
-    x: f64,
-    y0: f64,
-    y1: f64,
+    axis: WallAxis,
+    across: f64,
+    from: f64,
+    to: f64,
     faces: &[i8],
 ) {
     let half = WALL_THICKNESS / 2.0;
     for &side in faces {
-        let mut y = y0 + rng.range(0.8, 2.5);
-        while y < y1 - 0.8 {
+        let mut along = from + rng.range(0.8, 2.5);
+        while along < to - 0.8 {
             if rng.chance(0.6) {
-                let w = rng.range(0.8, 1.6);
-                let h = rng.range(0.7, 1.2);
-                let zc = -rng.range(1.2, 1.9);
+                let width = rng.range(0.8, 1.6);
+                let height = rng.range(0.7, 1.2);
+                let z_centre = -rng.range(1.2, 1.9);
                 let at = PosterPlacement {
-                    normal: [side, 0],
-                    face: x + half * f64::from(side),
-                    along: y,
-                    z_centre: zc,
-                    width: w,
-                    height: h,
+                    normal: match axis {
+                        WallAxis::X => [0, side],
+                        WallAxis::Y => [side, 0],
+                    },
+                    face: across + half * f64::from(side),
+                    along,
+                    z_centre,
+                    width,
+                    height,
                 };
                 b.poster(at, random_poster_material(rng));
             }
-            y += rng.range(2.5, 5.0);
+            along += rng.range(2.5, 5.0);
         }
     }
 }
@@ -762,18 +743,28 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
     let mut b = WorldBuilder::room(0.0, 0.0, length, width, height);
     b.start = Vector3::new(1.2, width / 2.0, FLIGHT_Z);
     b.goal = Vector3::new(length - 1.2, width / 2.0, FLIGHT_Z);
-    posters_along_x(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, length, &[1]);
-    posters_along_x(
+    posters_along(
         &mut b,
         rng,
+        WallAxis::X,
+        -WALL_THICKNESS / 2.0,
+        0.0,
+        length,
+        &[1],
+    );
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::X,
         width + WALL_THICKNESS / 2.0,
         0.0,
         length,
         &[-1],
     );
-    posters_along_y(
+    posters_along(
         &mut b,
         rng,
+        WallAxis::Y,
         length + WALL_THICKNESS / 2.0,
         0.0,
         width,
@@ -852,18 +843,34 @@ fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
             .map(|s| (rng.range(s[0] + 1.2, s[1] - 1.2), door))
             .collect();
         b.wall_x(y_wall, 0.0, w, &doors);
-        posters_along_x(&mut b, rng, y_wall, 0.0, w, &[-1, 1]);
+        posters_along(&mut b, rng, WallAxis::X, y_wall, 0.0, w, &[-1, 1]);
     }
     for &x in &splits_south[1..splits_south.len() - 1] {
         b.wall_y(x, 0.0, corridor_lo, &[]);
-        posters_along_y(&mut b, rng, x, 0.0, corridor_lo, &[-1, 1]);
+        posters_along(&mut b, rng, WallAxis::Y, x, 0.0, corridor_lo, &[-1, 1]);
     }
     for &x in &splits_north[1..splits_north.len() - 1] {
         b.wall_y(x, corridor_hi, d, &[]);
-        posters_along_y(&mut b, rng, x, corridor_hi, d, &[-1, 1]);
+        posters_along(&mut b, rng, WallAxis::Y, x, corridor_hi, d, &[-1, 1]);
     }
-    posters_along_x(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, w, &[1]);
-    posters_along_x(&mut b, rng, d + WALL_THICKNESS / 2.0, 0.0, w, &[-1]);
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::X,
+        -WALL_THICKNESS / 2.0,
+        0.0,
+        w,
+        &[1],
+    );
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::X,
+        d + WALL_THICKNESS / 2.0,
+        0.0,
+        w,
+        &[-1],
+    );
     // Furniture per room: a desk (below flight height), a tall cabinet against the outer wall,
     // sometimes a plant (green pole) or a bright chair-sized box.
     let rooms: Vec<(f64, f64, f64, f64)> = splits_south
@@ -1006,10 +1013,42 @@ fn build_warehouse(rng: &mut SplitMix64) -> WorldBuilder {
             Material::Flat(random_bright(rng)),
         );
     }
-    posters_along_x(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, w, &[1]);
-    posters_along_x(&mut b, rng, d + WALL_THICKNESS / 2.0, 0.0, w, &[-1]);
-    posters_along_y(&mut b, rng, -WALL_THICKNESS / 2.0, 0.0, d, &[1]);
-    posters_along_y(&mut b, rng, w + WALL_THICKNESS / 2.0, 0.0, d, &[-1]);
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::X,
+        -WALL_THICKNESS / 2.0,
+        0.0,
+        w,
+        &[1],
+    );
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::X,
+        d + WALL_THICKNESS / 2.0,
+        0.0,
+        w,
+        &[-1],
+    );
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::Y,
+        -WALL_THICKNESS / 2.0,
+        0.0,
+        d,
+        &[1],
+    );
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::Y,
+        w + WALL_THICKNESS / 2.0,
+        0.0,
+        d,
+        &[-1],
+    );
     b.start = Vector3::new(1.5, 1.8, FLIGHT_Z);
     b.start_yaw = 0.0;
     b.goal = Vector3::new(w - 1.5, d - 1.8, FLIGHT_Z);
