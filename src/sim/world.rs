@@ -736,6 +736,18 @@ fn posters_along(
     }
 }
 
+/// Posters on the inner faces of the outer walls of a `w` x `d` floor: the south and north
+/// walls, then (with `west_east`) the west and east ones, in that order of random draws.
+fn outer_wall_posters(b: &mut WorldBuilder, rng: &mut SplitMix64, w: f64, d: f64, west_east: bool) {
+    let half = WALL_THICKNESS / 2.0;
+    posters_along(b, rng, WallAxis::X, -half, 0.0, w, &[1]);
+    posters_along(b, rng, WallAxis::X, d + half, 0.0, w, &[-1]);
+    if west_east {
+        posters_along(b, rng, WallAxis::Y, -half, 0.0, d, &[1]);
+        posters_along(b, rng, WallAxis::Y, w + half, 0.0, d, &[-1]);
+    }
+}
+
 /// A 32 m corridor, 3.2 m wide, with boxes and cabinets alternating along its walls, a few
 /// poles, and posters on both walls.
 fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
@@ -853,24 +865,7 @@ fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
         b.wall_y(x, corridor_hi, d, &[]);
         posters_along(&mut b, rng, WallAxis::Y, x, corridor_hi, d, &[-1, 1]);
     }
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::X,
-        -WALL_THICKNESS / 2.0,
-        0.0,
-        w,
-        &[1],
-    );
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::X,
-        d + WALL_THICKNESS / 2.0,
-        0.0,
-        w,
-        &[-1],
-    );
+    outer_wall_posters(&mut b, rng, w, d, false);
     // Furniture per room: a desk (below flight height), a tall cabinet against the outer wall,
     // sometimes a plant (green pole) or a bright chair-sized box.
     let rooms: Vec<(f64, f64, f64, f64)> = splits_south
@@ -1013,42 +1008,7 @@ fn build_warehouse(rng: &mut SplitMix64) -> WorldBuilder {
             Material::Flat(random_bright(rng)),
         );
     }
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::X,
-        -WALL_THICKNESS / 2.0,
-        0.0,
-        w,
-        &[1],
-    );
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::X,
-        d + WALL_THICKNESS / 2.0,
-        0.0,
-        w,
-        &[-1],
-    );
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::Y,
-        -WALL_THICKNESS / 2.0,
-        0.0,
-        d,
-        &[1],
-    );
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::Y,
-        w + WALL_THICKNESS / 2.0,
-        0.0,
-        d,
-        &[-1],
-    );
+    outer_wall_posters(&mut b, rng, w, d, true);
     b.start = Vector3::new(1.5, 1.8, FLIGHT_Z);
     b.start_yaw = 0.0;
     b.goal = Vector3::new(w - 1.5, d - 1.8, FLIGHT_Z);
