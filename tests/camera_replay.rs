@@ -124,6 +124,14 @@ fn recording_of(frames: u64) -> (tempfile::TempDir, PathBuf, Vec<Frame>) {
     (tmp, dir, expected)
 }
 
+/// The error of opening `dir` as a replay with the default options.
+fn open_error(dir: &Path) -> CameraError {
+    match ReplaySource::open(dir, ReplayOptions::default(), Arc::new(ManualClock::new(0))) {
+        Ok(_) => panic!("{} opened as a replay", dir.display()),
+        Err(e) => e,
+    }
+}
+
 #[test]
 fn recorded_frames_replay_bit_exactly_with_their_relative_stamps() {
     let (_tmp, dir, expected) = recording_of(4);
@@ -191,13 +199,7 @@ fn a_bad_complete_index_line_is_an_error_with_its_number() {
         .collect();
     lines[1] = "{\"seq\": 1, \"stamp_ns\": \"soon\"}".to_string();
     fs::write(&index, lines.join("\n") + "\n").unwrap();
-    let err = ReplaySource::open(
-        &dir,
-        ReplayOptions::default(),
-        Arc::new(ManualClock::new(0)),
-    )
-    .err()
-    .unwrap();
+    let err = open_error(&dir);
     let message = err.to_string();
     assert!(message.contains("frames.jsonl line 2"), "{message}");
 }
@@ -210,13 +212,7 @@ fn stamps_going_backwards_are_rejected() {
     let mut lines: Vec<&str> = text.lines().collect();
     lines.swap(1, 2);
     fs::write(&index, lines.join("\n") + "\n").unwrap();
-    let err = ReplaySource::open(
-        &dir,
-        ReplayOptions::default(),
-        Arc::new(ManualClock::new(0)),
-    )
-    .err()
-    .unwrap();
+    let err = open_error(&dir);
     assert!(err.to_string().contains("line 3"), "{err}");
 }
 
@@ -224,13 +220,7 @@ fn stamps_going_backwards_are_rejected() {
 fn a_missing_frame_file_is_named_when_the_replay_opens() {
     let (_tmp, dir, _) = recording_of(3);
     fs::remove_file(dir.join("depth/000002.png")).unwrap();
-    let err = ReplaySource::open(
-        &dir,
-        ReplayOptions::default(),
-        Arc::new(ManualClock::new(0)),
-    )
-    .err()
-    .unwrap();
+    let err = open_error(&dir);
     let message = err.to_string();
     assert!(message.contains("depth/000002.png"), "{message}");
     assert!(message.contains("missing"), "{message}");
@@ -288,25 +278,13 @@ fn frames_of_the_wrong_size_or_type_are_reported_with_both_sizes() {
 fn a_missing_directory_or_metadata_is_named() {
     let tmp = tempfile::tempdir().unwrap();
     let missing = tmp.path().join("no-such-recording");
-    let err = ReplaySource::open(
-        &missing,
-        ReplayOptions::default(),
-        Arc::new(ManualClock::new(0)),
-    )
-    .err()
-    .unwrap();
+    let err = open_error(&missing);
     assert!(matches!(err, CameraError::ReplayDir { .. }), "{err}");
     assert!(err.to_string().contains("no-such-recording"), "{err}");
 
     let (_tmp, dir, _) = recording_of(1);
     fs::remove_file(dir.join(META_FILE)).unwrap();
-    let err = ReplaySource::open(
-        &dir,
-        ReplayOptions::default(),
-        Arc::new(ManualClock::new(0)),
-    )
-    .err()
-    .unwrap();
+    let err = open_error(&dir);
     assert!(err.to_string().contains("camera.json"), "{err}");
 }
 
