@@ -67,3 +67,21 @@ def step_consensus_kl_loss(
     eps = 1e-8
     kl = (consensus * (torch.log(consensus + eps) - pred_logp)).sum(-1)  # [B, T]
     return (kl * mask).sum() / mask.sum().clamp_min(1)
+
+
+SALIENCY_TEMPERATURE = 5.0  # the encoder's tanh map times this is read as saliency logits
+
+
+def pooled_saliency_kl_loss(
+    features: torch.Tensor, gt_prob: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """KL(all real fixations' maps, pooled || softmax(T * features)): asks the encoder's
+    one-channel map to be a saliency map of the image by itself.
+
+    features [1, 1, H, W] in (-1, 1), gt_prob [B, N, M], mask [B, N].
+    """
+    weights = mask.to(gt_prob.dtype).unsqueeze(-1)
+    pooled = (gt_prob * weights).sum(dim=(0, 1)) / weights.sum().clamp_min(1)  # [M]
+    logp = torch.log_softmax(SALIENCY_TEMPERATURE * features.reshape(-1), dim=0)
+    eps = 1e-8
+    return (pooled * (torch.log(pooled + eps) - logp)).sum()

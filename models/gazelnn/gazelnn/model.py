@@ -118,8 +118,12 @@ class GazeLNN(nn.Module):
         self.encoder = Encoder()
         self.step = Step()
 
-    def forward(self, image: torch.Tensor, dts: torch.Tensor) -> torch.Tensor:
-        """image [1,3,H,W], dts [B, STEPS] -> log-probabilities [B, STEPS, MAP_SIZE].
+    def forward(
+        self, image: torch.Tensor, dts: torch.Tensor, with_features: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """image [1,3,H,W], dts [B, STEPS] -> log-probabilities [B, STEPS, MAP_SIZE], and with
+        `with_features` also the encoder's feature map [1, 1, MAP_H, MAP_W] (a flag rather than
+        a second method so that DistributedDataParallel's forward still wraps the call).
 
         The image is encoded once and its B scanpaths (one per subject, each with its own dt
         sequence) are unrolled together; each step's map is fed back as the next 'previous map'.
@@ -134,7 +138,8 @@ class GazeLNN(nn.Module):
             logp = torch.log_softmax(logits, dim=1)
             out.append(logp)
             prev = logp.exp().reshape(batch, MAP_H, MAP_W)
-        return torch.stack(out, dim=1)
+        logp_all = torch.stack(out, dim=1)
+        return (logp_all, features) if with_features else logp_all
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -22,7 +22,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from . import data as D
-from .loss import kl_dtw_loss, step_consensus_kl_loss
+from .loss import kl_dtw_loss, pooled_saliency_kl_loss, step_consensus_kl_loss
 from .model import GazeLNN, describe
 from .weights import load_backbone_weights, load_onnx_weights
 
@@ -39,6 +39,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--loss", choices=["kl-dtw", "step-consensus"], default="kl-dtw",
                    help="kl-dtw: the paper's, per subject; step-consensus: KL to the mean of "
                    "the subjects' step-t maps (what a per-step argmax decoder wants)")
+    p.add_argument("--aux-saliency", type=float, default=0.0, metavar="WEIGHT",
+                   help="add WEIGHT x KL(pooled fixation map || the encoder's map as saliency)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init-onnx", type=Path, help="warm-start from an exported model folder")
     p.add_argument("--backbone-weights", type=Path, help="ImageNet MobileNetV3-Large state dict")
@@ -94,12 +96,14 @@ def run_epoch(
         image = D.normalise(pixels).unsqueeze(0).to(device)
         target = D.target_maps(cells, args.sigma).to(device)
         with torch.set_grad_enabled(training):
-            pred = model(image, sample.dts.to(device))
+            pred, features = model(image, sample.dts.to(device), with_features=True)
             mask = sample.mask.to(device)
             if args.loss == "step-consensus":
                 loss = step_consensus_kl_loss(pred, target, mask)
             else:
                 loss = kl_dtw_loss(pred, target, mask, args.gamma)
+            if args.aux_saliency > 0:
+                loss = loss + args.aux_saliency * pooled_saliency_kl_loss(features, target, mask)
         if training:
             optimiser.zero_grad()
             loss.backward()

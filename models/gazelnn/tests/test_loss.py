@@ -73,3 +73,19 @@ def test_step_consensus_is_smallest_at_the_subjects_mean_and_ignores_padding() -
     garbage[1, 5:] = _maps([(30.0, 1.0)] * 8)[0, 5:]
     assert torch.allclose(step_consensus_kl_loss(at_a, gt, mask),
                           step_consensus_kl_loss(at_a, garbage, mask))
+
+
+def test_pooled_saliency_is_smallest_when_the_encoder_map_matches_the_fixations() -> None:
+    from gazelnn.loss import SALIENCY_TEMPERATURE, pooled_saliency_kl_loss
+
+    gt = torch.cat([_maps([(8.0, 10.0)] * 8), _maps([(20.0, 36.0)] * 8)])
+    mask = torch.ones(2, 8, dtype=torch.bool)
+    pooled = gt.mean(dim=(0, 1)).reshape(1, 1, 32, 48)
+    # The features whose softmax(T * f) is the pooled map (beyond tanh's range; no matter here).
+    matching = pooled.log() / SALIENCY_TEMPERATURE
+    matching = matching - matching.max()
+    flat = torch.zeros(1, 1, 32, 48)
+    elsewhere = torch.full((1, 1, 32, 48), -1.0)
+    elsewhere[..., 30, 2] = 0.0
+    losses = [float(pooled_saliency_kl_loss(f, gt, mask)) for f in (matching, flat, elsewhere)]
+    assert losses[0] < 1e-4 < losses[1] < losses[2]
