@@ -14,6 +14,9 @@ one ScanMatch):
 
     python -m gazelnn.ceiling --data ../../../shared/datasets/osie --split val --mode per-step \\
         | ../../target/release/gazepilot metrics - | python -m gazelnn.ceiling --summarise
+
+`--chart PNG` runs both ceilings and `gazepilot eval` for the model and the baselines itself
+and draws their mean ScanMatch as bars (MODEL.md's picture).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -102,6 +106,67 @@ def summarise(lines: list[str]) -> str:
     return f"ScanMatch {mean:.3f} ({std:.3f}) over {len(scores)} pairs"
 
 
+def mean_scanmatch(metric_lines: list[str]) -> float:
+    scores = [json.loads(line)["scanmatch"] for line in metric_lines if line.strip()]
+    return sum(scores) / len(scores)
+
+
+def measure(data_dir: Path, split: str, gazepilot: Path, radius: float) -> dict[str, float]:
+    """Mean ScanMatch of the baselines, the embedded model, the humans and both ceilings."""
+    def run(args: list[str], stdin: str | None = None) -> str:
+        done = subprocess.run([str(gazepilot), *args], input=stdin, capture_output=True,
+                              text=True, check=False)
+        if done.returncode != 0:
+            raise SystemExit(f"{gazepilot} {' '.join(args)} failed: {done.stderr.strip()}")
+        return done.stdout
+
+    common = ["eval", "--dataset", str(data_dir), "--split", split, "--json"]
+    scores = {}
+    for label, extra in (("centre", ["--baseline", "center"]),
+                         ("Itti-Koch", ["--baseline", "itti-koch"]),
+                         ("GazeLNN", ["--inhibition-radius", str(radius)])):
+        result = json.loads(run(common + extra))
+        scores[label] = result["model"]["scanmatch"]["mean"]
+    scores["human"] = result["human"]["scanmatch"]["mean"]
+    data = json.loads((data_dir / "fixations.json").read_text())
+    images = set(json.loads((data_dir / "split.json").read_text())[split])
+    for label, mode in (("ceiling, pooled", "pooled"), ("ceiling, per step", "per-step")):
+        pairs = json.dumps(ceiling_pairs(data, images, mode, radius))
+        scores[label] = mean_scanmatch(run(["metrics", "-"], pairs).splitlines())
+    return scores
+
+
+def draw_chart(scores: dict[str, float], out: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def colour(label: str) -> str:
+        if label == "GazeLNN":
+            return "#d62728"
+        if label == "human":
+            return "#1f77b4"
+        return "#2ca02c" if label.startswith("ceiling") else "#b0b0b0"
+
+    labels = list(scores)
+    colours = [colour(k) for k in labels]
+    fig, ax = plt.subplots(figsize=(6.4, 3.4), dpi=120)
+    bars = ax.barh(labels, [scores[k] for k in labels], color=colours)
+    for bar, k in zip(bars, labels):
+        ax.text(bar.get_width() + 0.005, bar.get_y() + bar.get_height() / 2, f"{scores[k]:.3f}",
+                va="center", fontsize=8)
+    if "human" in scores:
+        ax.axvline(scores["human"], color="#1f77b4", linestyle="--", linewidth=1)
+    ax.set_xlim(0, max(scores.values()) * 1.15)
+    ax.invert_yaxis()
+    ax.set_xlabel("mean ScanMatch (higher is better)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--data", type=Path, help="dataset folder (fixations.json, split.json)")
@@ -110,6 +175,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--radius", type=float, default=3.0, help="inhibition radius in map cells")
     p.add_argument("--summarise", action="store_true",
                    help="read `gazepilot metrics` lines on stdin and print the mean ScanMatch")
+    p.add_argument("--chart", type=Path, metavar="PNG",
+                   help="score everything with gazepilot and draw the bars into PNG")
+    p.add_argument("--gazepilot", type=Path, default=Path("../../target/release/gazepilot"),
+                   help="the gazepilot binary --chart runs")
     args = p.parse_args(argv)
     if args.summarise:
         print(summarise(sys.stdin.readlines()))
@@ -124,6 +193,15 @@ def main(argv: list[str] | None = None) -> None:
     splits = [k for k, v in split.items() if isinstance(v, list)]
     if args.split not in splits:
         p.error(f"split {args.split!r} is not in split.json (it has {', '.join(splits)})")
+    if args.chart:
+        if not args.gazepilot.is_file():
+            p.error(f"--gazepilot {args.gazepilot}: no such file (cargo build --release)")
+        scores = measure(args.data, args.split, args.gazepilot, args.radius)
+        title = (f"OSIE {args.split} split, inhibition radius {args.radius:g}\n"
+                 "ceilings: the other subjects' fixations through gazepilot's decoder")
+        draw_chart(scores, args.chart, title)
+        print(json.dumps(scores))
+        return
     json.dump(ceiling_pairs(data, set(split[args.split]), args.mode, args.radius), sys.stdout)
 
 

@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -35,3 +38,38 @@ def test_summary_averages_the_metric_lines() -> None:
     assert C.summarise(lines) == "ScanMatch 0.500 (0.250) over 2 pairs"
     with pytest.raises(SystemExit, match="no `gazepilot metrics` lines"):
         C.summarise([""])
+
+
+FAKE_GAZEPILOT = """#!{python}
+import json, sys
+args = sys.argv[1:]
+if args[0] == "eval":
+    value = {{"center": 0.2, "itti-koch": 0.3}}.get(
+        args[args.index("--baseline") + 1] if "--baseline" in args else "", 0.4)
+    print(json.dumps({{"model": {{"scanmatch": {{"mean": value}}}},
+                       "human": {{"scanmatch": {{"mean": 0.5}}}}}}))
+elif args[0] == "metrics":
+    for _ in json.load(sys.stdin)["pairs"]:
+        print(json.dumps({{"scanmatch": 0.6}}))
+else:
+    sys.exit("unknown command")
+"""
+
+
+def test_chart_scores_every_bar_through_gazepilot_and_draws_them(
+    tiny_dataset: Path, tmp_path: Path
+) -> None:
+    fake = tmp_path / "gazepilot"
+    fake.write_text(FAKE_GAZEPILOT.format(python=sys.executable))
+    fake.chmod(0o755)
+    scores = C.measure(tiny_dataset, "val", fake, radius=3)
+    assert scores == {"centre": 0.2, "Itti-Koch": 0.3, "GazeLNN": 0.4, "human": 0.5,
+                      "ceiling, pooled": 0.6, "ceiling, per step": 0.6}
+    out = tmp_path / "chart.png"
+    C.draw_chart(scores, out, "test")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    broken = tmp_path / "broken"
+    broken.write_text(f"#!{sys.executable}\nimport sys; sys.exit('boom')\n")
+    broken.chmod(0o755)
+    with pytest.raises(SystemExit, match="boom"):
+        C.measure(tiny_dataset, "val", broken, radius=3)
