@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use gazepilot::gimbal::emulator::{Fault, PtyServoBus, ServoBusEmulator};
 use gazepilot::gimbal::{
     latest, BusCounters, GimbalCommand, GimbalConfig, GimbalError, GimbalFeedback, GimbalThread,
-    Publisher, Stamped, Subscriber,
+    LatestReader, LatestWriter, Stamped,
 };
 
 /// Generous: the machine is shared, and these are guards against hanging, not timings.
@@ -16,8 +16,8 @@ const PATIENCE: Duration = Duration::from_secs(10);
 struct Rig {
     bus: PtyServoBus,
     config: GimbalConfig,
-    commands: Publisher<Stamped<GimbalCommand>>,
-    feedback: Subscriber<Stamped<GimbalFeedback>>,
+    commands: LatestWriter<Stamped<GimbalCommand>>,
+    feedback: LatestReader<Stamped<GimbalFeedback>>,
     thread: Option<GimbalThread>,
 }
 

@@ -2,8 +2,8 @@
 //! both present positions, converts them to calibrated angles and publishes them with their
 //! health counters. Protocol faults are counted and logged, never fatal.
 //!
-//! Hand-off: the newest [`GimbalCommand`] comes from a latest-value [`Subscriber`]; the newest
-//! [`GimbalFeedback`] goes to a [`Publisher`]. Neither side can block the other. An axis that
+//! Hand-off: the newest [`GimbalCommand`] comes from a latest-value [`LatestReader`]; the newest
+//! [`GimbalFeedback`] goes to a [`LatestWriter`]. Neither side can block the other. An axis that
 //! gave no valid reading for `servo_timeout_ms` raises its timeout flag in the feedback; the
 //! supervisor decides what to do about it (and watches the feedback's age, which covers a
 //! stuck or dead serial thread).
@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use super::calibration::{AxisCalibration, GimbalConfig};
-use super::latest::{Publisher, Stamped, Subscriber};
 use super::scs::{self, FrameError, PacketParser, ReplyError};
+use crate::pipeline::latest::{LatestReader, LatestWriter, Stamped};
 
 /// The serial port as the driver needs it: bytes both ways and a settable read timeout.
 /// Implemented for `serialport` ports; tests may implement it for an in-memory bus.
@@ -418,8 +418,8 @@ impl<P: ServoPort> GimbalDriver<P> {
     /// is centre.
     pub fn run(
         mut self,
-        mut commands: Subscriber<Stamped<GimbalCommand>>,
-        mut feedback: Publisher<Stamped<GimbalFeedback>>,
+        mut commands: LatestReader<Stamped<GimbalCommand>>,
+        feedback: LatestWriter<Stamped<GimbalFeedback>>,
         stop: &StopFlag,
     ) -> BusCounters {
         tracing::info!(
@@ -477,8 +477,8 @@ impl GimbalThread {
     /// Opens the configured port and starts the loop on a thread named `gimbal-serial`.
     pub fn spawn(
         config: &GimbalConfig,
-        commands: Subscriber<Stamped<GimbalCommand>>,
-        feedback: Publisher<Stamped<GimbalFeedback>>,
+        commands: LatestReader<Stamped<GimbalCommand>>,
+        feedback: LatestWriter<Stamped<GimbalFeedback>>,
     ) -> Result<Self, GimbalError> {
         let port = open_port(config)?;
         Self::spawn_on(GimbalDriver::new(port, config), commands, feedback)
@@ -487,8 +487,8 @@ impl GimbalThread {
     /// Starts the loop of an existing driver (any [`ServoPort`]).
     pub fn spawn_on<P: ServoPort + 'static>(
         driver: GimbalDriver<P>,
-        commands: Subscriber<Stamped<GimbalCommand>>,
-        feedback: Publisher<Stamped<GimbalFeedback>>,
+        commands: LatestReader<Stamped<GimbalCommand>>,
+        feedback: LatestWriter<Stamped<GimbalFeedback>>,
     ) -> Result<Self, GimbalError> {
         let stop = StopFlag::new();
         let thread_stop = stop.clone();

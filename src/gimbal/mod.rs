@@ -3,13 +3,11 @@
 //! - [`scs`]: the wire codec (pure, no I/O).
 //! - [`calibration`]: the `[gimbal]` config section and angle <-> raw conversion.
 //! - [`driver`]: the serial thread (write goals, read potentiometers, health counters).
-//! - [`latest`]: the latest-value hand-off between threads.
 //! - [`emulator`]: the servo side of the bus, for tests and the simulator.
 
 pub mod calibration;
 pub mod driver;
 pub mod emulator;
-pub mod latest;
 pub mod scs;
 
 pub use calibration::{AxisCalibration, AxisConfig, ConfigError, GimbalConfig};
@@ -17,4 +15,5 @@ pub use driver::{
     open_port, AxisFeedback, AxisReading, BusCounters, GimbalCommand, GimbalDriver, GimbalError,
     GimbalFeedback, GimbalThread, ServoPort, StopFlag,
 };
-pub use latest::{latest, Publisher, Stamped, Subscriber};
+// The serial thread hands off through the crate's one latest-value slot.
+pub use crate::pipeline::latest::{latest, LatestReader, LatestWriter, Stamped};

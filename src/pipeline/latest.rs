@@ -1,13 +1,44 @@
 //! A latest-value hand-off: the producer never blocks, each consumer reads the newest value.
 //!
 //! The one generic slot of the crate (moved here from `flight::latest`, which re-exports it):
-//! the pipeline's threads, the MAVLink link and the simulator all hand values off through it.
+//! the pipeline's threads, the MAVLink link, the gimbal's serial thread and the simulator all
+//! hand values off through it.
 //!
 //! Built on one single-slot crossbeam channel per reader (lock-free, no allocation after setup):
 //! publishing evicts a value the reader has not taken yet, and a reader keeps the last value it
 //! took, so a slow consumer only ever skips stale values and never stalls the producer.
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
+use std::time::{Duration, Instant};
+
+/// A value with the monotonic time it was produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped<T> {
+    pub value: T,
+    pub at: Instant,
+}
+
+impl<T> Stamped<T> {
+    pub fn now(value: T) -> Self {
+        Self {
+            value,
+            at: Instant::now(),
+        }
+    }
+
+    /// How old the value is at `now`; zero if `now` is earlier than the stamp.
+    pub fn age_at(&self, now: Instant) -> Duration {
+        now.saturating_duration_since(self.at)
+    }
+}
+
+/// A new slot with its first reader; make the other readers with [`LatestWriter::reader`]
+/// before the writer moves to its thread.
+pub fn latest<T: Clone>() -> (LatestWriter<T>, LatestReader<T>) {
+    let mut writer = LatestWriter::new();
+    let reader = writer.reader();
+    (writer, reader)
+}
 
 /// The producing end; hand it to the producer thread once all readers are made.
 pub struct LatestWriter<T> {
@@ -77,7 +108,7 @@ impl<T> LatestReader<T> {
 
     /// Waits up to `timeout` for a value newer than the one last taken; `None` on timeout
     /// (or when the writer is gone). Never blocks the producer.
-    pub fn wait_newer(&mut self, timeout: std::time::Duration) -> Option<&T> {
+    pub fn wait_newer(&mut self, timeout: Duration) -> Option<&T> {
         match self.slot.recv_timeout(timeout) {
             Ok(value) => {
                 self.newest = Some(value);
@@ -119,6 +150,15 @@ mod tests {
         );
         producer.join().unwrap();
         assert_eq!(reader.updates(), 1);
+    }
+
+    #[test]
+    fn a_stamp_ages_with_time_and_never_goes_negative() {
+        let stamped = Stamped::now(1u8);
+        let later = stamped.at + Duration::from_millis(30);
+        assert_eq!(stamped.age_at(later), Duration::from_millis(30));
+        let earlier = stamped.at - Duration::from_millis(5);
+        assert_eq!(stamped.age_at(earlier), Duration::ZERO);
     }
 
     #[test]

@@ -33,11 +33,11 @@ use crate::attention::GazeLnn;
 use crate::camera::{CameraSource, Frame, FrameStatus};
 use crate::config::Config;
 use crate::flight::{FlightHealth, FlightLink, LinkIo, LinkStats, Telemetry, VelocityCommand};
-use crate::gimbal::{GimbalCommand, GimbalFeedback, GimbalThread, Publisher, Stamped, Subscriber};
+use crate::gimbal::{GimbalCommand, GimbalFeedback, GimbalThread};
 use crate::perception::{BodyTilt, CameraAngles, HeatmapRef};
 use crate::policy::{ObservationBuilder, ObservationInputs, Policy, RobotState};
 use flightlog::{FlightLog, LogSender, Record, Stage, StageLatency};
-use latest::{LatestReader, LatestWriter};
+use latest::{LatestReader, LatestWriter, Stamped};
 use supervisor::{reason, Failsafe, FailsafeEvent, Inputs};
 
 /// A policy the pipeline can run on its thread.
@@ -68,8 +68,8 @@ pub struct Observers {
     pub telemetry: LatestReader<Telemetry>,
     /// The MAVLink link's view of PX4 (heartbeat, offboard, engaged).
     pub health: LatestReader<FlightHealth>,
-    pub gimbal_commands: Option<Subscriber<Stamped<GimbalCommand>>>,
-    pub gimbal_feedback: Option<Subscriber<Stamped<GimbalFeedback>>>,
+    pub gimbal_commands: Option<LatestReader<Stamped<GimbalCommand>>>,
+    pub gimbal_feedback: Option<LatestReader<Stamped<GimbalFeedback>>>,
 }
 
 /// One camera frame as handed on, stamped when it arrived.
@@ -410,16 +410,22 @@ impl Runtime {
         )
         .context("cannot start the MAVLink link")?;
 
-        let (gimbal, mut gimbal_commands, gimbal_feedback) = match &config.gimbal {
+        // Every reader of the feedback is made here, before its writer moves to the serial
+        // thread: the supervisor's, the policy's and the observers'.
+        let (
+            gimbal,
+            mut gimbal_commands,
+            [gimbal_feedback, feedback_for_policy, feedback_for_observer],
+        ) = match &config.gimbal {
             Some(gimbal_config) => {
-                let (command_pub, command_sub) = crate::gimbal::latest::<Stamped<GimbalCommand>>();
-                let (feedback_pub, feedback_sub) =
-                    crate::gimbal::latest::<Stamped<GimbalFeedback>>();
+                let (command_pub, command_sub) = latest::latest::<Stamped<GimbalCommand>>();
+                let mut feedback_pub = LatestWriter::<Stamped<GimbalFeedback>>::new();
+                let readers = [(); 3].map(|()| Some(feedback_pub.reader()));
                 let thread = GimbalThread::spawn(gimbal_config, command_sub, feedback_pub)
                     .context("cannot start the gimbal serial thread")?;
-                (Some(thread), Some(command_pub), Some(feedback_sub))
+                (Some(thread), Some(command_pub), readers)
             }
-            None => (None, None, None),
+            None => (None, None, [None, None, None]),
         };
         let observers = match (
             commands_for_observer,
@@ -431,8 +437,8 @@ impl Runtime {
                 commands,
                 telemetry,
                 health,
-                gimbal_commands: gimbal_commands.as_mut().map(Publisher::subscribe),
-                gimbal_feedback: gimbal_feedback.clone(),
+                gimbal_commands: gimbal_commands.as_mut().map(LatestWriter::reader),
+                gimbal_feedback: feedback_for_observer,
             }),
             _ => None,
         };
@@ -496,7 +502,7 @@ impl Runtime {
                 frames: frames_for_policy,
                 attention: attention_for_policy,
                 telemetry: telemetry_for_policy,
-                gimbal_feedback: gimbal_feedback.clone(),
+                gimbal_feedback: feedback_for_policy,
                 commands,
                 gimbal_commands,
                 shared: shared.clone(),
@@ -762,9 +768,9 @@ struct PolicyThread {
     frames: LatestReader<FrameOut>,
     attention: LatestReader<AttentionOut>,
     telemetry: LatestReader<Telemetry>,
-    gimbal_feedback: Option<Subscriber<Stamped<GimbalFeedback>>>,
+    gimbal_feedback: Option<LatestReader<Stamped<GimbalFeedback>>>,
     commands: LatestWriter<VelocityCommand>,
-    gimbal_commands: Option<Publisher<Stamped<GimbalCommand>>>,
+    gimbal_commands: Option<LatestWriter<Stamped<GimbalCommand>>>,
     shared: Arc<Shared>,
     log: LogSender,
 }
@@ -969,7 +975,7 @@ struct SupervisorThread {
     attention: LatestReader<AttentionOut>,
     telemetry: LatestReader<Telemetry>,
     health: LatestReader<FlightHealth>,
-    gimbal_feedback: Option<Subscriber<Stamped<GimbalFeedback>>>,
+    gimbal_feedback: Option<LatestReader<Stamped<GimbalFeedback>>>,
     link: Option<FlightLink>,
     gimbal: Option<GimbalThread>,
     link_stats: Arc<Mutex<LinkStats>>,
@@ -997,8 +1003,9 @@ impl SupervisorThread {
             }
             let servo = match &mut self.gimbal_feedback {
                 Some(feedback) => {
-                    let fresh = feedback.refresh();
+                    let seen = feedback.updates();
                     let value = feedback.latest().copied();
+                    let fresh = feedback.updates() != seen;
                     if let (true, Some(f)) = (fresh, value) {
                         self.log.send(Record::Servo(f.at, f.value));
                     }
