@@ -158,6 +158,23 @@ mod tests {
             .collect()
     }
 
+    /// Registers a `size` heatmap onto the observation with every depth pixel at `metres`.
+    fn register_at(
+        registrar: &HeatmapRegistrar,
+        metres: f32,
+        size: (u32, u32),
+        heat: &[f32],
+        out: &mut [f32],
+    ) {
+        registrar
+            .register(
+                &uniform_depth(metres),
+                HeatmapRef::new(size.0, size.1, heat).unwrap(),
+                out,
+            )
+            .unwrap();
+    }
+
     fn peak(map: &[f32], width: usize) -> (usize, usize) {
         let index = map
             .iter()
@@ -175,13 +192,7 @@ mod tests {
             .collect();
         let registrar = HeatmapRegistrar::new(&OBS, &OBS, &Isometry3::identity());
         let mut out = vec![0.0; 96 * 54];
-        registrar
-            .register(
-                &uniform_depth(3.0),
-                HeatmapRef::new(96, 54, &heat).unwrap(),
-                &mut out,
-            )
-            .unwrap();
+        register_at(&registrar, 3.0, (96, 54), &heat, &mut out);
         let worst = out
             .iter()
             .zip(&heat)
@@ -199,22 +210,10 @@ mod tests {
         let registrar = HeatmapRegistrar::new(&OBS, &OBS, &extrinsics);
         let heat = blob(96, 54, 50.0, 20.0, 2.0);
         let mut out = vec![0.0; 96 * 54];
-        registrar
-            .register(
-                &uniform_depth(2.0),
-                HeatmapRef::new(96, 54, &heat).unwrap(),
-                &mut out,
-            )
-            .unwrap();
+        register_at(&registrar, 2.0, (96, 54), &heat, &mut out);
         assert_eq!(peak(&out, 96), (56, 20));
         // Four times as far, a quarter of the shift (1.5 cells: the peak straddles 51 and 52).
-        registrar
-            .register(
-                &uniform_depth(8.0),
-                HeatmapRef::new(96, 54, &heat).unwrap(),
-                &mut out,
-            )
-            .unwrap();
+        register_at(&registrar, 8.0, (96, 54), &heat, &mut out);
         assert!(
             (out[20 * 96 + 51] - out[20 * 96 + 52]).abs() < 1e-4
                 && out[20 * 96 + 51] > out[20 * 96 + 50]
@@ -234,13 +233,7 @@ mod tests {
             8.0,
         );
         let mut out = vec![0.0; 96 * 54];
-        registrar
-            .register(
-                &uniform_depth(2.0),
-                HeatmapRef::new(384, 216, &fine).unwrap(),
-                &mut out,
-            )
-            .unwrap();
+        register_at(&registrar, 2.0, (384, 216), &fine, &mut out);
         assert_eq!(peak(&out, 96), (30, 40));
     }
 
@@ -256,13 +249,7 @@ mod tests {
         let mut heat = vec![1.0; 96 * 54];
         heat[0] = f32::NAN;
         let mut out = vec![0.5; 96 * 54];
-        registrar
-            .register(
-                &uniform_depth(2.0),
-                HeatmapRef::new(96, 54, &heat).unwrap(),
-                &mut out,
-            )
-            .unwrap();
+        register_at(&registrar, 2.0, (96, 54), &heat, &mut out);
         assert_eq!(
             out[27 * 96],
             0.0,
