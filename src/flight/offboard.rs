@@ -512,6 +512,23 @@ mod tests {
             self.controller.setpoint(Some(command), self.now)
         }
 
+        /// A fresh policy command goes to PX4 unchanged.
+        fn assert_forwards_the_policy(&mut self) {
+            let command = self.command();
+            assert_eq!(
+                self.setpoint(&command),
+                command,
+                "the policy is not forwarded"
+            );
+        }
+
+        /// A fresh policy command is replaced by a hold.
+        fn assert_holds(&mut self) {
+            let command = self.command();
+            let sent = self.setpoint(&command);
+            assert!(sent.is_hold(), "expected a hold, PX4 got {sent:?}");
+        }
+
         fn command(&self) -> VelocityCommand {
             VelocityCommand {
                 vn: 1.0,
@@ -536,8 +553,7 @@ mod tests {
         let mut bench = Bench::new(auto_config());
         bench.run_until(3_000);
         assert!(bench.sent.is_empty());
-        let command = bench.command();
-        assert!(bench.setpoint(&command).is_hold());
+        bench.assert_holds();
         let health = bench.controller.health(bench.now);
         assert!(!health.heartbeat_ok && !health.engaged && health.command_fresh);
         assert!(!health.is_healthy());
@@ -580,8 +596,7 @@ mod tests {
         bench.heartbeat(true, px4_mode::OFFBOARD);
         bench.run_until(5_050);
         assert!(bench.events.contains(&FlightEvent::Engaged));
-        let command = bench.command();
-        assert_eq!(bench.setpoint(&command), command);
+        bench.assert_forwards_the_policy();
     }
 
     #[test]
@@ -605,8 +620,7 @@ mod tests {
         // Offboard but disarmed: still hold, and now we arm.
         bench.heartbeat(false, px4_mode::OFFBOARD);
         bench.run_until(1_100);
-        let command = bench.command();
-        assert!(bench.setpoint(&command).is_hold());
+        bench.assert_holds();
         let arm = bench.commands(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
         assert_eq!(arm.len(), 1);
         assert_eq!(arm[0].param1, 1.0);
@@ -618,8 +632,7 @@ mod tests {
         bench.heartbeat(true, px4_mode::OFFBOARD);
         bench.run_until(1_150);
         assert!(bench.controller.is_engaged());
-        let command = bench.command();
-        assert_eq!(bench.setpoint(&command), command);
+        bench.assert_forwards_the_policy();
         let health = bench.controller.health(bench.now);
         assert!(health.is_healthy() && health.engaged && health.armed);
         assert_eq!(health.failed_commands, 0);
@@ -647,16 +660,14 @@ mod tests {
         );
         let health = bench.controller.health(bench.now);
         assert!(health.left_offboard && !health.is_healthy());
-        let command = bench.command();
-        assert!(bench.setpoint(&command).is_hold());
+        bench.assert_holds();
 
         // The pilot switches back: recovered.
         bench.heartbeat(true, px4_mode::OFFBOARD);
         bench.run_until(150);
         assert_eq!(bench.events.last(), Some(&FlightEvent::Engaged));
         assert!(bench.controller.health(bench.now).is_healthy());
-        let command = bench.command();
-        assert_eq!(bench.setpoint(&command), command);
+        bench.assert_forwards_the_policy();
     }
 
     #[test]
@@ -706,8 +717,7 @@ mod tests {
         let health = bench.controller.health(bench.now);
         assert!(!health.heartbeat_ok && !health.engaged && !health.px4_offboard);
         assert!(!health.left_offboard, "a lost link is not a mode change");
-        let command = bench.command();
-        assert!(bench.setpoint(&command).is_hold());
+        bench.assert_holds();
 
         bench.events.clear();
         bench.sent.clear();
@@ -722,8 +732,7 @@ mod tests {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             "streams are requested again after a gap"
         );
-        let command = bench.command();
-        assert_eq!(bench.setpoint(&command), command);
+        bench.assert_forwards_the_policy();
     }
 
     #[test]
