@@ -38,11 +38,13 @@ TARGET_SIGMA = 1.5  # cells, as the training targets (data.py)
 
 def gaussian_map(cells: list[tuple[float, float]], sigma: float = TARGET_SIGMA) -> np.ndarray:
     """Sum of Gaussians at (row, col) positions in map cells (cell centres at +0.5)."""
-    rows = np.arange(MAP_H)[:, None] + 0.5
-    cols = np.arange(MAP_W)[None, :] + 0.5
+    rows = np.arange(MAP_H)[None, :, None] + 0.5
+    cols = np.arange(MAP_W)[None, None, :] + 0.5
     out = np.zeros((MAP_H, MAP_W))
-    for r, c in cells:
-        out += np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * sigma**2))
+    points = np.asarray(cells, dtype=float).reshape(-1, 2)
+    for chunk in np.array_split(points, max(1, len(points) // 2048)):
+        r, c = chunk[:, 0, None, None], chunk[:, 1, None, None]
+        out += np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * sigma**2)).sum(axis=0)
     return out
 
 
@@ -72,26 +74,56 @@ def to_cell(x: float, y: float, width: float, height: float) -> tuple[float, flo
     return (y - 1.0) / height * MAP_H, (x - 1.0) / width * MAP_W
 
 
-def ceiling_pairs(data: dict, images: set[str], mode: str, radius: float) -> dict:
-    """Each kept subject's first 8 fixations (0-based px) against the scanpath decoded from
-    the other kept subjects of the same image."""
+def step_maps(scanpaths: list[list[tuple[float, float]]], per_step: bool) -> list[np.ndarray]:
+    """The 8 maps decoded from a set of scanpaths (in cells): map t from their t-th fixations,
+    or (pooled, or where none has a t-th) from all of them."""
+    pooled = gaussian_map([c for path in scanpaths for c in path])
+    maps = []
+    for t in range(STEPS):
+        at_t = [path[t] for path in scanpaths if len(path) > t]
+        maps.append(gaussian_map(at_t) if per_step and at_t else pooled)
+    return maps
+
+
+def kept_scanpaths(entry: dict) -> list[list]:
+    return [s["fixations"] for s in entry["subjects"] if len(s["fixations"]) >= MIN_FIXATIONS]
+
+
+def ceiling_pairs(
+    data: dict, images: set[str], mode: str, radius: float, prior_images: set[str] | None = None
+) -> dict:
+    """Each kept subject's first 8 fixations (0-based px) against a decoded scanpath: from the
+    other kept subjects of the same image (`per-step`, `pooled`), or, for `prior-per-step` and
+    `prior-pooled`, from every kept subject of `prior_images` (one image-blind scanpath: the
+    dataset's centre bias and its order)."""
     width, height = float(data["image_width"]), float(data["image_height"])
     cell_w, cell_h = width / MAP_W, height / MAP_H
+    per_step = mode.endswith("per-step")
+
+    def cells(path: list) -> list[tuple[float, float]]:
+        return [to_cell(f[0], f[1], width, height) for f in path[:STEPS]]
+
+    def to_pixels(chosen: list[tuple[int, int]]) -> list[list[float]]:
+        return [[(c + 0.5) * cell_w, (r + 0.5) * cell_h, 0.0] for r, c in chosen]
+
+    prior = None
+    if mode.startswith("prior"):
+        if not prior_images:
+            raise ValueError(f"mode {mode!r} needs the images to build the prior from")
+        paths = [cells(p) for e in data["images"] if e["image"] in prior_images
+                 for p in kept_scanpaths(e)]
+        prior = to_pixels(decode(step_maps(paths, per_step), radius))
     pairs = []
     for entry in data["images"]:
         if entry["image"] not in images:
             continue
-        kept = [s["fixations"] for s in entry["subjects"] if len(s["fixations"]) >= MIN_FIXATIONS]
+        kept = kept_scanpaths(entry)
         for i, reference in enumerate(kept):
-            others = [[to_cell(f[0], f[1], width, height) for f in o[:STEPS]]
-                      for j, o in enumerate(kept) if j != i]
-            pooled = gaussian_map([c for o in others for c in o])
-            maps = []
-            for t in range(STEPS):
-                at_t = [o[t] for o in others if len(o) > t]
-                maps.append(pooled if mode == "pooled" or not at_t else gaussian_map(at_t))
-            predicted = [[(c + 0.5) * cell_w, (r + 0.5) * cell_h, 0.0]
-                         for r, c in decode(maps, radius)]
+            if prior is None:
+                others = [cells(o) for j, o in enumerate(kept) if j != i]
+                predicted = to_pixels(decode(step_maps(others, per_step), radius))
+            else:
+                predicted = prior
             truth = [[f[0] - 1.0, f[1] - 1.0, f[2]] for f in reference[:STEPS]]
             pairs.append({"a": truth, "b": predicted})
     return {"width": width, "height": height, "pairs": pairs}
@@ -129,11 +161,15 @@ def measure(data_dir: Path, split: str, gazepilot: Path, radius: float) -> dict[
         scores[label] = result["model"]["scanmatch"]["mean"]
     scores["human"] = result["human"]["scanmatch"]["mean"]
     data = json.loads((data_dir / "fixations.json").read_text())
-    images = set(json.loads((data_dir / "split.json").read_text())[split])
-    for label, mode in (("ceiling, pooled", "pooled"), ("ceiling, per step", "per-step")):
-        pairs = json.dumps(ceiling_pairs(data, images, mode, radius))
+    splits = json.loads((data_dir / "split.json").read_text())
+    images, train = set(splits[split]), set(splits["train"])
+    for label, mode in (("train-split prior, per step", "prior-per-step"),
+                        ("ceiling, pooled", "pooled"), ("ceiling, per step", "per-step")):
+        pairs = json.dumps(ceiling_pairs(data, images, mode, radius, train))
         scores[label] = mean_scanmatch(run(["metrics", "-"], pairs).splitlines())
-    return scores
+    order = ["centre", "train-split prior, per step", "Itti-Koch", "GazeLNN", "human",
+             "ceiling, pooled", "ceiling, per step"]
+    return {k: scores[k] for k in order}
 
 
 def draw_chart(scores: dict[str, float], out: Path, title: str) -> None:
@@ -171,7 +207,8 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--data", type=Path, help="dataset folder (fixations.json, split.json)")
     p.add_argument("--split", default="val")
-    p.add_argument("--mode", choices=["per-step", "pooled"], default="per-step")
+    p.add_argument("--mode", choices=["per-step", "pooled", "prior-per-step", "prior-pooled"],
+                   default="per-step", help="prior-*: an image-blind scanpath from the train split")
     p.add_argument("--radius", type=float, default=3.0, help="inhibition radius in map cells")
     p.add_argument("--summarise", action="store_true",
                    help="read `gazepilot metrics` lines on stdin and print the mean ScanMatch")
@@ -202,7 +239,8 @@ def main(argv: list[str] | None = None) -> None:
         draw_chart(scores, args.chart, title)
         print(json.dumps(scores))
         return
-    json.dump(ceiling_pairs(data, set(split[args.split]), args.mode, args.radius), sys.stdout)
+    pairs = ceiling_pairs(data, set(split[args.split]), args.mode, args.radius, set(split["train"]))
+    json.dump(pairs, sys.stdout)
 
 
 if __name__ == "__main__":
