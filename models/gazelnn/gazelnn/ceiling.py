@@ -15,8 +15,8 @@ one ScanMatch):
     python -m gazelnn.ceiling --data ../../../shared/datasets/osie --split val --mode per-step \\
         | ../../target/release/gazepilot metrics - | python -m gazelnn.ceiling --summarise
 
-`--chart PNG` runs both ceilings and `gazepilot eval` for the model and the baselines itself
-and draws their mean ScanMatch as bars (MODEL.md's picture).
+`--chart PNG` runs the ceilings, the train-split prior and `gazepilot eval` for the model and the
+baselines itself, and draws their mean ScanMatch as bars (MODEL.md's picture).
 """
 
 from __future__ import annotations
@@ -29,23 +29,20 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
-MAP_W, MAP_H = 48, 32
-STEPS = 8
-MIN_FIXATIONS = 4
-TARGET_SIGMA = 1.5  # cells, as the training targets (data.py)
+from .data import MIN_FIXATIONS, to_cell
+from .model import MAP_H, MAP_W, STEPS
+from .model import gaussian_map as target_gaussians
 
 
-def gaussian_map(cells: list[tuple[float, float]], sigma: float = TARGET_SIGMA) -> np.ndarray:
-    """Sum of Gaussians at (row, col) positions in map cells (cell centres at +0.5)."""
-    rows = np.arange(MAP_H)[None, :, None] + 0.5
-    cols = np.arange(MAP_W)[None, None, :] + 0.5
-    out = np.zeros((MAP_H, MAP_W))
-    points = np.asarray(cells, dtype=float).reshape(-1, 2)
-    for chunk in np.array_split(points, max(1, len(points) // 2048)):
-        r, c = chunk[:, 0, None, None], chunk[:, 1, None, None]
-        out += np.exp(-((rows - r) ** 2 + (cols - c) ** 2) / (2 * sigma**2)).sum(axis=0)
-    return out
+def gaussian_map(cells: list[tuple[float, float]]) -> np.ndarray:
+    """Sum of the training targets' Gaussians at (row, col) positions in map cells."""
+    points = torch.tensor(cells, dtype=torch.float32).reshape(-1, 2)
+    out = torch.zeros(MAP_H, MAP_W)
+    for chunk in torch.split(points, 2048):  # bounds the [N, MAP_H, MAP_W] intermediate
+        out += target_gaussians(chunk[:, 0], chunk[:, 1]).sum(dim=0)
+    return out.numpy()
 
 
 def argmax_inhibited(values: np.ndarray, earlier: list[tuple[int, int]], radius: float) -> int:
@@ -67,11 +64,6 @@ def decode(maps: list[np.ndarray], radius: float) -> list[tuple[int, int]]:
     for m in maps:
         chosen.append(divmod(argmax_inhibited(m, chosen, radius), MAP_W))
     return chosen
-
-
-def to_cell(x: float, y: float, width: float, height: float) -> tuple[float, float]:
-    """1-based dataset pixels -> (row, col) in map cells, as data.load_samples."""
-    return (y - 1.0) / height * MAP_H, (x - 1.0) / width * MAP_W
 
 
 def step_maps(scanpaths: list[list[tuple[float, float]]], per_step: bool) -> list[np.ndarray]:
@@ -129,18 +121,19 @@ def ceiling_pairs(
     return {"width": width, "height": height, "pairs": pairs}
 
 
-def summarise(lines: list[str]) -> str:
-    scores = [json.loads(line)["scanmatch"] for line in lines if line.strip()]
+def scanmatch_scores(metric_lines: list[str]) -> list[float]:
+    """The ScanMatch of each `gazepilot metrics` line."""
+    scores = [json.loads(line)["scanmatch"] for line in metric_lines if line.strip()]
     if not scores:
         raise SystemExit("no `gazepilot metrics` lines on stdin")
+    return scores
+
+
+def summarise(lines: list[str]) -> str:
+    scores = scanmatch_scores(lines)
     mean = sum(scores) / len(scores)
     std = math.sqrt(sum((s - mean) ** 2 for s in scores) / len(scores))
     return f"ScanMatch {mean:.3f} ({std:.3f}) over {len(scores)} pairs"
-
-
-def mean_scanmatch(metric_lines: list[str]) -> float:
-    scores = [json.loads(line)["scanmatch"] for line in metric_lines if line.strip()]
-    return sum(scores) / len(scores)
 
 
 def measure(data_dir: Path, split: str, gazepilot: Path, radius: float) -> dict[str, float]:
@@ -166,7 +159,8 @@ def measure(data_dir: Path, split: str, gazepilot: Path, radius: float) -> dict[
     for label, mode in (("train-split prior, per step", "prior-per-step"),
                         ("ceiling, pooled", "pooled"), ("ceiling, per step", "per-step")):
         pairs = json.dumps(ceiling_pairs(data, images, mode, radius, train))
-        scores[label] = mean_scanmatch(run(["metrics", "-"], pairs).splitlines())
+        metric_scores = scanmatch_scores(run(["metrics", "-"], pairs).splitlines())
+        scores[label] = sum(metric_scores) / len(metric_scores)
     order = ["centre", "train-split prior, per step", "Itti-Koch", "GazeLNN", "human",
              "ceiling, pooled", "ceiling, per step"]
     return {k: scores[k] for k in order}

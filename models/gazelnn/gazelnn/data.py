@@ -54,6 +54,11 @@ def mean_duration_ms(root: Path, images: list[str]) -> float:
     return float(np.mean(durs))
 
 
+def to_cell(x: float, y: float, width: float, height: float) -> tuple[float, float]:
+    """1-based MATLAB pixels -> 0-based -> (row, col) in map cells."""
+    return (y - 1.0) / height * MAP_H, (x - 1.0) / width * MAP_W
+
+
 def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Sample]:
     """Scanpaths per image: shorter than 4 dropped, cut or padded to 8 with a mask.
 
@@ -73,11 +78,9 @@ def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Samp
                 continue
             fix = fix[:STEPS]
             n = len(fix)
-            # 1-based MATLAB pixels -> 0-based -> map cells
-            rows = [(f[1] - 1.0) / height * MAP_H for f in fix] + [0.0] * (STEPS - n)
-            cols = [(f[0] - 1.0) / width * MAP_W for f in fix] + [0.0] * (STEPS - n)
+            padding = [(0.0, 0.0)] * (STEPS - n)
             dt = [0.0] + [f[2] / dt_scale_ms for f in fix[:-1]] + [1.0] * (STEPS - n)
-            cells.append(list(zip(rows, cols)))
+            cells.append([to_cell(f[0], f[1], width, height) for f in fix] + padding)
             dts.append(dt[:STEPS])
             masks.append([True] * n + [False] * (STEPS - n))
         if cells:
