@@ -41,21 +41,25 @@ def main() -> None:
     providers = ["CPUExecutionProvider"]
     enc = ort.InferenceSession(str(args.model / "encoder.onnx"), opts, providers=providers)
     step = ort.InferenceSession(str(args.model / "step.onnx"), opts, providers=providers)
-    image = np.random.default_rng(0).standard_normal((1, 3, 256, 384)).astype(np.float32)
+    # Recipe 1 graphs: encoder -> features; step(features, prev_map, hidden, dt). Recipe 2 adds
+    # the frame term: encoder -> (features, frame); step(features, frame, prev_map, hidden, dt).
+    # Feeding by name runs both.
+    image = np.random.default_rng(0).standard_normal(enc.get_inputs()[0].shape).astype(np.float32)
     prior = np.zeros((1, 32, 48), np.float32)
     prior[0, 16, 24] = 1.0
     hidden = np.zeros((1, 512), np.float32)
     dt = np.ones((1, 1), np.float32)
-    (feats,) = enc.run(None, {"image": image})
+    encoded = dict(zip((o.name for o in enc.get_outputs()), enc.run(None, {"image": image})))
 
     def one_step() -> object:
-        return step.run(None, {"features": feats, "prev_map": prior, "hidden": hidden, "dt": dt})
+        return step.run(None, {**encoded, "prev_map": prior, "hidden": hidden, "dt": dt})
 
     def frame() -> None:
-        (f,) = enc.run(None, {"image": image})
+        outputs = enc.run(None, {"image": image})
+        frame_inputs = dict(zip(encoded, outputs))
         m, h = prior, hidden
         for _ in range(8):
-            m, h = step.run(None, {"features": f, "prev_map": m, "hidden": h, "dt": dt})
+            m, h = step.run(None, {**frame_inputs, "prev_map": m, "hidden": h, "dt": dt})
 
     result = {
         "runtime": "onnxruntime " + ort.__version__,

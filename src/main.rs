@@ -8,6 +8,7 @@ mod cli;
 #[command(
     name = "gazepilot",
     version,
+    long_version = gazepilot::attention::LONG_VERSION,
     about = "Human-like visual attention for a drone"
 )]
 struct Cli {

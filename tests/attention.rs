@@ -164,6 +164,10 @@ fn predict_writes_pngs_and_json_lines() {
     assert_eq!(lines.len(), 2);
     assert_eq!(lines[0]["image"], "assets/osie-samples/1005.jpg");
     assert_eq!(lines[0]["fixations"].as_array().unwrap().len(), 8);
+    assert_eq!(
+        (&lines[0]["width"], &lines[0]["height"]),
+        (&800.into(), &600.into())
+    );
     let png = image::open(out.path().join("1010.scanpath.png")).unwrap();
     assert_eq!((png.width(), png.height()), (800, 600));
 }
@@ -218,4 +222,21 @@ fn missing_or_mismatched_model_files_are_clear_errors() {
         text.contains("encoder.onnx") && text.contains("role"),
         "{text}"
     );
+}
+
+#[test]
+fn version_names_the_commit_the_target_and_the_embedded_graphs() {
+    let out = gazepilot(&["--version"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let first = text.lines().next().unwrap_or_default();
+    assert!(first.starts_with(concat!(
+        "gazepilot ",
+        env!("CARGO_PKG_VERSION"),
+        " (commit "
+    )));
+    assert!(first.contains(std::env::consts::ARCH), "{first}");
+    for (name, sha) in gazepilot::attention::embedded_sha256() {
+        assert!(text.contains(&format!("{name} sha256 {sha}")), "{text}");
+    }
 }

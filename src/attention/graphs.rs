@@ -11,7 +11,12 @@ mod embedded {
 }
 
 /// The recipe major version this runtime understands (see models/gazelnn/gazelnn/__init__.py).
-const SUPPORTED_RECIPE_MAJOR: &str = "1";
+/// Recipe 2 moved the frame-constant part of the step into the encoder (two encoder outputs,
+/// five step inputs), so recipe 1 exports no longer fit.
+const SUPPORTED_RECIPE_MAJOR: &str = "2";
+
+/// The backbones the recipe can export (models/gazelnn/gazelnn/model.py: TRUNKS).
+const KNOWN_BACKBONES: [&str; 2] = ["efficientnet-lite0", "mobilenet-v3-large"];
 
 /// Where the model comes from: the copy built into the binary, or a folder of exported files.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -33,10 +38,15 @@ pub fn embedded_manifest() -> &'static str {
     embedded::MANIFEST_JSON
 }
 
+/// What `gazepilot --version` prints: the version, git commit and target triple of the build,
+/// and the embedded graphs' SHA-256, as recorded by build.rs.
+pub const LONG_VERSION: &str = embedded::LONG_VERSION;
+
 /// What the exported graphs promise about themselves (ONNX `metadata_props`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelMeta {
     pub recipe_version: String,
+    pub backbone: String,
     pub input_width: usize,
     pub input_height: usize,
     pub mean: [f32; 3],
@@ -52,8 +62,16 @@ pub struct ModelMeta {
 
 type Plan = Arc<TypedRunnableModel>;
 
+/// What the encoder gives each step of a frame: the feature map, and the product of the frame's
+/// constant inputs (feature map, CoordConv channels) with the step's first weights.
+pub(super) struct Encoded {
+    pub features: TValue,
+    pub frame: TValue,
+}
+
 pub(super) struct Graphs {
     pub meta: ModelMeta,
+    frame_units: usize,
     encoder: TypedSimpleState,
     step: TypedSimpleState,
 }
@@ -86,28 +104,49 @@ impl Graphs {
                 ),
             });
         }
+        let frame_units =
+            frame_units(&encoder, &step).map_err(|detail| AttentionError::Mismatch {
+                what: origin.clone(),
+                detail,
+            })?;
         Ok(Self {
             meta,
+            frame_units,
             encoder: encoder.spawn().map_err(AttentionError::Tract)?,
             step: step.spawn().map_err(AttentionError::Tract)?,
         })
     }
 
-    /// image [1,3,H,W] -> features [1,1,map_h,map_w]
-    pub fn encode(&mut self, image: TValue) -> Result<TValue, AttentionError> {
-        let mut out = self.encoder.run(tvec![image])?;
-        Ok(out.remove(0))
+    /// Width of the frame term the encoder hands the step.
+    pub fn frame_units(&self) -> usize {
+        self.frame_units
     }
 
-    /// (features, previous map, hidden, dt) -> (map, hidden)
+    /// image [1,3,H,W] -> the frame's encoding: features [1,1,map_h,map_w] and the step's
+    /// frame-constant term.
+    pub fn encode(&mut self, image: TValue) -> Result<Encoded, AttentionError> {
+        let mut out = self.encoder.run(tvec![image])?;
+        let frame = out.pop().expect("the encoder graph has two outputs");
+        let features = out.pop().expect("the encoder graph has two outputs");
+        Ok(Encoded { features, frame })
+    }
+
+    /// (encoding, previous map, hidden, dt) -> (map, hidden)
     pub fn step(
         &mut self,
-        features: TValue,
+        encoded: &Encoded,
         prev: TValue,
         hidden: TValue,
         dt: TValue,
     ) -> Result<(TValue, TValue), AttentionError> {
-        let mut out = self.step.run(tvec![features, prev, hidden, dt])?;
+        let inputs = tvec![
+            encoded.features.clone(),
+            encoded.frame.clone(),
+            prev,
+            hidden,
+            dt
+        ];
+        let mut out = self.step.run(inputs)?;
         let hidden = out.pop().expect("the step graph has two outputs");
         let map = out.pop().expect("the step graph has two outputs");
         Ok((map, hidden))
@@ -128,7 +167,7 @@ impl Graphs {
     pub fn profile(
         &mut self,
         image: TValue,
-        step_inputs: [TValue; 4],
+        step_inputs: [TValue; 5],
         runs: usize,
     ) -> Result<Vec<NodeTime>, AttentionError> {
         let mut times: Vec<NodeTime> = Vec::new();
@@ -192,6 +231,23 @@ fn optimise(bytes: &[u8], name: &str) -> Result<(Plan, Properties), AttentionErr
         .and_then(|m| m.into_runnable())
         .map_err(context)?;
     Ok((plan, properties))
+}
+
+/// Checks that the encoder gives (features, frame term) and the step takes (features, frame
+/// term, previous map, hidden, dt), and returns the frame term's width.
+fn frame_units(encoder: &Plan, step: &Plan) -> Result<usize, String> {
+    let (outputs, inputs) = (encoder.model().outputs.len(), step.model().inputs.len());
+    if outputs != 2 || inputs != 5 {
+        return Err(format!(
+            "the encoder has {outputs} outputs and the step {inputs} inputs, expected 2 and 5 \
+             (features, frame term, previous map, hidden, dt)"
+        ));
+    }
+    let fact = encoder.model().output_fact(1).map_err(|e| e.to_string())?;
+    match fact.shape.as_concrete() {
+        Some(&[1, units]) => Ok(units),
+        other => Err(format!("frame term of shape {other:?}, expected [1, N]")),
+    }
 }
 
 fn parse_meta(props: &Properties, role: &str, origin: &str) -> Result<ModelMeta, AttentionError> {
@@ -267,6 +323,14 @@ fn parse_meta(props: &Properties, role: &str, origin: &str) -> Result<ModelMeta,
             )
         })
     };
+    let backbone = get("backbone")?;
+    if !KNOWN_BACKBONES.contains(&backbone.as_str()) {
+        return Err(bad(
+            "backbone",
+            &backbone,
+            &format!("one of {}", KNOWN_BACKBONES.join(", ")),
+        ));
+    }
     let (input_width, input_height) = size("input_size")?;
     let (map_width, map_height) = size("map_size")?;
     let std = triple("std")?;
@@ -275,6 +339,7 @@ fn parse_meta(props: &Properties, role: &str, origin: &str) -> Result<ModelMeta,
     }
     Ok(ModelMeta {
         recipe_version,
+        backbone,
         input_width,
         input_height,
         mean: triple("mean")?,
@@ -287,4 +352,72 @@ fn parse_meta(props: &Properties, role: &str, origin: &str) -> Result<ModelMeta,
         data_hash: get("data_hash")?,
         epoch: get("epoch")?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn props(pairs: &[(&str, &str)]) -> Properties {
+        pairs
+            .iter()
+            .map(|(k, v)| {
+                let key = format!("onnx.metadata_props.gazepilot.{k}");
+                (key, Arc::new(tensor0(v.to_string())))
+            })
+            .collect()
+    }
+
+    fn exported(recipe: &str, backbone: Option<&str>) -> Properties {
+        let mut pairs = vec![
+            ("role", "encoder"),
+            ("recipe_version", recipe),
+            ("input_size", "384x256"),
+            (
+                "normalisation",
+                r#"{"mean": [0.5, 0.5, 0.5], "std": [0.5, 0.5, 0.5]}"#,
+            ),
+            ("map_size", "48x32"),
+            ("hidden", "512"),
+            ("steps", "8"),
+            ("prior_sigma_cells", "1.5"),
+            ("data_hash", "d4dc228236580738"),
+            ("epoch", "3"),
+        ];
+        if let Some(name) = backbone {
+            pairs.push(("backbone", name));
+        }
+        props(&pairs)
+    }
+
+    #[test]
+    fn the_backbone_and_its_normalisation_are_read() {
+        let meta = parse_meta(
+            &exported("2.0.0", Some("efficientnet-lite0")),
+            "encoder",
+            "x",
+        )
+        .unwrap();
+        assert_eq!(meta.backbone, "efficientnet-lite0");
+        assert_eq!((meta.mean, meta.std), ([0.5; 3], [0.5; 3]));
+    }
+
+    #[test]
+    fn an_unknown_backbone_is_named_with_the_known_ones() {
+        let err = parse_meta(&exported("2.0.0", Some("resnet50")), "encoder", "x").unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("\"resnet50\"") && text.contains("efficientnet-lite0"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_missing_backbone_or_a_recipe_1_export_is_refused() {
+        let err = parse_meta(&exported("2.0.0", None), "encoder", "x").unwrap_err();
+        assert!(err.to_string().contains("gazepilot.backbone"), "{err}");
+        let old = exported("1.0.0", Some("mobilenet-v3-large"));
+        let err = parse_meta(&old, "encoder", "x").unwrap_err();
+        assert!(err.to_string().contains("expected 2.x"), "{err}");
+    }
 }

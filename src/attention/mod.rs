@@ -6,11 +6,13 @@ mod graphs;
 mod heatmap;
 mod preprocess;
 
-pub use graphs::{embedded_manifest, embedded_sha256, ModelMeta, ModelSource, NodeTime};
+pub use graphs::{
+    embedded_manifest, embedded_sha256, ModelMeta, ModelSource, NodeTime, LONG_VERSION,
+};
 pub use heatmap::render_heatmap;
 pub use preprocess::Resampler;
 
-use graphs::Graphs;
+use graphs::{Encoded, Graphs};
 use std::sync::Arc;
 use tract_onnx::prelude::*;
 
@@ -213,7 +215,7 @@ impl GazeLnn {
     /// Encodes the current input and runs the step graph `steps` times, each map fed back as the
     /// next previous map; returns the encoder's features.
     fn unroll(&mut self, mut visit: impl FnMut(&[f32])) -> Result<TValue, AttentionError> {
-        let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
+        let encoded = self.graphs.encode(TValue::from_const(self.image.clone()))?;
         let mut prev = TValue::from_const(self.prior.clone());
         let mut hidden = TValue::from_const(self.zero_hidden.clone());
         for step in 0..self.graphs.meta.steps {
@@ -221,27 +223,27 @@ impl GazeLnn {
             // dt there scored 0.392 against 0.398 on the validation split.
             let dt = if step == 0 { &self.first_dt } else { &self.dt };
             let dt = TValue::from_const(dt.clone());
-            let (map, next_hidden) = self.graphs.step(features.clone(), prev, hidden, dt)?;
+            let (map, next_hidden) = self.graphs.step(&encoded, prev, hidden, dt)?;
             visit(floats(&map)?);
             prev = map;
             hidden = next_hidden;
         }
-        Ok(features)
+        Ok(encoded.features)
     }
 
     /// The encoder alone on the current input (for benchmarks).
     pub fn bench_encoder(&mut self) -> Result<f32, AttentionError> {
-        let features = self.graphs.encode(TValue::from_const(self.image.clone()))?;
-        Ok(floats(&features)?[0])
+        let encoded = self.graphs.encode(TValue::from_const(self.image.clone()))?;
+        Ok(floats(&encoded.features)?[0])
     }
 
     /// Per-node times of the encoder and one step over `runs` runs each, slowest first
     /// (`gazepilot latency --profile`): where the time goes on this machine.
     pub fn profile(&mut self, runs: usize) -> Result<Vec<NodeTime>, AttentionError> {
-        let (h, w) = (self.graphs.meta.map_height, self.graphs.meta.map_width);
-        let features = Tensor::zero::<f32>(&[1, 1, h, w])?;
+        let zero = self.zero_encoding()?;
         let step_inputs = [
-            features.into(),
+            zero.features,
+            zero.frame,
             TValue::from_const(self.prior.clone()),
             TValue::from_const(self.zero_hidden.clone()),
             TValue::from_const(self.dt.clone()),
@@ -250,12 +252,22 @@ impl GazeLnn {
         self.graphs.profile(image, step_inputs, runs)
     }
 
-    /// One CfC step from the prior with zero features (for benchmarks).
-    pub fn bench_step(&mut self) -> Result<f32, AttentionError> {
+    /// Zero features and frame term, shaped as the encoder's outputs (for benchmarks).
+    fn zero_encoding(&self) -> Result<Encoded, AttentionError> {
         let (h, w) = (self.graphs.meta.map_height, self.graphs.meta.map_width);
         let features = Tensor::zero::<f32>(&[1, 1, h, w])?;
+        let frame = Tensor::zero::<f32>(&[1, self.graphs.frame_units()])?;
+        Ok(Encoded {
+            features: features.into(),
+            frame: frame.into(),
+        })
+    }
+
+    /// One CfC step from the prior with zero features (for benchmarks).
+    pub fn bench_step(&mut self) -> Result<f32, AttentionError> {
+        let zero = self.zero_encoding()?;
         let (map, _) = self.graphs.step(
-            features.into(),
+            &zero,
             TValue::from_const(self.prior.clone()),
             TValue::from_const(self.zero_hidden.clone()),
             TValue::from_const(self.dt.clone()),

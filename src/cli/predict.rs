@@ -92,8 +92,11 @@ fn predict_one(model: &mut GazeLnn, path: &Path, out: &Path, sigma: f32) -> Resu
         .iter()
         .map(|&[x, y]| [(x * 10.0).round() / 10.0, (y * 10.0).round() / 10.0])
         .collect();
-    Ok(
-        serde_json::json!({ "image": path.display().to_string(), "fixations": fixations })
-            .to_string(),
-    )
+    Ok(serde_json::json!({
+        "image": path.display().to_string(),
+        "width": w,
+        "height": h,
+        "fixations": fixations,
+    })
+    .to_string())
 }

@@ -1,3 +1,3 @@
-"""GazeLNN: MobileNetV3 features + a CfC liquid cell that predicts 8-fixation scanpaths."""
+"""GazeLNN: ImageNet-pretrained features + a CfC liquid cell that predicts 8-fixation scanpaths."""
 
-RECIPE_VERSION = "1.0.0"
+RECIPE_VERSION = "2.0.0"

@@ -14,6 +14,8 @@ from PIL import Image
 
 from .model import IMAGENET_MEAN, IMAGENET_STD, INPUT_H, INPUT_W, MAP_H, MAP_W, STEPS, gaussian_map
 
+Triple = tuple[float, float, float]
+
 MIN_FIXATIONS = 4
 
 
@@ -95,16 +97,19 @@ def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Samp
     return samples
 
 
-def load_image(path: Path) -> torch.Tensor:
-    """RGB uint8 [3, 256, 384], resized with a bilinear filter."""
-    img = Image.open(path).convert("RGB").resize((INPUT_W, INPUT_H), Image.BILINEAR)
+def load_image(path: Path, size: tuple[int, int] = (INPUT_W, INPUT_H)) -> torch.Tensor:
+    """RGB uint8 [3, H, W] for size = (W, H), resized with the antialiased bilinear filter that
+    gazepilot's preprocessing reproduces."""
+    img = Image.open(path).convert("RGB").resize(size, Image.BILINEAR)
     return torch.from_numpy(np.asarray(img).copy()).permute(2, 0, 1).contiguous()
 
 
-def normalise(image_u8: torch.Tensor) -> torch.Tensor:
-    """uint8 [..., 3, H, W] -> float ImageNet-normalised."""
-    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+def normalise(
+    image_u8: torch.Tensor, mean: Triple = IMAGENET_MEAN, std: Triple = IMAGENET_STD
+) -> torch.Tensor:
+    """uint8 [..., 3, H, W] -> float, (x / 255 - mean) / std per channel."""
+    mean = torch.tensor(mean).view(3, 1, 1)
+    std = torch.tensor(std).view(3, 1, 1)
     return (image_u8.float() / 255.0 - mean) / std
 
 
@@ -170,15 +175,15 @@ __all__ = [
     "MAP_H",
     "MAP_W",
     "Sample",
-    "dataset_hash",
     "augment",
     "colour_jitter",
+    "dataset_hash",
     "hflip",
     "load_image",
     "load_samples",
     "load_split",
     "mean_duration_ms",
     "normalise",
-    "zoom_crop",
     "target_maps",
+    "zoom_crop",
 ]

@@ -22,14 +22,15 @@ import torch
 
 from . import RECIPE_VERSION
 from .model import (
+    DEFAULT_BACKBONE,
+    DEFAULT_INPUT,
+    DEFAULT_STRIDES,
     HIDDEN,
-    IMAGENET_MEAN,
-    IMAGENET_STD,
-    INPUT_H,
-    INPUT_W,
     MAP_H,
     MAP_W,
     STEPS,
+    TRUNKS,
+    ExportEncoder,
     ExportStep,
     GazeLNN,
     centre_map,
@@ -37,23 +38,29 @@ from .model import (
 )
 
 OPSET = 17
+MANIFEST_KEYS = ("data_hash", "epoch", "val_loss", "val_scanmatch", "dt_scale_ms")
 PRIOR_SIGMA = 1.5  # sigma (cells) of the centre Gaussian that stands in for a 'previous' fixation
 
 
-def synthetic_image() -> torch.Tensor:
-    """A fixed, already-normalised input that Rust can rebuild exactly (tests/parity)."""
+def synthetic_image(size: tuple[int, int] = DEFAULT_INPUT) -> torch.Tensor:
+    """A fixed, already-normalised input of size (W, H) that Rust can rebuild exactly
+    (tests/parity)."""
+    width, height = size
     c = torch.arange(3, dtype=torch.float64).view(3, 1, 1)
-    y = torch.arange(INPUT_H, dtype=torch.float64).view(1, INPUT_H, 1)
-    x = torch.arange(INPUT_W, dtype=torch.float64).view(1, 1, INPUT_W)
+    y = torch.arange(height, dtype=torch.float64).view(1, height, 1)
+    x = torch.arange(width, dtype=torch.float64).view(1, 1, width)
     return (2.0 * torch.sin(0.05 * x + 0.09 * y + 1.3 * c)).float().unsqueeze(0)
 
 
-def metadata(role: str, meta: dict) -> dict[str, str]:
+def metadata(role: str, model: GazeLNN, meta: dict) -> dict[str, str]:
+    enc = model.encoder
     return {
         "gazepilot.role": role,
         "gazepilot.recipe_version": RECIPE_VERSION,
-        "gazepilot.input_size": f"{INPUT_W}x{INPUT_H}",
-        "gazepilot.normalisation": json.dumps({"mean": IMAGENET_MEAN, "std": IMAGENET_STD}),
+        "gazepilot.backbone": enc.backbone_name,
+        "gazepilot.strides": ",".join(str(s) for s in enc.strides),
+        "gazepilot.input_size": "{}x{}".format(*enc.input_size),
+        "gazepilot.normalisation": json.dumps({"mean": enc.mean, "std": enc.std}),
         "gazepilot.map_size": f"{MAP_W}x{MAP_H}",
         "gazepilot.hidden": str(HIDDEN),
         "gazepilot.steps": str(STEPS),
@@ -78,27 +85,33 @@ def add_metadata(path: Path, props: dict[str, str]) -> None:
 def export_graphs(model: GazeLNN, out: Path, meta: dict) -> None:
     model.eval()
     out.mkdir(parents=True, exist_ok=True)
-    image = synthetic_image()
+    image = synthetic_image(model.encoder.input_size)
     with torch.no_grad():
-        feats = model.encoder(image)
-    step_inputs = (feats, centre_map(1), torch.zeros(1, HIDDEN), torch.ones(1, 1))
+        feats, frame = ExportEncoder(model)(image)
+    step_inputs = (feats, frame, centre_map(1), torch.zeros(1, HIDDEN), torch.ones(1, 1))
     # PRESERVE keeps BatchNorm as its own op, so initialisers keep the PyTorch names that
     # warm starts match on; tract folds it into the convolution when it optimises the plan.
     common = dict(opset_version=OPSET, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE)
-    torch.onnx.export(model.encoder, (image,), str(out / "encoder.onnx"),
-                      input_names=["image"], output_names=["features"], **common)
+    # No constant folding here: it would fold the coordinates' product into one vector and drop
+    # w_coords, which warm starts need. tract and onnxruntime fold it when they load the graph.
+    torch.onnx.export(ExportEncoder(model), (image,), str(out / "encoder.onnx"),
+                      input_names=["image"], output_names=["features", "frame"],
+                      do_constant_folding=False, **common)
     torch.onnx.export(ExportStep(model.step), step_inputs, str(out / "step.onnx"),
-                      input_names=["features", "prev_map", "hidden", "dt"],
+                      input_names=["features", "frame", "prev_map", "hidden", "dt"],
                       output_names=["map", "hidden_out"], **common)
-    add_metadata(out / "encoder.onnx", metadata("encoder", meta))
-    add_metadata(out / "step.onnx", metadata("step", meta))
+    add_metadata(out / "encoder.onnx", metadata("encoder", model, meta))
+    add_metadata(out / "step.onnx", metadata("step", model, meta))
     manifest = {
         "recipe_version": RECIPE_VERSION,
         "files": {
             name: hashlib.sha256((out / name).read_bytes()).hexdigest()
             for name in ("encoder.onnx", "step.onnx")
         },
-        **{k: meta[k] for k in ("data_hash", "epoch", "val_loss", "dt_scale_ms") if k in meta},
+        "backbone": model.encoder.backbone_name,
+        "strides": list(model.encoder.strides),
+        "input_size": list(model.encoder.input_size),
+        **{k: meta[k] for k in MANIFEST_KEYS if k in meta},
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
@@ -114,10 +127,10 @@ def run_torch(model: GazeLNN, image: torch.Tensor, dt: float) -> tuple[np.ndarra
     model.eval()
     step = ExportStep(model.step)
     with torch.no_grad():
-        feats = model.encoder(image)
+        feats, frame = ExportEncoder(model)(image)
         prev, hidden, maps = centre_map(1), torch.zeros(1, HIDDEN), []
         for step_dt in rollout_dts(dt):
-            prev, hidden = step(feats, prev, hidden, torch.full((1, 1), step_dt))
+            prev, hidden = step(feats, frame, prev, hidden, torch.full((1, 1), step_dt))
             maps.append(prev.numpy().copy())
     return feats.numpy().reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
 
@@ -127,13 +140,13 @@ def run_onnxruntime(folder: Path, image: np.ndarray, dt: float) -> tuple[np.ndar
     opts.intra_op_num_threads = 1
     enc = ort.InferenceSession(str(folder / "encoder.onnx"), opts)
     step = ort.InferenceSession(str(folder / "step.onnx"), opts)
-    (feats,) = enc.run(None, {"image": image})
+    feats, frame = enc.run(None, {"image": image})
     prev = centre_map(1).numpy()
     hidden = np.zeros((1, HIDDEN), np.float32)
     maps = []
     for step_dt in rollout_dts(dt):
-        prev, hidden = step.run(None, {"features": feats, "prev_map": prev, "hidden": hidden,
-                                       "dt": np.full((1, 1), step_dt, np.float32)})
+        prev, hidden = step.run(None, {"features": feats, "frame": frame, "prev_map": prev,
+                                       "hidden": hidden, "dt": np.full((1, 1), step_dt, np.float32)})
         maps.append(prev)
     return feats.reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
 
@@ -155,9 +168,42 @@ def write_parity(
         "steps": STEPS,
         "map": [MAP_H, MAP_W],
         "argmax_cells": [[a // MAP_W, a % MAP_W] for a in argmax],
-        "input": "2*sin(0.05*x + 0.09*y + 1.3*c), already normalised, [1,3,256,384]",
+        "input": "2*sin(0.05*x + 0.09*y + 1.3*c), already normalised, [1,3,{1},{0}]".format(
+            *graph_input_size(model_dir)
+        ),
     }
     (folder / "reference.json").write_text(json.dumps(header, indent=1) + "\n")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'384x256' -> (384, 256), width first as in the graphs' metadata."""
+    try:
+        width, height = (int(v) for v in text.split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 384x256") from None
+    return width, height
+
+
+def graph_input_size(folder: Path) -> tuple[int, int]:
+    """The input size an exported encoder declares in its metadata."""
+    props = {p.key: p.value for p in onnx.load(str(folder / "encoder.onnx")).metadata_props}
+    return parse_size(props["gazepilot.input_size"])
+
+
+def from_checkpoint(path: Path) -> tuple[GazeLNN, dict]:
+    """The model of a training checkpoint and the metadata of its best epoch."""
+    ckpt = torch.load(path, map_location="cpu")
+    meta = dict(ckpt.get("meta", {}))
+    model = GazeLNN(meta["backbone"], tuple(meta["strides"]), tuple(meta["input_size"]))
+    model.load_state_dict(ckpt["model"])
+    state = ckpt.get("state", {})
+    history = state.get("history") or [{}]
+    # The best epoch is `stale` epochs before the last one (best.pt is saved with stale = 0).
+    best = history[max(len(history) - 1 - state.get("stale", 0), 0)]
+    meta.update(epoch=best.get("epoch", 0), val_loss=best.get("val", math.nan))
+    if "val_scanmatch" in best:
+        meta["val_scanmatch"] = best["val_scanmatch"]
+    return model, meta
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -167,29 +213,33 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--parity", type=Path, help="write the Rust parity fixture here")
     p.add_argument("--parity-only", action="store_true",
                    help="only write --parity, from the graphs already in --out")
+    p.add_argument("--backbone", choices=sorted(TRUNKS), default=DEFAULT_BACKBONE,
+                   help="without --checkpoint: the random-weight model's backbone (for latency)")
+    p.add_argument("--strides", default=",".join(map(str, DEFAULT_STRIDES)),
+                   help="without --checkpoint: its strides, e.g. 8,16")
+    p.add_argument("--input-size", type=parse_size, default=DEFAULT_INPUT,
+                   help="without --checkpoint: its input WIDTHxHEIGHT")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     if args.parity_only:
         if not args.parity:
             p.error("--parity-only needs --parity DIR")
-        feats, maps = run_onnxruntime(args.out, synthetic_image().numpy(), dt=1.0)
+        image = synthetic_image(graph_input_size(args.out))
+        feats, maps = run_onnxruntime(args.out, image.numpy(), dt=1.0)
         write_parity(args.parity, feats, maps, 1.0, args.out)
         print(f"parity fixture written to {args.parity} from {args.out}")
         return
 
     torch.manual_seed(args.seed)
-    model = GazeLNN()
-    meta: dict = {}
     if args.checkpoint:
-        ckpt = torch.load(args.checkpoint, map_location="cpu")
-        model.load_state_dict(ckpt["model"])
-        meta = dict(ckpt.get("meta", {}))
-        state = ckpt.get("state", {})
-        meta.update(epoch=state.get("epoch", 0), val_loss=state.get("best", math.nan))
+        model, meta = from_checkpoint(args.checkpoint)
+    else:
+        strides = tuple(int(v) for v in args.strides.split(","))
+        model, meta = GazeLNN(args.backbone, strides, args.input_size), {}
     print(describe(model))
     export_graphs(model, args.out, meta)
 
-    image = synthetic_image()
+    image = synthetic_image(model.encoder.input_size)
     t_feats, t_maps = run_torch(model, image, dt=1.0)
     o_feats, o_maps = run_onnxruntime(args.out, image.numpy(), dt=1.0)
     diff = max(np.abs(t_feats - o_feats).max(), np.abs(t_maps - o_maps).max())

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from .model import SALIENCY_TEMPERATURE
+
 
 def kl_cost_matrix(gt_prob: torch.Tensor, pred_logp: torch.Tensor) -> torch.Tensor:
     """D[b, i, j] = KL(gt_i || pred_j).
@@ -69,7 +71,6 @@ def step_consensus_kl_loss(
     return (kl * mask).sum() / mask.sum().clamp_min(1)
 
 
-SALIENCY_TEMPERATURE = 5.0  # the encoder's tanh map times this is read as saliency logits
 
 
 def pooled_saliency_kl_loss(

@@ -1,10 +1,17 @@
 """Train GazeLNN on a dataset in the OSIE schema.
 
-    python -m gazelnn.train --data ../../../shared/datasets/osie --out runs/main
+    python -m gazelnn.train --data ../../../shared/datasets/osie --out runs/main \
+        --gazepilot ../../target/release/gazepilot
 
-Adam at a constant learning rate, early stopping on the validation loss, a checkpoint every epoch
-(`--resume` continues one), optional warm start from an exported model (`--init-onnx`), and
-torch DDP when started under `torchrun` (gloo on CPU, nccl on GPU).
+The backbone starts from ImageNet weights (EfficientNet-Lite0's come with its PyPI package).
+Phase 1 (`--finetune-blocks 0`, the default) keeps it frozen and caches its features once per
+image and flip, so an epoch trains only the readout and the CfC step; phase 2 (`--finetune-blocks
+N --init-onnx ...`) also trains the trunk's last N blocks at `--backbone-lr-scale` x the rate.
+
+Adam at a constant learning rate, a checkpoint every epoch (`--resume` continues one), early
+stopping and best.pt on validation ScanMatch scored by `gazepilot eval` when `--gazepilot` is
+given (else on the validation loss), optional warm start from an exported model (`--init-onnx`),
+and torch DDP when started under `torchrun` (gloo on CPU, nccl on GPU).
 """
 
 from __future__ import annotations
@@ -22,9 +29,27 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from . import data as D
+from .export import export_graphs, parse_size
+from .features import TrunkFeatures
 from .loss import kl_dtw_loss, pooled_saliency_kl_loss, step_consensus_kl_loss
-from .model import GazeLNN, describe
+from .model import (
+    DEFAULT_BACKBONE,
+    DEFAULT_INPUT,
+    DEFAULT_STRIDES,
+    NORMALISATION,
+    TRUNKS,
+    GazeLNN,
+    describe,
+)
+from .scoring import eval_metrics
 from .weights import load_backbone_weights, load_onnx_weights
+
+
+def parse_strides(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected strides like 8,16") from None
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -41,9 +66,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "the subjects' step-t maps (what a per-step argmax decoder wants)")
     p.add_argument("--aux-saliency", type=float, default=0.0, metavar="WEIGHT",
                    help="add WEIGHT x KL(pooled fixation map || the encoder's map as saliency)")
+    p.add_argument("--saliency-epochs", type=int, default=0, metavar="K",
+                   help="first train the readout alone for K epochs as a saliency map (pooled "
+                   "fixations), so the sequence model starts from a map that already means it")
+    p.add_argument("--saliency-lr", type=float, default=1e-3)
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init-onnx", type=Path, help="warm-start from an exported model folder")
-    p.add_argument("--backbone-weights", type=Path, help="ImageNet MobileNetV3-Large state dict")
+    p.add_argument("--init-step", type=Path,
+                   help="warm-start only the CfC step from an exported model folder")
+    p.add_argument("--backbone", choices=sorted(TRUNKS), default=DEFAULT_BACKBONE)
+    p.add_argument("--strides", type=parse_strides, default=DEFAULT_STRIDES,
+                   help="trunk strides the readout reads, e.g. 8 or 8,16 or 8,16,32")
+    p.add_argument("--backbone-weights", type=Path,
+                   help="ImageNet state dict (default for efficientnet-lite0: the PyPI package's; "
+                   "mobilenet-v3-large: a torchvision .pth, else it trains from scratch)")
+    p.add_argument("--input-size", type=parse_size, default=DEFAULT_INPUT,
+                   help="encoder input WIDTHxHEIGHT, multiples of 32 (the map stays 48x32)")
+    p.add_argument("--finetune-blocks", type=int, default=0, metavar="N",
+                   help="0: frozen trunk with cached features; N: also train its last N blocks")
+    p.add_argument("--backbone-lr-scale", type=float, default=0.1,
+                   help="learning rate of fine-tuned trunk blocks, relative to --lr")
+    p.add_argument("--cache", type=Path, default=Path("runs/cache"),
+                   help="folder for the frozen trunk's cached features")
+    p.add_argument("--gazepilot", type=Path,
+                   help="gazepilot binary: score validation ScanMatch each epoch and select on it")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads per process")
     p.add_argument("--max-minutes", type=float, default=math.inf, help="stop after this long")
     p.add_argument("--limit-images", type=int, default=0, help="use only N images (smoke runs)")
@@ -70,14 +116,15 @@ def setup_distributed() -> tuple[int, int, torch.device]:
 class Images:
     """All images of a split, resized once and kept as uint8 (165 MB for OSIE's 560)."""
 
-    def __init__(self, root: Path, names: list[str]) -> None:
-        self.pixels = {n: D.load_image(root / "stimuli" / n) for n in tqdm(names, desc="images")}
+    def __init__(self, root: Path, names: list[str], size: tuple[int, int]) -> None:
+        self.pixels = {n: D.load_image(root / "stimuli" / n, size) for n in tqdm(names, desc="images")}
 
 
 def run_epoch(
     model: torch.nn.Module,
     samples: list[D.Sample],
     images: Images,
+    trunk: TrunkFeatures | None,
     args: argparse.Namespace,
     device: torch.device,
     optimiser: torch.optim.Optimizer | None,
@@ -91,12 +138,19 @@ def run_epoch(
     bar = tqdm(samples, desc=desc, disable=not show, leave=False)
     for sample in bar:
         pixels, cells = images.pixels[sample.image], sample.cells
-        if training:
-            pixels, cells = D.augment(pixels, cells, args.augment, augment_rng)
-        image = D.normalise(pixels).unsqueeze(0).to(device)
+        if trunk is not None:  # frozen trunk: a flip is the cached flipped image
+            flipped = training and augment_rng.random() < 0.5
+            if flipped:
+                _, cells = D.hflip(pixels, cells)
+            inputs = trunk.get(sample.image, flipped, device)
+        else:
+            if training:
+                pixels, cells = D.augment(pixels, cells, args.augment, augment_rng)
+            inputs = D.normalise(pixels, *NORMALISATION[args.backbone]).unsqueeze(0).to(device)
         target = D.target_maps(cells, args.sigma).to(device)
         with torch.set_grad_enabled(training):
-            pred, features = model(image, sample.dts.to(device), with_features=True)
+            pred, features = model(inputs, sample.dts.to(device), with_features=True,
+                                   from_trunk=trunk is not None)
             mask = sample.mask.to(device)
             if args.loss == "step-consensus":
                 loss = step_consensus_kl_loss(pred, target, mask)
@@ -117,6 +171,65 @@ def run_epoch(
     return (stats[0] / stats[1].clamp_min(1)).item()
 
 
+def warm_up_readout(
+    model: GazeLNN,
+    train: list[D.Sample],
+    val: list[D.Sample],
+    trunk: TrunkFeatures,
+    args: argparse.Namespace,
+    device: torch.device,
+    show: bool,
+) -> None:
+    """Fit the readout alone to each image's pooled fixations (the saliency loss), on the cached
+    trunk features with flips: seconds an epoch, against minutes for the sequence model."""
+    readout = [p for n, p in model.encoder.named_parameters() if not n.startswith("backbone.")]
+    optimiser = torch.optim.Adam(readout, lr=args.saliency_lr)
+    rng = random.Random(args.seed)
+
+    def loss_of(sample: D.Sample, flipped: bool) -> torch.Tensor:
+        cells = D.hflip(torch.empty(0), sample.cells)[1] if flipped else sample.cells
+        feats = model.encoder.readout(trunk.get(sample.image, flipped, device))
+        target = D.target_maps(cells, args.sigma).to(device)
+        return pooled_saliency_kl_loss(feats, target, sample.mask.to(device))
+
+    for epoch in range(1, args.saliency_epochs + 1):
+        model.train(True)
+        for sample in rng.sample(train, len(train)):
+            loss = loss_of(sample, rng.random() < 0.5)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        model.train(False)
+        with torch.no_grad():
+            val_loss = sum(loss_of(s, False).item() for s in val) / max(len(val), 1)
+        if show:
+            print(f"saliency warm-up {epoch}/{args.saliency_epochs}: val KL {val_loss:.4f}",
+                  flush=True)
+
+
+def trainable_groups(model: GazeLNN, args: argparse.Namespace) -> list[dict]:
+    """The readout and the step at --lr; of a pretrained trunk only the last --finetune-blocks
+    blocks, at --backbone-lr-scale x --lr (a trunk without ImageNet weights trains whole)."""
+    encoder = model.encoder
+    head = [p for n, p in model.named_parameters() if not n.startswith("encoder.backbone.")]
+    if not encoder.frozen_statistics:
+        return [{"params": list(model.parameters())}]
+    trunk = list(encoder.backbone.parameters())
+    for p in trunk:
+        p.requires_grad_(False)
+    blocks = getattr(encoder.backbone, "net", None)
+    layers = blocks._blocks if blocks is not None else encoder.backbone.features
+    tuned = [p for layer in layers[len(layers) - args.finetune_blocks :] for p in layer.parameters()]
+    if args.finetune_blocks > len(layers):
+        raise SystemExit(f"--finetune-blocks {args.finetune_blocks}: the trunk has {len(layers)}")
+    for p in tuned:
+        p.requires_grad_(True)
+    groups = [{"params": head}]
+    if args.finetune_blocks > 0:
+        groups.append({"params": tuned, "lr": args.lr * args.backbone_lr_scale})
+    return groups
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -133,23 +246,40 @@ def main(argv: list[str] | None = None) -> None:
     dt_scale = D.mean_duration_ms(args.data, train_names)
     train = D.load_samples(args.data, train_names, dt_scale)
     val = D.load_samples(args.data, val_names, dt_scale)
-    images = Images(args.data, train_names + val_names)
+    images = Images(args.data, train_names + val_names, args.input_size)
 
-    model = GazeLNN().to(device)
+    model = GazeLNN(args.backbone, args.strides, args.input_size).to(device)
     if show:
         print(describe(model))
-    if args.backbone_weights:
-        load_backbone_weights(model, args.backbone_weights)
+    weights = None
+    if args.backbone_weights or args.backbone == "efficientnet-lite0":
+        weights = load_backbone_weights(model, args.backbone_weights)
+        model.encoder.frozen_statistics = True
+        if show:
+            print(f"ImageNet backbone weights: {weights}")
     elif show:
         print("no ImageNet backbone weights given (--backbone-weights): training from scratch")
     if args.init_onnx:
         load_onnx_weights(model, args.init_onnx)
         if show:
             print(f"warm start from {args.init_onnx}")
-    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr)
+    if args.init_step:
+        load_onnx_weights(model, args.init_step, parts=("step",))
+        if show:
+            print(f"step warm start from {args.init_step}")
+    trunk = None
+    if args.finetune_blocks == 0 and weights is not None:
+        trunk = TrunkFeatures(model.encoder, images.pixels, weights, args.cache, show)
+    optimiser = torch.optim.Adam(trainable_groups(model, args), lr=args.lr)
     state = {"epoch": 0, "best": math.inf, "stale": 0, "history": []}
     last = args.out / "last.pt"
-    if args.resume and last.exists():
+    resuming = args.resume and last.exists()
+    if args.saliency_epochs and not resuming:
+        if trunk is None:
+            raise SystemExit("--saliency-epochs needs the frozen trunk (--finetune-blocks 0 and "
+                             "ImageNet weights)")
+        warm_up_readout(model, train, val, trunk, args, device, show)
+    if resuming:
         ckpt = torch.load(last, map_location=device)
         model.load_state_dict(ckpt["model"])
         optimiser.load_state_dict(ckpt["optimiser"])
@@ -158,7 +288,9 @@ def main(argv: list[str] | None = None) -> None:
             print(f"resumed {last} at epoch {state['epoch']}")
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(args.data)}
+    meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(args.data),
+            "backbone": args.backbone, "strides": list(args.strides),
+            "input_size": list(args.input_size)}
     started = time.monotonic()
     while state["epoch"] < args.epochs and state["stale"] < args.patience:
         if (time.monotonic() - started) / 60 > args.max_minutes:
@@ -170,16 +302,29 @@ def main(argv: list[str] | None = None) -> None:
         # Equal shards: DDP all-reduces gradients every step, so ranks must step in lock-step.
         order = order[: len(order) // world * world][rank::world]
         t0 = time.monotonic()
-        train_loss = run_epoch(net, order, images, args, device, optimiser, f"epoch {epoch}", show)
-        val_loss = run_epoch(model, val[rank::world], images, args, device, None, "val", show)
-        improved = val_loss < state["best"]
+        train_loss = run_epoch(net, order, images, trunk, args, device, optimiser,
+                               f"epoch {epoch}", show)
+        val_loss = run_epoch(model, val[rank::world], images, trunk, args, device, None, "val",
+                             show)
+        row = {"epoch": epoch, "train": train_loss, "val": val_loss}
+        # Lower is better for the selection score: -ScanMatch, or the validation loss.
+        score = val_loss
+        if args.gazepilot and show:
+            export_graphs(model, args.out / "val-export", {**meta, "epoch": epoch})
+            scores = eval_metrics(args.gazepilot, args.data, "val", args.out / "val-export")
+            row["val_scanmatch"] = scores["scanmatch"]
+            score = -scores["scanmatch"]
+        if args.gazepilot and dist.is_initialized():  # every rank stops and selects alike
+            shared = torch.tensor([score])
+            dist.broadcast(shared, 0)
+            score = shared.item()
+        improved = score < state["best"]
         state.update(epoch=epoch, stale=0 if improved else state["stale"] + 1)
-        state["best"] = min(state["best"], val_loss)
-        state["history"].append(
-            {"epoch": epoch, "train": train_loss, "val": val_loss, "seconds": time.monotonic() - t0}
-        )
+        state["best"] = min(state["best"], score)
+        state["history"].append({**row, "seconds": time.monotonic() - t0})
         if show:
-            print(f"epoch {epoch}: train {train_loss:.4f} val {val_loss:.4f}"
+            scanmatch = f" val ScanMatch {row['val_scanmatch']:.4f}" if "val_scanmatch" in row else ""
+            print(f"epoch {epoch}: train {train_loss:.4f} val {val_loss:.4f}{scanmatch}"
                   f"{' (best)' if improved else ''} {time.monotonic() - t0:.0f}s", flush=True)
             ckpt = {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
                     "state": state, "meta": meta}

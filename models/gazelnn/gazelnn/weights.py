@@ -9,22 +9,36 @@ import onnx
 import torch
 from onnx import numpy_helper
 
-from .model import BACKBONE_CUT, GazeLNN
+from .efficientnet import packaged_weights
+from .model import GazeLNN, MobileNetTrunk
 
 
-def load_backbone_weights(model: GazeLNN, path: Path) -> None:
-    """Load a torchvision MobileNetV3-Large state dict (only features[:7] are used)."""
+def load_backbone_weights(model: GazeLNN, path: Path | None) -> Path:
+    """Load ImageNet weights into the trunk: for EfficientNet-Lite0 the PyPI package's unless
+    `path` names another state dict; for MobileNetV3-Large a torchvision state dict at `path`.
+    Returns the file loaded."""
+    name = model.encoder.backbone_name
+    if path is None:
+        if name != "efficientnet-lite0":
+            sys.exit(f"--backbone {name} needs --backbone-weights (a torchvision .pth state dict)")
+        path = packaged_weights()
     if not path.exists():
-        sys.exit(f"--backbone-weights {path}: no such file (a torchvision .pth state dict)")
+        sys.exit(f"--backbone-weights {path}: no such file (a .pth state dict)")
     state = torch.load(path, map_location="cpu")
-    prefix = "features."
-    mine = {}
-    for key, value in state.items():
-        if key.startswith(prefix) and int(key.split(".")[1]) < BACKBONE_CUT:
-            mine[key[len(prefix) :]] = value
-    missing, unexpected = model.encoder.backbone.load_state_dict(mine, strict=False)
-    if missing or unexpected:
-        sys.exit(f"{path}: not a MobileNetV3-Large state dict (missing {missing[:3]}...)")
+    trunk = model.encoder.backbone
+    if isinstance(trunk, MobileNetTrunk):
+        mine = trunk.features.state_dict()
+        wanted = {k: state.get(f"features.{k}") for k in mine}
+        missing = [k for k, v in wanted.items() if v is None]
+        if missing:
+            sys.exit(f"{path}: not a MobileNetV3-Large state dict (lacks features.{missing[0]})")
+        trunk.features.load_state_dict(wanted)
+    else:
+        try:
+            trunk.load_imagenet(state)
+        except ValueError as err:
+            sys.exit(f"{path}: {err}")
+    return path
 
 
 def onnx_initialisers(path: Path) -> dict[str, torch.Tensor]:
@@ -32,16 +46,42 @@ def onnx_initialisers(path: Path) -> dict[str, torch.Tensor]:
     return {t.name: torch.from_numpy(numpy_helper.to_array(t).copy()) for t in graph.initializer}
 
 
-def load_onnx_weights(model: GazeLNN, folder: Path) -> None:
-    """Warm-start from exported graphs: their initialisers keep the PyTorch parameter names."""
-    for part, module in (("encoder", model.encoder), ("step", model.step)):
-        found = onnx_initialisers(folder / f"{part}.onnx")
+# Step parameters added in recipe 2.0.0: a step exported before them keeps their initial value.
+NEWER_STEP_PARAMETERS = {"saliency_gain"}
+BACKBONE_WEIGHT = "cell.backbone.0.weight"
+
+
+def exported_parameters(folder: Path) -> dict[str, dict[str, torch.Tensor]]:
+    """The encoder's and the step's parameters under their PyTorch names, from either layout:
+    recipe 1 (encoder.onnx is the encoder, step.onnx wraps the step as `step.`) or recipe 2
+    (encoder.onnx wraps both as `encoder.` and `step.`, the step's backbone weight split into
+    w_features, w_coords there and w_prev, w_hidden in step.onnx; see model.ExportEncoder)."""
+    enc = onnx_initialisers(folder / "encoder.onnx")
+    step = onnx_initialisers(folder / "step.onnx")
+    pieces = {**enc, **step}
+    encoder = {k.removeprefix("encoder."): v for k, v in enc.items()
+               if not k.startswith("step.") and not k.startswith("w_")}
+    step_params = {k.removeprefix("step."): v for k, v in pieces.items() if k.startswith("step.")}
+    split = ("w_features", "w_prev", "w_coords", "w_hidden")
+    if BACKBONE_WEIGHT not in step_params and all(k in pieces for k in split):
+        step_params[BACKBONE_WEIGHT] = torch.cat([pieces[k] for k in split], dim=0).t()
+    return {"encoder": encoder, "step": step_params}
+
+
+def load_onnx_weights(
+    model: GazeLNN, folder: Path, parts: tuple[str, ...] = ("encoder", "step")
+) -> None:
+    """Warm-start from exported graphs: their initialisers keep the PyTorch parameter names.
+    `parts` = ("step",) takes only the sequence model (onto a new encoder, say)."""
+    modules = {"encoder": model.encoder, "step": model.step}
+    exported = exported_parameters(folder)
+    for part in parts:
+        module, loaded = modules[part], exported[part]
         state = module.state_dict()
-        # ExportStep wraps Step as `step.`; the encoder is exported as itself.
-        strip = "step." if part == "step" else ""
-        loaded = {k[len(strip) :]: v for k, v in found.items() if k.startswith(strip)}
-        missing = [k for k in state if k not in loaded and "num_batches_tracked" not in k]
+        optional = NEWER_STEP_PARAMETERS if part == "step" else set()
+        missing = [k for k in state
+                   if k not in loaded and "num_batches_tracked" not in k and k not in optional]
         if missing:
             sys.exit(f"{folder / (part + '.onnx')}: lacks weights {missing[:4]}; was it exported "
-                     "by this recipe?")
+                     "by this recipe with the same backbone?")
         module.load_state_dict({k: loaded.get(k, v) for k, v in state.items()})

@@ -11,16 +11,18 @@ import torch
 
 from gazelnn import export, train
 from gazelnn.model import GazeLNN
-from gazelnn.weights import load_onnx_weights
+from gazelnn.weights import load_backbone_weights, load_onnx_weights
 
 
 def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
-    train.main(["--data", str(tiny_dataset), "--out", str(run), "--epochs", "1", "--threads", "1"])
+    common = ["--data", str(tiny_dataset), "--out", str(run), "--threads", "1",
+              "--cache", str(tmp_path / "cache")]
+    train.main([*common, "--epochs", "1", "--saliency-epochs", "1"])
     history = json.loads((run / "history.json").read_text())
     assert [h["epoch"] for h in history] == [1]
-    train.main(["--data", str(tiny_dataset), "--out", str(run), "--epochs", "2", "--resume",
-                "--threads", "1"])
+    assert len(list((tmp_path / "cache").glob("trunk-*.pt"))) == 1
+    train.main([*common, "--epochs", "2", "--resume"])
     history = json.loads((run / "history.json").read_text())
     assert [h["epoch"] for h in history] == [1, 2]
 
@@ -28,6 +30,8 @@ def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) 
     export.main(["--checkpoint", str(run / "best.pt"), "--out", str(out), "--parity", str(parity)])
     meta = {p.key: p.value for p in onnx.load(str(out / "step.onnx")).metadata_props}
     assert meta["gazepilot.role"] == "step" and meta["gazepilot.map_size"] == "48x32"
+    assert meta["gazepilot.backbone"] == "efficientnet-lite0"
+    assert json.loads(meta["gazepilot.normalisation"]) == {"mean": [0.5] * 3, "std": [0.5] * 3}
     assert len(meta["gazepilot.data_hash"]) == 16
     manifest = json.loads((out / "manifest.json").read_text())
     assert set(manifest["files"]) == {"encoder.onnx", "step.onnx"}
@@ -69,3 +73,41 @@ def test_reference_rollout_is_the_training_rollout_at_mean_durations(tiny_datase
     with torch.no_grad():
         constant = model(image, torch.ones(1, 8)).exp()[0].numpy()
     assert np.abs(constant[0] - trained[0]).max() > 1e-6
+
+
+def trunk_and_head(model: GazeLNN) -> tuple[dict, dict]:
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    trunk = {k: v for k, v in state.items() if k.startswith("encoder.backbone.")}
+    return trunk, {k: v for k, v in state.items() if k not in trunk}
+
+
+def test_phase_one_trains_the_readout_and_step_on_a_frozen_trunk(
+    tiny_dataset: Path, tmp_path: Path
+) -> None:
+    run = tmp_path / "frozen"
+    train.main(["--data", str(tiny_dataset), "--out", str(run), "--threads", "1", "--epochs", "1",
+                "--strides", "8", "--cache", str(tmp_path / "cache")])
+    trained = GazeLNN("efficientnet-lite0", (8,))
+    trained.load_state_dict(torch.load(run / "last.pt")["model"])
+    pretrained = GazeLNN("efficientnet-lite0", (8,))
+    load_backbone_weights(pretrained, None)
+    trunk_after, head_after = trunk_and_head(trained)
+    trunk_before, head_before = trunk_and_head(pretrained)
+    assert all(torch.equal(trunk_after[k], v) for k, v in trunk_before.items())
+    assert not torch.equal(head_after["encoder.squeeze.weight"], head_before["encoder.squeeze.weight"])
+
+
+def test_phase_two_tunes_only_the_last_blocks(tiny_dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "tuned"
+    train.main(["--data", str(tiny_dataset), "--out", str(run), "--threads", "1", "--epochs", "1",
+                "--strides", "8", "--finetune-blocks", "1", "--backbone-lr-scale", "1"])
+    trained = GazeLNN("efficientnet-lite0", (8,))
+    trained.load_state_dict(torch.load(run / "last.pt")["model"])
+    pretrained = GazeLNN("efficientnet-lite0", (8,))
+    load_backbone_weights(pretrained, None)
+    after, before = trunk_and_head(trained)[0], trunk_and_head(pretrained)[0]
+    changed = {k.split(".")[4] for k, v in before.items()
+               if k.endswith("weight") and "_blocks" in k and not torch.equal(after[k], v)}
+    assert changed == {"4"}  # the last of the five blocks that reach stride 8
+    assert torch.equal(after["encoder.backbone.net._conv_stem.weight"],
+                       before["encoder.backbone.net._conv_stem.weight"])
