@@ -1,0 +1,101 @@
+#!/usr/bin/env bash
+# The flight target: builds the static, stripped aarch64 `gazepilot` (embedded model included)
+# with Debian's rustc and cross linker, runs its tests under QEMU, checks that it predicts the
+# x86-64 build's fixations, and packages it as a .deb.
+#
+#   tools/cross-aarch64.sh [build|test|agree|package|binfmt|all]   (default: all)
+#
+# Installs what is missing from Debian (as root, as on the project's machines): rustc-web 1.96
+# with its arm64 standard library, gcc-aarch64-linux-gnu, qemu-user-static. rustup's toolchain
+# stays first on PATH for everything else; only this build uses RUSTC=/usr/bin/rustc, in its own
+# target folder (target-aarch64), so the two never share artefacts.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+TARGET=aarch64-unknown-linux-gnu
+PROFILE=flight
+TARGET_DIR=target-aarch64
+BINARY=$TARGET_DIR/$TARGET/$PROFILE/gazepilot
+
+# cargo for aarch64 only; the x86-64 build (`agree`) keeps rustup's rustc and target/.
+xcargo() {
+  RUSTC=/usr/bin/rustc CARGO_TARGET_DIR=$TARGET_DIR \
+    CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
+    CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C target-feature=+crt-static" \
+    CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64-static -L /usr/aarch64-linux-gnu" \
+    cargo "$@"
+}
+
+step() { printf '\n== %s (%s)\n' "$1" "$(date -u +%H:%M:%S)"; }
+
+# Tests start the gazepilot binary as a child process: an aarch64 executable, which the kernel
+# hands to qemu-aarch64-static once binfmt_misc knows it (F: fixed, so also in a chroot).
+ensure_binfmt() {
+  [ -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ] && return
+  mountpoint -q /proc/sys/fs/binfmt_misc ||
+    mount -t binfmt_misc binfmt_misc /proc/sys/fs/binfmt_misc
+  cat /usr/lib/binfmt.d/qemu-aarch64.conf >/proc/sys/fs/binfmt_misc/register
+}
+
+install_missing() {
+  local wanted=(rustc-web libstd-rust-web-dev:arm64 gcc-aarch64-linux-gnu qemu-user-static)
+  local missing=()
+  for pkg in "${wanted[@]}"; do
+    dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+  done
+  [ ${#missing[@]} -eq 0 ] && return
+  step "installing ${missing[*]}"
+  dpkg --print-foreign-architectures | grep -qx arm64 || dpkg --add-architecture arm64
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+}
+
+build() {
+  step "cross-building $BINARY"
+  xcargo build --profile "$PROFILE" --target "$TARGET"
+  file "$BINARY" | grep -q "statically linked" || { file "$BINARY"; echo "not static" >&2; exit 1; }
+  # The profile's strip leaves the static C library's symbol table; binutils removes it.
+  aarch64-linux-gnu-strip "$BINARY"
+  echo "gazepilot for $TARGET: $(stat -c %s "$BINARY") bytes, static, stripped"
+  qemu-aarch64-static "$BINARY" --version
+}
+
+# Under QEMU: the library's unit tests, the GazeLNN parity and predict tests, and the config
+# files. The simulator's tests, the loopback and pty tests fly whole missions with real-time
+# deadlines and take minutes natively; they stay on x86-64, and `agree` flies one short mission.
+run_tests() {
+  step "tests for $TARGET under QEMU"
+  xcargo test --profile "$PROFILE" --target "$TARGET" --lib --test attention --test config_files
+}
+
+agree() {
+  step "predict on both architectures"
+  cargo build --release --quiet
+  local dir
+  dir=$(mktemp -d)
+  target/release/gazepilot predict assets/osie-samples/*.jpg --out "$dir/x86_64" >"$dir/x86_64.jsonl"
+  qemu-aarch64-static "$BINARY" predict assets/osie-samples/*.jpg --out "$dir/aarch64" \
+    >"$dir/aarch64.jsonl"
+  python3 tools/same_fixations.py "$dir/x86_64.jsonl" "$dir/aarch64.jsonl"
+  # No sim flight here: `gazepilot sim` drives its servos over a pseudo-terminal, and QEMU's
+  # user mode does not implement the TCGETS2 ioctl that serialport configures a port with
+  # (ENOSYS, "Function not implemented"; seen with qemu-user-static 7.2).
+}
+
+package() {
+  step "Debian packages"
+  tools/package-deb.sh arm64 "$BINARY"
+}
+
+what=${1:-all}
+install_missing
+ensure_binfmt
+case $what in
+  build) build ;;
+  test) run_tests ;;
+  agree) agree ;;
+  package) package ;;
+  binfmt) ;;
+  all) build; run_tests; agree; package ;;
+  *) echo "usage: $0 [build|test|agree|package|binfmt|all]" >&2; exit 2 ;;
+esac
