@@ -119,11 +119,16 @@ def target_maps(cells: torch.Tensor, sigma: float) -> torch.Tensor:
     return maps / maps.sum(-1, keepdim=True)
 
 
-def hflip(image_u8: torch.Tensor, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mirror an image and its fixations left-right (the augmentation used in training)."""
+def mirror_cells(cells: torch.Tensor) -> torch.Tensor:
+    """Fixations (row, col) in map cells of the left-right mirrored image."""
     flipped = cells.clone()
     flipped[..., 1] = MAP_W - cells[..., 1]
-    return image_u8.flip(-1), flipped
+    return flipped
+
+
+def hflip(image_u8: torch.Tensor, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mirror an image and its fixations left-right (the augmentation used in training)."""
+    return image_u8.flip(-1), mirror_cells(cells)
 
 
 def colour_jitter(image_u8: torch.Tensor, rng: random.Random) -> torch.Tensor:
@@ -183,6 +188,7 @@ __all__ = [
     "load_samples",
     "load_split",
     "mean_duration_ms",
+    "mirror_cells",
     "normalise",
     "target_maps",
     "zoom_crop",

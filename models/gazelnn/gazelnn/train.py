@@ -141,7 +141,7 @@ def run_epoch(
         if trunk is not None:  # frozen trunk: a flip is the cached flipped image
             flipped = training and augment_rng.random() < 0.5
             if flipped:
-                _, cells = D.hflip(pixels, cells)
+                cells = D.mirror_cells(cells)
             inputs = trunk.get(sample.image, flipped, device)
         else:
             if training:
@@ -187,7 +187,7 @@ def warm_up_readout(
     rng = random.Random(args.seed)
 
     def loss_of(sample: D.Sample, flipped: bool) -> torch.Tensor:
-        cells = D.hflip(torch.empty(0), sample.cells)[1] if flipped else sample.cells
+        cells = D.mirror_cells(sample.cells) if flipped else sample.cells
         feats = model.encoder.readout(trunk.get(sample.image, flipped, device))
         target = D.target_maps(cells, args.sigma).to(device)
         return pooled_saliency_kl_loss(feats, target, sample.mask.to(device))
@@ -219,9 +219,10 @@ def trainable_groups(model: GazeLNN, args: argparse.Namespace) -> list[dict]:
         p.requires_grad_(False)
     blocks = getattr(encoder.backbone, "net", None)
     layers = blocks._blocks if blocks is not None else encoder.backbone.features
+    if not 0 <= args.finetune_blocks <= len(layers):
+        raise SystemExit(f"--finetune-blocks {args.finetune_blocks}: expected 0 to "
+                         f"{len(layers)}, the trunk's blocks")
     tuned = [p for layer in layers[len(layers) - args.finetune_blocks :] for p in layer.parameters()]
-    if args.finetune_blocks > len(layers):
-        raise SystemExit(f"--finetune-blocks {args.finetune_blocks}: the trunk has {len(layers)}")
     for p in tuned:
         p.requires_grad_(True)
     groups = [{"params": head}]
