@@ -184,6 +184,14 @@ def parse_size(text: str) -> tuple[int, int]:
     return width, height
 
 
+def parse_strides(text: str) -> tuple[int, ...]:
+    """'8,16,32' -> (8, 16, 32), the trunk strides the readout reads."""
+    try:
+        return tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected strides like 8,16") from None
+
+
 def graph_input_size(folder: Path) -> tuple[int, int]:
     """The input size an exported encoder declares in its metadata."""
     props = {p.key: p.value for p in onnx.load(str(folder / "encoder.onnx")).metadata_props}
@@ -215,7 +223,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="only write --parity, from the graphs already in --out")
     p.add_argument("--backbone", choices=sorted(TRUNKS), default=DEFAULT_BACKBONE,
                    help="without --checkpoint: the random-weight model's backbone (for latency)")
-    p.add_argument("--strides", default=",".join(map(str, DEFAULT_STRIDES)),
+    p.add_argument("--strides", type=parse_strides, default=DEFAULT_STRIDES,
                    help="without --checkpoint: its strides, e.g. 8,16")
     p.add_argument("--input-size", type=parse_size, default=DEFAULT_INPUT,
                    help="without --checkpoint: its input WIDTHxHEIGHT")
@@ -234,8 +242,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.checkpoint:
         model, meta = from_checkpoint(args.checkpoint)
     else:
-        strides = tuple(int(v) for v in args.strides.split(","))
-        model, meta = GazeLNN(args.backbone, strides, args.input_size), {}
+        model, meta = GazeLNN(args.backbone, args.strides, args.input_size), {}
     print(describe(model))
     export_graphs(model, args.out, meta)
 

@@ -1,7 +1,8 @@
 """The frozen trunk's features, computed once per image and per flip (phase 1 of training).
 
 With the backbone frozen an epoch only trains the readout and the CfC step, so the trunk's
-output is cached in memory as float16 and, keyed by everything it depends on, on disk.
+output is cached in memory as float16 and, keyed by everything it depends on (`cache_key`), on
+disk.
 """
 
 from __future__ import annotations
@@ -17,11 +18,17 @@ from . import data as D
 from .model import Encoder
 
 
-def cache_key(encoder: Encoder, weights: Path | None, names: list[str]) -> str:
+def cache_key(encoder: Encoder, images: dict[str, torch.Tensor]) -> str:
+    """Everything the cached features depend on: the trunk's layout and its weights as they are
+    (ImageNet's, or a warm start's), and the images' names and pixels."""
     h = hashlib.sha256()
     h.update(f"{encoder.backbone_name}|{encoder.strides}|{encoder.input_size}".encode())
-    h.update(weights.read_bytes() if weights else b"random")
-    h.update("\n".join(names).encode())
+    for name, tensor in encoder.backbone.state_dict().items():
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    for name in sorted(images):
+        h.update(name.encode())
+        h.update(images[name].contiguous().numpy().tobytes())
     return h.hexdigest()[:16]
 
 
@@ -32,12 +39,11 @@ class TrunkFeatures:
         self,
         encoder: Encoder,
         images: dict[str, torch.Tensor],
-        weights: Path | None,
         cache_dir: Path | None,
         show: bool = True,
     ) -> None:
         names = sorted(images)
-        path = cache_dir / f"trunk-{cache_key(encoder, weights, names)}.pt" if cache_dir else None
+        path = cache_dir / f"trunk-{cache_key(encoder, images)}.pt" if cache_dir else None
         if path and path.exists():
             self.features = torch.load(path)
             if show:

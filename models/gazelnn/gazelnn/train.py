@@ -29,7 +29,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from . import data as D
-from .export import export_graphs, parse_size
+from .export import export_graphs, parse_size, parse_strides
 from .features import TrunkFeatures
 from .loss import kl_dtw_loss, pooled_saliency_kl_loss, step_consensus_kl_loss
 from .model import (
@@ -43,13 +43,6 @@ from .model import (
 )
 from .scoring import eval_metrics
 from .weights import load_backbone_weights, load_onnx_weights
-
-
-def parse_strides(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(s) for s in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected strides like 8,16") from None
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -270,7 +263,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"step warm start from {args.init_step}")
     trunk = None
     if args.finetune_blocks == 0 and weights is not None:
-        trunk = TrunkFeatures(model.encoder, images.pixels, weights, args.cache, show)
+        trunk = TrunkFeatures(model.encoder, images.pixels, args.cache, show)
     optimiser = torch.optim.Adam(trainable_groups(model, args), lr=args.lr)
     state = {"epoch": 0, "best": math.inf, "stale": 0, "history": []}
     last = args.out / "last.pt"
