@@ -14,4 +14,5 @@ pub mod perception;
 pub mod pipeline;
 pub mod policy;
 pub mod sim;
+pub mod time;
 pub mod viz;

@@ -20,9 +20,7 @@ pub mod synthetic;
 pub mod v4l2;
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
@@ -164,72 +162,7 @@ impl<S: CameraSource + ?Sized> CameraSource for Box<S> {
     }
 }
 
-/// A monotonic time source in nanoseconds. Injected so that lock-step simulation and replay
-/// control time instead of the wall clock.
-pub trait Clock: Send + Sync {
-    fn now_ns(&self) -> u64;
-}
-
-/// Wall time: nanoseconds since the clock was created, from [`Instant`].
-#[derive(Debug, Clone, Copy)]
-pub struct MonotonicClock {
-    epoch: Instant,
-}
-
-impl MonotonicClock {
-    pub fn new() -> Self {
-        Self {
-            epoch: Instant::now(),
-        }
-    }
-
-    /// The [`Instant`] a stamp of this clock stands for (for hand-offs stamped with `Instant`).
-    pub fn instant_of(&self, stamp_ns: u64) -> Instant {
-        self.epoch + Duration::from_nanos(stamp_ns)
-    }
-}
-
-impl Default for MonotonicClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Clock for MonotonicClock {
-    fn now_ns(&self) -> u64 {
-        u64::try_from(self.epoch.elapsed().as_nanos()).unwrap_or(u64::MAX)
-    }
-}
-
-/// Time that moves only when told to (lock-step simulation, deterministic tests). Clones share
-/// the same time.
-#[derive(Debug, Clone, Default)]
-pub struct ManualClock {
-    now_ns: Arc<AtomicU64>,
-}
-
-impl ManualClock {
-    pub fn new(start_ns: u64) -> Self {
-        Self {
-            now_ns: Arc::new(AtomicU64::new(start_ns)),
-        }
-    }
-
-    pub fn set_ns(&self, now_ns: u64) {
-        self.now_ns.store(now_ns, Ordering::Release);
-    }
-
-    pub fn advance(&self, by: Duration) {
-        let by = u64::try_from(by.as_nanos()).unwrap_or(u64::MAX);
-        self.now_ns.fetch_add(by, Ordering::AcqRel);
-    }
-}
-
-impl Clock for ManualClock {
-    fn now_ns(&self) -> u64 {
-        self.now_ns.load(Ordering::Acquire)
-    }
-}
+pub use crate::time::{Clock, ManualClock, MonotonicClock};
 
 /// Everything that can go wrong with a camera source, naming the device or file involved.
 #[derive(Debug, thiserror::Error)]
@@ -314,30 +247,6 @@ mod tests {
         assert_eq!(
             (depth.width(), depth.height(), depth.data().len()),
             (5, 5, 25)
-        );
-    }
-
-    #[test]
-    fn manual_clock_moves_only_when_told_and_is_shared_by_clones() {
-        let clock = ManualClock::new(10);
-        let other = clock.clone();
-        assert_eq!(clock.now_ns(), 10);
-        other.advance(Duration::from_micros(3));
-        assert_eq!(clock.now_ns(), 3_010);
-        clock.set_ns(5);
-        assert_eq!(other.now_ns(), 5);
-    }
-
-    #[test]
-    fn monotonic_clock_maps_stamps_back_to_instants() {
-        let clock = MonotonicClock::new();
-        let a = clock.now_ns();
-        let b = clock.now_ns();
-        assert!(b >= a);
-        let instant = clock.instant_of(2_000_000);
-        assert_eq!(
-            instant.duration_since(clock.instant_of(0)),
-            Duration::from_millis(2)
         );
     }
 }

@@ -1,0 +1,228 @@
+//! Time, injected: the one place that reads the wall clock.
+//!
+//! Every stamp, age, timeout and period in the runtime comes from a [`Clock`] handed in by
+//! whoever runs it: [`MonotonicClock`] in flight, [`ManualClock`] in the lock-step simulator,
+//! in tests and in replay, where time moves only when the executor says so. Stamps stay
+//! `std::time::Instant`, so the pure code (`Failsafe::update`, `OffboardController::update`,
+//! `Telemetry::apply`) keeps its signatures; a manual clock's instants are a fixed origin plus
+//! the time it was set to.
+//!
+//! [`Stopwatch`] measures how long work took on the wall clock (latency figures, benchmarks,
+//! progress), which no decision may depend on.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// A source of "now" for stamps, ages and timeouts.
+pub trait Clock: Send + Sync {
+    fn now(&self) -> Instant;
+
+    /// The instant this clock counts nanosecond stamps from (frame stamps, recordings).
+    fn zero(&self) -> Instant;
+
+    /// Nanoseconds since [`zero`](Self::zero).
+    fn now_ns(&self) -> u64 {
+        u64::try_from(self.now().saturating_duration_since(self.zero()).as_nanos())
+            .unwrap_or(u64::MAX)
+    }
+
+    /// The instant a nanosecond stamp of this clock stands for.
+    fn instant_of(&self, stamp_ns: u64) -> Instant {
+        self.zero() + Duration::from_nanos(stamp_ns)
+    }
+
+    /// Waits until `deadline` on this clock. A manual clock never waits (its executor moves
+    /// time), so a thread paced by it runs as fast as its inputs come.
+    fn sleep_until(&self, deadline: Instant);
+}
+
+/// A clock shared between threads.
+pub type ClockRef = Arc<dyn Clock>;
+
+/// The monotonic wall clock: flight. Stamps count from its creation.
+#[derive(Debug, Clone, Copy)]
+pub struct MonotonicClock {
+    zero: Instant,
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl MonotonicClock {
+    pub fn new() -> Self {
+        Self {
+            zero: Instant::now(),
+        }
+    }
+
+    pub fn shared() -> ClockRef {
+        Arc::new(Self::new())
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn now(&self) -> Instant {
+        Instant::now()
+    }
+
+    fn zero(&self) -> Instant {
+        self.zero
+    }
+
+    fn sleep_until(&self, deadline: Instant) {
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        }
+    }
+}
+
+/// A clock that moves only when told: simulation, tests, replay. Clones share one time.
+#[derive(Debug, Clone)]
+pub struct ManualClock {
+    zero: Instant,
+    now_ns: Arc<AtomicU64>,
+}
+
+impl Default for ManualClock {
+    fn default() -> Self {
+        Self::new(0)
+    }
+}
+
+impl ManualClock {
+    /// A clock at `start_ns` nanoseconds past its zero.
+    pub fn new(start_ns: u64) -> Self {
+        Self {
+            zero: Instant::now(),
+            now_ns: Arc::new(AtomicU64::new(start_ns)),
+        }
+    }
+
+    /// This clock as a [`ClockRef`] (sharing its time).
+    pub fn shared(&self) -> ClockRef {
+        Arc::new(self.clone())
+    }
+
+    /// Time since the clock's zero.
+    pub fn elapsed(&self) -> Duration {
+        Duration::from_nanos(self.now_ns.load(Ordering::Acquire))
+    }
+
+    pub fn set_ns(&self, now_ns: u64) {
+        self.now_ns.store(now_ns, Ordering::Release);
+    }
+
+    pub fn set(&self, since_zero: Duration) {
+        self.set_ns(u64::try_from(since_zero.as_nanos()).unwrap_or(u64::MAX));
+    }
+
+    pub fn advance(&self, by: Duration) {
+        let by = u64::try_from(by.as_nanos()).unwrap_or(u64::MAX);
+        self.now_ns.fetch_add(by, Ordering::AcqRel);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> Instant {
+        self.zero + self.elapsed()
+    }
+
+    fn zero(&self) -> Instant {
+        self.zero
+    }
+
+    fn sleep_until(&self, _deadline: Instant) {}
+}
+
+/// Wall-clock time spent on a piece of work, for latency figures only.
+#[derive(Debug, Clone, Copy)]
+pub struct Stopwatch(Instant);
+
+impl Stopwatch {
+    pub fn start() -> Self {
+        Self(Instant::now())
+    }
+
+    pub fn elapsed(&self) -> Duration {
+        self.0.elapsed()
+    }
+
+    pub fn elapsed_ms(&self) -> f64 {
+        self.elapsed().as_secs_f64() * 1e3
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn manual_clock_moves_only_when_told_and_clones_share_it() {
+        let clock = ManualClock::new(10);
+        let other = clock.shared();
+        let t0 = other.now();
+        assert_eq!(other.now(), t0);
+        clock.advance(Duration::from_micros(3));
+        assert_eq!(other.now_ns(), 3_010);
+        assert_eq!(other.now() - t0, Duration::from_micros(3));
+        clock.set_ns(5);
+        assert_eq!(other.now_ns(), 5);
+        assert_eq!(
+            other.instant_of(2_000_000) - other.instant_of(0),
+            Duration::from_millis(2)
+        );
+        // Sleeping on a manual clock returns at once: the executor moves time.
+        other.sleep_until(t0 + Duration::from_secs(3600));
+    }
+
+    #[test]
+    fn monotonic_clock_counts_stamps_from_its_creation() {
+        let clock = MonotonicClock::new();
+        let (a, b) = (clock.now_ns(), clock.now_ns());
+        assert!(b >= a);
+        assert_eq!(
+            clock
+                .instant_of(2_000_000)
+                .duration_since(clock.instant_of(0)),
+            Duration::from_millis(2)
+        );
+    }
+
+    /// Nothing outside this module reads the wall clock: every stamp, age and timeout goes
+    /// through an injected [`Clock`], and wall-clock work timing through [`Stopwatch`].
+    #[test]
+    fn nothing_outside_time_reads_the_wall_clock() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut offenders = Vec::new();
+        let mut stack = vec![root.join("src"), root.join("tests"), root.join("benches")];
+        while let Some(dir) = stack.pop() {
+            let Ok(entries) = std::fs::read_dir(&dir) else {
+                continue;
+            };
+            for entry in entries.flatten() {
+                let path = entry.path();
+                if path.is_dir() {
+                    stack.push(path);
+                } else if path.extension().is_some_and(|e| e == "rs")
+                    && path != root.join("src/time.rs")
+                {
+                    let text = std::fs::read_to_string(&path).unwrap();
+                    for (n, line) in text.lines().enumerate() {
+                        if line.contains("Instant::now()") || line.contains("SystemTime::now()") {
+                            offenders.push(format!("{}:{}", path.display(), n + 1));
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            offenders.is_empty(),
+            "read the time through crate::time: {offenders:?}"
+        );
+    }
+}
