@@ -14,5 +14,6 @@ pub mod perception;
 pub mod pipeline;
 pub mod policy;
 pub mod sim;
+pub mod tick;
 pub mod time;
 pub mod viz;

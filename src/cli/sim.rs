@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use gazepilot::policy::CameraMode;
-use gazepilot::sim::runner::{self, ClockMode, RunOptions, SimConfig};
+use gazepilot::sim::runner::{self, Executor, RunOptions, SimConfig};
 use gazepilot::sim::sweep::{self, ComparedPair};
 use gazepilot::sim::{World, LAYOUTS};
 
@@ -18,11 +18,11 @@ pub enum CameraArg {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ClockArg {
-    /// Sim time waits for every hand-off of the runtime: deterministic, as fast as it can.
+pub enum ExecutorArg {
+    /// The simulator calls the flight core on a manual clock: deterministic, as fast as it can.
     LockStep,
-    /// Sim time follows the wall clock; the runtime runs on its own timers (the demo).
-    RealTime,
+    /// Software in the loop: the threaded runtime over UDP and a pty, in real time.
+    Sil,
 }
 
 #[derive(Debug, Args)]
@@ -48,9 +48,9 @@ pub struct SimArgs {
     /// Fly the static and then the active camera on the same world and seed, side by side.
     #[arg(long)]
     pub compare: bool,
-    /// lock-step or real-time (default: the config's sim.clock).
+    /// lock-step or sil (default: the config's sim.executor).
     #[arg(long, value_enum)]
-    pub clock: Option<ClockArg>,
+    pub executor: Option<ExecutorArg>,
     /// World and noise seed (default: the config's).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -90,9 +90,9 @@ pub fn run(args: SimArgs) -> Result<()> {
         }),
         seconds: args.seconds,
         seed: args.seed,
-        clock: args.clock.map(|c| match c {
-            ClockArg::LockStep => ClockMode::LockStep,
-            ClockArg::RealTime => ClockMode::RealTime,
+        executor: args.executor.map(|e| match e {
+            ExecutorArg::LockStep => Executor::LockStep,
+            ExecutorArg::Sil => Executor::Sil,
         }),
         out_dir: args.out.clone(),
         progress: !args.json,

@@ -25,6 +25,7 @@ use super::latest::{LatestReader, LatestWriter};
 use super::offboard::{FlightEvent, FlightHealth, OffboardController};
 use super::setpoint::{self, Target, VelocityCommand};
 use super::telemetry::{Applied, CommandAck, Source, Telemetry};
+use crate::time::ClockRef;
 
 /// How long a blocked read waits before the rx thread looks at the stop flag.
 const RX_POLL: Duration = Duration::from_millis(100);
@@ -62,6 +63,8 @@ pub struct SentSetpoint {
 
 /// What the link reads and writes.
 pub struct LinkIo {
+    /// Every stamp, timeout and the setpoint period read it.
+    pub clock: ClockRef,
     /// The policy's newest velocity command.
     pub commands: LatestReader<VelocityCommand>,
     /// Telemetry, updated on every accepted message.
@@ -188,6 +191,7 @@ impl FlightLink {
         let counters = Arc::new(Counters::default());
         let (ack_tx, ack_rx) = crossbeam_channel::bounded(16);
         let LinkIo {
+            clock,
             commands,
             telemetry: mut telemetry_out,
             health,
@@ -200,6 +204,7 @@ impl FlightLink {
         };
 
         let rx = RxLoop {
+            clock: clock.clone(),
             connection: connection.clone(),
             polls,
             source,
@@ -216,8 +221,9 @@ impl FlightLink {
                 source,
             })?;
 
-        let started = Instant::now();
+        let started = clock.now();
         let tx = TxLoop {
+            clock,
             connection,
             header: MavHeader {
                 system_id: u32::from(config.system_id),
@@ -302,6 +308,7 @@ impl Drop for FlightLink {
 }
 
 struct RxLoop {
+    clock: ClockRef,
     connection: Arc<Connection<MavMessage>>,
     polls: bool,
     source: Source,
@@ -342,7 +349,7 @@ impl RxLoop {
                     continue;
                 }
             };
-            let now = Instant::now();
+            let now = self.clock.now();
             bump(&self.counters.received);
             match telemetry.apply(&header, &message, self.source, now) {
                 Applied::Ignored => {}
@@ -364,6 +371,7 @@ impl RxLoop {
 }
 
 struct TxLoop {
+    clock: ClockRef,
     connection: Arc<Connection<MavMessage>>,
     header: MavHeader,
     target: Target,
@@ -400,7 +408,7 @@ impl TxLoop {
         let mut last_setpoint: Option<Instant> = None;
         let mut telemetry = Telemetry::default();
         while !self.stop.load(Ordering::Relaxed) {
-            let now = Instant::now();
+            let now = self.clock.now();
             if now >= next_heartbeat {
                 if self.send(&setpoint::companion_heartbeat()) {
                     bump(&self.counters.heartbeats_sent);
@@ -429,7 +437,7 @@ impl TxLoop {
                 u32::try_from(now.duration_since(self.started).as_millis()).unwrap_or(u32::MAX);
             let message = setpoint::velocity_setpoint(&setpoint, self.target, boot_ms);
             if self.send(&message) {
-                let sent_at = Instant::now();
+                let sent_at = self.clock.now();
                 bump(&self.counters.setpoints_sent);
                 if let Some(previous) = last_setpoint {
                     let gap = u64::try_from(sent_at.duration_since(previous).as_micros())
@@ -459,12 +467,12 @@ impl TxLoop {
             self.health.publish(self.controller.health(now));
 
             next_tick += self.period;
-            let now = Instant::now();
+            let now = self.clock.now();
             if next_tick <= now {
                 // We fell behind (a stall): do not burst to catch up, just keep the period.
                 next_tick = now + self.period;
             }
-            std::thread::sleep(next_tick - now);
+            self.clock.sleep_until(next_tick);
         }
     }
 }

@@ -19,6 +19,7 @@ use thiserror::Error;
 use super::calibration::{AxisCalibration, GimbalConfig};
 use super::scs::{self, FrameError, PacketParser, ReplyError};
 use crate::pipeline::latest::{LatestReader, LatestWriter, Stamped};
+use crate::time::ClockRef;
 
 /// The serial port as the driver needs it: bytes both ways and a settable read timeout.
 /// Implemented for `serialport` ports; tests may implement it for an in-memory bus.
@@ -200,6 +201,7 @@ enum ReadOutcome {
 /// The serial loop's state. `cycle` is one bus round; `run` repeats it at the configured rate.
 pub struct GimbalDriver<P: ServoPort> {
     port: P,
+    clock: ClockRef,
     period: Duration,
     read_timeout: Duration,
     servo_timeout: Duration,
@@ -220,10 +222,11 @@ const PITCH: usize = 1;
 
 impl<P: ServoPort> GimbalDriver<P> {
     /// A driver for a validated config over an open port.
-    pub fn new(port: P, config: &GimbalConfig) -> Self {
-        let now = Instant::now();
+    pub fn new(port: P, config: &GimbalConfig, clock: ClockRef) -> Self {
+        let now = clock.now();
         Self {
             port,
+            clock,
             period: config.period(),
             read_timeout: Duration::from_millis(config.read_timeout_ms),
             servo_timeout: Duration::from_millis(config.servo_timeout_ms),
@@ -247,6 +250,11 @@ impl<P: ServoPort> GimbalDriver<P> {
         self.counters
     }
 
+    /// The port (the lock-step simulator moves the servos behind an in-memory one).
+    pub fn port_mut(&mut self) -> &mut P {
+        &mut self.port
+    }
+
     fn feedback(&self) -> GimbalFeedback {
         GimbalFeedback {
             yaw: self.axes[YAW].feedback,
@@ -264,7 +272,7 @@ impl<P: ServoPort> GimbalDriver<P> {
         self.write_goals();
         for axis in [YAW, PITCH] {
             let outcome = self.read_position(axis);
-            let now = Instant::now();
+            let now = self.clock.now();
             let a = &mut self.axes[axis];
             if let ReadOutcome::Position(raw) = outcome {
                 a.last_valid = now;
@@ -339,7 +347,7 @@ impl<P: ServoPort> GimbalDriver<P> {
             tracing::debug!("gimbal: read request to servo {id} failed: {e}");
             return ReadOutcome::Failed;
         }
-        let deadline = Instant::now() + self.read_timeout;
+        let deadline = self.clock.now() + self.read_timeout;
         let mut saw_fault = false;
         loop {
             while let Some(result) = self.parser.next_frame() {
@@ -357,7 +365,7 @@ impl<P: ServoPort> GimbalDriver<P> {
                     }
                 }
             }
-            let remaining = deadline.saturating_duration_since(Instant::now());
+            let remaining = deadline.saturating_duration_since(self.clock.now());
             if remaining.is_zero() {
                 break;
             }
@@ -428,19 +436,22 @@ impl<P: ServoPort> GimbalDriver<P> {
             pitch_id = self.axes[PITCH].servo_id,
             "gimbal serial loop started"
         );
-        let mut next = Instant::now();
+        let mut next = self.clock.now();
         while !stop.is_requested() {
             let command = commands.latest().map(|c| c.value).unwrap_or_default();
             let out = self.cycle(command);
-            feedback.publish(Stamped::now(out));
+            feedback.publish(Stamped {
+                value: out,
+                at: self.clock.now(),
+            });
             next += self.period;
-            let now = Instant::now();
+            let now = self.clock.now();
             if now > next {
                 // Behind schedule: count it and restart the schedule instead of bursting.
                 self.counters.overruns += 1;
                 next = now;
             } else {
-                std::thread::sleep(next - now);
+                self.clock.sleep_until(next);
             }
         }
         self.axes[YAW].feedback.goal_raw = self.axes[YAW].calibration.angle_to_raw(0.0);
@@ -477,11 +488,12 @@ impl GimbalThread {
     /// Opens the configured port and starts the loop on a thread named `gimbal-serial`.
     pub fn spawn(
         config: &GimbalConfig,
+        clock: ClockRef,
         commands: LatestReader<Stamped<GimbalCommand>>,
         feedback: LatestWriter<Stamped<GimbalFeedback>>,
     ) -> Result<Self, GimbalError> {
         let port = open_port(config)?;
-        Self::spawn_on(GimbalDriver::new(port, config), commands, feedback)
+        Self::spawn_on(GimbalDriver::new(port, config, clock), commands, feedback)
     }
 
     /// Starts the loop of an existing driver (any [`ServoPort`]).
@@ -519,71 +531,18 @@ impl GimbalThread {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gimbal::emulator::{Fault as BusFault, ServoBusEmulator, ServoBusStream};
+    use crate::gimbal::emulator::{Fault as BusFault, LoopbackPort, ServoBusEmulator};
     use std::collections::VecDeque;
-
-    /// The emulator behind an in-memory port: replies are ready as soon as a request is
-    /// written, and an empty input times out at once, so cycles do not depend on wall time.
-    struct LoopbackPort {
-        bus: ServoBusEmulator,
-        stream: ServoBusStream,
-        pending: VecDeque<u8>,
-        scratch: Vec<u8>,
-    }
-
-    impl LoopbackPort {
-        fn new(bus: ServoBusEmulator) -> Self {
-            Self {
-                bus,
-                stream: ServoBusStream::new(),
-                pending: VecDeque::new(),
-                scratch: Vec::new(),
-            }
-        }
-    }
-
-    impl Read for LoopbackPort {
-        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
-            if self.pending.is_empty() {
-                return Err(io::ErrorKind::TimedOut.into());
-            }
-            let n = buf.len().min(self.pending.len());
-            for (dst, src) in buf.iter_mut().zip(self.pending.drain(..n)) {
-                *dst = src;
-            }
-            Ok(n)
-        }
-    }
-
-    impl Write for LoopbackPort {
-        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-            self.scratch.clear();
-            self.stream.feed(&mut self.bus, buf, &mut self.scratch);
-            self.pending.extend(self.scratch.iter().copied());
-            Ok(buf.len())
-        }
-        fn flush(&mut self) -> io::Result<()> {
-            Ok(())
-        }
-    }
-
-    impl ServoPort for LoopbackPort {
-        fn set_read_timeout(&mut self, _: Duration) -> io::Result<()> {
-            Ok(())
-        }
-
-        fn discard_input(&mut self) -> io::Result<usize> {
-            let n = self.pending.len();
-            self.pending.clear();
-            Ok(n)
-        }
-    }
 
     fn driver() -> GimbalDriver<LoopbackPort> {
         let mut config = GimbalConfig::with_port("/dev/null");
         config.pitch.direction = -1;
         config.validate().unwrap();
-        GimbalDriver::new(LoopbackPort::new(ServoBusEmulator::pan_tilt(1, 2)), &config)
+        GimbalDriver::new(
+            LoopbackPort::new(ServoBusEmulator::pan_tilt(1, 2)),
+            &config,
+            crate::time::ManualClock::new(0).shared(),
+        )
     }
 
     #[test]
@@ -691,7 +650,11 @@ mod tests {
     fn a_silent_servo_is_flagged_after_the_timeout_and_recovers() {
         let mut config = GimbalConfig::with_port("/dev/null");
         config.servo_timeout_ms = 20;
-        let mut d = GimbalDriver::new(LoopbackPort::new(ServoBusEmulator::pan_tilt(1, 2)), &config);
+        let mut d = GimbalDriver::new(
+            LoopbackPort::new(ServoBusEmulator::pan_tilt(1, 2)),
+            &config,
+            crate::time::ManualClock::new(0).shared(),
+        );
         d.port.bus.servo_mut(2).unwrap().silent = true;
         let fb = d.cycle(GimbalCommand::default());
         assert!(fb.pitch.reading.is_none());

@@ -8,6 +8,10 @@
 //! Faults (bad checksum, wrong id, truncation, garbage, silence) can be injected into replies.
 
 use std::collections::VecDeque;
+use std::io::{self, Read, Write};
+use std::time::Duration;
+
+use super::driver::ServoPort;
 
 use super::scs::{
     self, Frame, Instruction, PacketParser, BROADCAST_ID, GOAL_POSITION, POSITION_MAX,
@@ -390,6 +394,63 @@ mod pty {
                 }
             }
         }
+    }
+}
+
+/// The emulator behind an in-memory port: replies are ready as soon as a request is
+/// written, and an empty input times out at once, so cycles do not depend on wall time.
+pub struct LoopbackPort {
+    pub bus: ServoBusEmulator,
+    stream: ServoBusStream,
+    pending: VecDeque<u8>,
+    scratch: Vec<u8>,
+}
+
+impl LoopbackPort {
+    pub fn new(bus: ServoBusEmulator) -> Self {
+        Self {
+            bus,
+            stream: ServoBusStream::new(),
+            pending: VecDeque::new(),
+            scratch: Vec::new(),
+        }
+    }
+}
+
+impl Read for LoopbackPort {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        if self.pending.is_empty() {
+            return Err(io::ErrorKind::TimedOut.into());
+        }
+        let n = buf.len().min(self.pending.len());
+        for (dst, src) in buf.iter_mut().zip(self.pending.drain(..n)) {
+            *dst = src;
+        }
+        Ok(n)
+    }
+}
+
+impl Write for LoopbackPort {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.scratch.clear();
+        self.stream.feed(&mut self.bus, buf, &mut self.scratch);
+        self.pending.extend(self.scratch.iter().copied());
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+impl ServoPort for LoopbackPort {
+    fn set_read_timeout(&mut self, _: Duration) -> io::Result<()> {
+        Ok(())
+    }
+
+    fn discard_input(&mut self) -> io::Result<usize> {
+        let n = self.pending.len();
+        self.pending.clear();
+        Ok(n)
     }
 }
 

@@ -19,13 +19,6 @@ pub struct Stamped<T> {
 }
 
 impl<T> Stamped<T> {
-    pub fn now(value: T) -> Self {
-        Self {
-            value,
-            at: Instant::now(),
-        }
-    }
-
     /// How old the value is at `now`; zero if `now` is earlier than the stamp.
     pub fn age_at(&self, now: Instant) -> Duration {
         now.saturating_duration_since(self.at)
@@ -154,7 +147,11 @@ mod tests {
 
     #[test]
     fn a_stamp_ages_with_time_and_never_goes_negative() {
-        let stamped = Stamped::now(1u8);
+        let clock = crate::time::ManualClock::new(1_000_000_000);
+        let stamped = Stamped {
+            value: 1u8,
+            at: crate::time::Clock::now(&clock),
+        };
         let later = stamped.at + Duration::from_millis(30);
         assert_eq!(stamped.age_at(later), Duration::from_millis(30));
         let earlier = stamped.at - Duration::from_millis(5);

@@ -9,6 +9,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::time::{ClockRef, Stopwatch};
+
 use crossbeam_channel::{Receiver, Sender};
 
 use crate::camera::{CameraError, CameraSource, Frame as CameraFrame, FrameStatus, SourceInfo};
@@ -78,8 +80,12 @@ pub enum Shutter {
     /// One frame per pose sent, blocking until it comes (lock-step: the simulator picks the
     /// instant of every frame). The sender dropped ends the stream.
     OnRequest(Receiver<StampedPose>),
-    /// Frames at a fixed wall-clock period from the newest pose (real time).
-    Paced { pose: PoseSlot, period: Duration },
+    /// Frames at a fixed period on `clock` from the newest pose (real time).
+    Paced {
+        pose: PoseSlot,
+        period: Duration,
+        clock: ClockRef,
+    },
 }
 
 /// The simulated D455 as a [`CameraSource`]: what the runtime's camera thread reads. Each
@@ -139,13 +145,14 @@ impl SimCamera {
     fn next_pose(&mut self) -> Option<StampedPose> {
         match &self.shutter {
             Shutter::OnRequest(requests) => requests.recv().ok(),
-            Shutter::Paced { pose, period } => {
-                let now = Instant::now();
-                let due = self.next_capture.unwrap_or(now);
-                if due > now {
-                    std::thread::sleep(due - now);
-                }
-                self.next_capture = Some((due + *period).max(Instant::now()));
+            Shutter::Paced {
+                pose,
+                period,
+                clock,
+            } => {
+                let due = self.next_capture.unwrap_or_else(|| clock.now());
+                clock.sleep_until(due);
+                self.next_capture = Some((due + *period).max(clock.now()));
                 Some(pose.get())
             }
         }
@@ -158,14 +165,41 @@ impl CameraSource for SimCamera {
     }
 
     fn next_frame(&mut self, into: &mut CameraFrame) -> Result<FrameStatus, CameraError> {
-        let Some(StampedPose { pose, stamp_ns }) = self.next_pose() else {
+        let Some(pose) = self.next_pose() else {
             return Ok(FrameStatus::EndOfStream);
         };
-        let begun = Instant::now();
+        self.capture(pose, into)?;
+        Ok(FrameStatus::Frame)
+    }
+}
+
+impl SimCamera {
+    /// A camera the simulator triggers itself with [`capture`](Self::capture) (lock-step).
+    pub fn direct(
+        world: Arc<World>,
+        renderer: Renderer,
+        truth: Option<Sender<TruthFrame>>,
+    ) -> Self {
+        Self::new(
+            world,
+            renderer,
+            Shutter::OnRequest(crossbeam_channel::never()),
+            truth,
+        )
+    }
+
+    /// Renders one frame at `pose` into `into`, stamped with the pose's time.
+    pub fn capture(
+        &mut self,
+        pose: StampedPose,
+        into: &mut CameraFrame,
+    ) -> Result<(), CameraError> {
+        let StampedPose { pose, stamp_ns } = pose;
+        let watch = Stopwatch::start();
         self.renderer
             .render_into(&self.world, &pose, &mut self.rendered)
             .map_err(|e| CameraError::Unsupported(format!("simulated camera: {e}")))?;
-        let render_ms = begun.elapsed().as_secs_f64() * 1e3;
+        let render_ms = watch.elapsed_ms();
         let (w, h) = (self.info.colour_width, self.info.colour_height);
         into.resize_colour(w, h);
         into.resize_depth(w, h);
@@ -182,7 +216,7 @@ impl CameraSource for SimCamera {
             });
         }
         self.seq += 1;
-        Ok(FrameStatus::Frame)
+        Ok(())
     }
 }
 

@@ -17,11 +17,13 @@
 
 pub mod camera;
 pub mod geometry;
+pub mod lockstep;
 pub mod px4;
 pub mod render;
 pub mod rng;
 pub mod runner;
 pub mod servos;
+pub mod sil;
 pub mod sweep;
 pub mod texture;
 pub mod topdown;

@@ -1,39 +1,19 @@
-//! `gazepilot sim`: flies the runtime against simulated peers.
+//! `gazepilot sim`: a mission in a generated world, flown by one of two executors of the
+//! runtime's flight core.
 //!
-//! The runtime is [`pipeline::Runtime`](crate::pipeline::Runtime), started as `gazepilot run`
-//! starts it: its camera thread reads a [`SimCamera`], its GazeLNN, policy and supervisor threads
-//! run unchanged, its MAVLink thread talks to a [`Px4Endpoint`] over UDP loopback and its serial
-//! thread to [`SimServos`] over a pseudo-terminal. The simulator only adds what a mission
-//! planner would (the next waypoint) and watches the runtime's slots through its observers.
+//! - **Lock-step** ([`super::lockstep`], the default): the simulator calls the core itself on a
+//!   manual clock, with the runtime's telemetry decoder, offboard state machine and servo driver
+//!   in memory. Deterministic by construction: a flight is a function of (config, world, seed).
+//! - **Software in the loop** ([`super::sil`]): the threaded runtime against the simulated PX4
+//!   on UDP and the servos on a pty, in real time; what tests the real links.
 //!
-//! # Time and determinism
-//! Sim time advances in fixed steps (`step_ms`). Each step the simulated PX4 first receives
-//! what the runtime sent. In **lock-step** mode the camera captures on request and the policy
-//! steps on an external tick, and each step waits (wall clock, bounded) for
-//! - at least one new setpoint from the runtime's MAVLink thread,
-//! - before each policy tick: the runtime's telemetry holding the newest ODOMETRY, its serial
-//!   thread holding the newest potentiometer readings, and GazeLNN's prediction on the frame
-//!   just captured;
-//! - after each tick: a setpoint carrying the new command at PX4 and the new servo goals on
-//!   the bus.
-//!
-//! With those hand-offs the mission is a function of (config, world, seed): the mission clock
-//! starts once PX4 is in offboard and armed, the runtime's link is engaged and its supervisor
-//! has released the hold (the camera and GazeLNN already run on the ground; the policy takes
-//! its first step on the mission's first tick, from a clean state), and everything after it
-//! (servo noise, vehicle motion, rendered frames, GazeLNN inputs) depends on sim time only.
-//! Not deterministic: how long the wait on the ground takes in wall time, wall-clock
-//! figures (latencies, gaps between setpoints, `held_steps` and `failsafe_events`, which count
-//! the wait on the ground), a mid-mission failsafe on a machine too slow for the widened data
-//! ages of `sim.toml`, and any run where a hand-off wait timed out (a non-zero
-//! `sync_timeouts`; the step then goes on with what arrived). **Real-time** mode paces sim time
-//! to the wall clock, lets the camera run at the policy rate and the policy on its own timer,
-//! and waits for nothing.
+//! This module holds what both share: the config, the [`Mission`] (world, vehicle, route, voxel
+//! grids, recording), the summary and its outputs.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use image::{Rgb, RgbImage};
@@ -44,15 +24,14 @@ use crate::camera::Frame as CameraFrame;
 use crate::config::{AttentionSection, Config, FailsafeConfig, LogConfig, RuntimeConfig};
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
-use crate::perception::{MountConfig, PerceptionConfig};
-use crate::pipeline::latest::{LatestReader, LatestWriter};
-use crate::pipeline::{AttentionOut, Runtime, RuntimeOptions};
+use crate::perception::{CameraModelConfig, MountConfig, PerceptionConfig};
 use crate::policy::{CameraMode, PolicyConfig};
+use crate::time::Stopwatch;
 
-use super::camera::{PoseSlot, Shutter, SimCamera, StampedPose, TruthFrame};
-use super::px4::{Px4Endpoint, Px4Rules};
+use super::camera::TruthFrame;
+use super::px4::Px4Stats;
 use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Renderer};
-use super::servos::{ServoParams, SimServos};
+use super::servos::{ServoMotion, ServoParams};
 use super::topdown::{save_topdown, TopDownLayers};
 use super::vehicle::{Vehicle, VehicleParams};
 use super::voxels::{HeatmapMask, HitSummary, VoxelStatistics};
@@ -61,11 +40,6 @@ use super::world::World;
 /// The embedded default config, so `gazepilot sim` works from any directory.
 pub const DEFAULT_CONFIG: &str = include_str!("../../firmware-config/sim.toml");
 
-/// Longest wall-clock wait for one hand-off in lock-step mode. Hand-offs normally take a few
-/// milliseconds (GazeLNN about 40 here); a timeout makes the run depend on the machine's load,
-/// so the limit is well above what a loaded 2-core machine needs (250 ms was not: runs beside
-/// a build timed out on servo replies and drifted from the unloaded run).
-const SYNC_TIMEOUT: Duration = Duration::from_secs(2);
 /// Clearance added to the vehicle radius when planning the route (doors leave little), and
 /// the planner's cell (as the world generator checks it).
 const ROUTE_MARGIN_M: f64 = 0.0;
@@ -73,12 +47,14 @@ const ROUTE_CELL_M: f64 = 0.1;
 /// The policy is given the first route point at least this far ahead.
 const LOOKAHEAD_M: f64 = 2.0;
 
-/// How the simulator's clock relates to the wall clock.
+/// Which executor flies the core.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum ClockMode {
+pub enum Executor {
+    /// In process on a manual clock: deterministic, as fast as the machine allows.
     LockStep,
-    RealTime,
+    /// Software in the loop: the threaded runtime over UDP and a pty, in real time.
+    Sil,
 }
 
 /// The `[sim]` table.
@@ -89,7 +65,7 @@ pub struct SimSettings {
     pub seed: u64,
     /// Sim seconds after engagement before giving up on the goal.
     pub seconds: f64,
-    pub clock: ClockMode,
+    pub executor: Executor,
     /// Sim time per step; the setpoint stream should deliver about one setpoint per step.
     pub step_ms: u64,
     /// Policy ticks per sim second.
@@ -113,7 +89,7 @@ impl Default for SimSettings {
             world: "office".into(),
             seed: 1,
             seconds: 90.0,
-            clock: ClockMode::LockStep,
+            executor: Executor::LockStep,
             step_ms: 20,
             policy_hz: 10.0,
             camera_width: 192,
@@ -213,7 +189,7 @@ pub struct RunOptions {
     pub camera: Option<CameraMode>,
     pub seconds: Option<f64>,
     pub seed: Option<u64>,
-    pub clock: Option<ClockMode>,
+    pub executor: Option<Executor>,
     pub out_dir: Option<PathBuf>,
     pub progress: bool,
 }
@@ -227,7 +203,7 @@ pub struct Latency {
 }
 
 impl Latency {
-    fn of(samples: &mut [f64]) -> Self {
+    pub fn of(samples: &mut [f64]) -> Self {
         if samples.is_empty() {
             return Self::default();
         }
@@ -258,7 +234,7 @@ pub struct SimSummary {
     pub world: String,
     pub seed: u64,
     pub camera: CameraMode,
-    pub clock: ClockMode,
+    pub executor: Executor,
     pub goal_reached: bool,
     /// Sim seconds from engagement to the goal (or the time limit).
     pub time_s: f64,
@@ -285,8 +261,6 @@ pub struct SimSummary {
     pub held_steps: u64,
     /// Failsafe transitions the runtime's supervisor logged.
     pub failsafe_events: usize,
-    /// Lock-step hand-off waits that timed out (0 = the run was deterministic).
-    pub sync_timeouts: u64,
     pub latency: StageLatency,
     pub voxels_total: usize,
     pub fixation_voxels: usize,
@@ -300,36 +274,6 @@ struct Recording {
     trajectory: Vec<Vector3<f64>>,
     headings: Vec<(Vector3<f64>, f64)>,
     strip: Vec<RgbImage>,
-}
-
-/// Lock-step helper: spin on `condition` (pumping the PX4 endpoint) until it holds or times out.
-fn wait_until(
-    what: &str,
-    px4: &mut Px4Endpoint,
-    now: Duration,
-    vehicle: &Vehicle,
-    timeouts: &mut u64,
-    mut condition: impl FnMut(&mut Px4Endpoint) -> bool,
-) {
-    let start = Instant::now();
-    let attitude = vehicle.attitude();
-    loop {
-        px4.pump(now, vehicle.state(), &attitude);
-        if condition(px4) {
-            return;
-        }
-        if start.elapsed() > SYNC_TIMEOUT {
-            *timeouts += 1;
-            if timeouts.is_power_of_two() {
-                tracing::warn!(
-                    timeouts = *timeouts,
-                    "lock-step: no {what} within {SYNC_TIMEOUT:?}; going on"
-                );
-            }
-            return;
-        }
-        std::thread::sleep(Duration::from_micros(300));
-    }
 }
 
 /// The runtime's own config for a flight against the simulator: the sim file's runtime
@@ -390,7 +334,7 @@ fn runtime_config(
 
 /// Rendered frames waiting for the attention output that tells which heatmap they were seen
 /// through; the voxel statistics take them in order.
-struct VoxelFeed {
+pub struct VoxelFeed {
     stats: VoxelStatistics,
     pending: VecDeque<TruthFrame>,
     /// The newest heatmap: frames GazeLNN skipped are counted through it (real time).
@@ -402,7 +346,7 @@ struct VoxelFeed {
 }
 
 impl VoxelFeed {
-    fn rendered(&mut self, frame: TruthFrame) {
+    pub fn rendered(&mut self, frame: TruthFrame) {
         self.render_ms.push(frame.render_ms);
         self.pending.push_back(frame);
     }
@@ -443,510 +387,333 @@ impl VoxelFeed {
     }
 }
 
-/// Lock-step: asks the camera for frame number `next_seq` at `pose` (stamped with `now`) and
-/// waits for GazeLNN's prediction on it.
-#[allow(clippy::too_many_arguments)]
-fn capture_and_attend(
-    requests: &crossbeam_channel::Sender<StampedPose>,
-    pose: CameraPose,
-    next_seq: &mut u64,
-    attention: &mut LatestReader<AttentionOut>,
-    px4: &mut Px4Endpoint,
-    now: Duration,
-    vehicle: &Vehicle,
-    timeouts: &mut u64,
-) {
-    let _ = requests.send(StampedPose {
-        pose,
-        stamp_ns: now.as_nanos() as u64,
-    });
-    let seq = *next_seq;
-    *next_seq += 1;
-    wait_until("GazeLNN output", px4, now, vehicle, timeouts, |_| {
-        attention.latest().is_some_and(|a| a.frame().seq >= seq)
-    });
+/// What an executor reports about the runtime's side of a flight.
+#[derive(Debug, Clone, Default)]
+pub struct RuntimeFigures {
+    pub frames: u64,
+    pub attention_frames: u64,
+    pub dropped_frames: u64,
+    pub policy_steps: u64,
+    pub rejected_actions: u64,
+    pub held_steps: u64,
+    pub failsafe_events: usize,
+    pub setpoint_rate_hz: f64,
+    pub max_setpoint_gap_ms: f64,
+    pub attention: Latency,
+    pub policy: Latency,
+    pub end_to_end: Latency,
 }
 
-/// Flies one mission and returns its summary.
-pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
-    let wall_start = Instant::now();
-    let s = &config.sim;
-    let world_name = options.world.clone().unwrap_or_else(|| s.world.clone());
-    let seed = options.seed.unwrap_or(s.seed);
-    let seconds = options.seconds.unwrap_or(s.seconds);
-    check("--seconds", seconds, 1.0, 3600.0)?;
-    let mut policy_config = config.policy;
-    if let Some(mode) = options.camera {
-        policy_config.camera_mode = mode;
+impl RuntimeFigures {
+    /// The stage latencies from wall-clock samples in milliseconds.
+    pub fn set_latency(
+        &mut self,
+        attention: &mut [f64],
+        policy: &mut [f64],
+        end_to_end: &mut [f64],
+    ) {
+        self.attention = Latency::of(attention);
+        self.policy = Latency::of(policy);
+        self.end_to_end = Latency::of(end_to_end);
     }
-    let clock = options.clock.unwrap_or(s.clock);
-    let lock_step = clock == ClockMode::LockStep;
-    let tag = format!("{:?}", policy_config.camera_mode).to_lowercase();
+}
 
-    let world = Arc::new(World::generate(&world_name, seed)?);
-    let intrinsics = Intrinsics::d455(s.camera_width, s.camera_height)?;
-    let mount = GimbalMount::default();
-    let renderer = Renderer::new(intrinsics, RenderSettings::default());
-    let mut vehicle = Vehicle::at_start(VehicleParams::default(), &world)?;
-    let pose_of = |vehicle: &Vehicle, pan_deg: f64, tilt_deg: f64| {
-        let st = vehicle.state();
+/// What an executor hands back besides the mission's own state.
+pub struct Flown {
+    pub offboard_engaged: bool,
+    pub px4: Px4Stats,
+    pub runtime: RuntimeFigures,
+}
+
+/// One flight's world, vehicle, route and what is collected along it; the executors move it.
+pub struct Mission {
+    pub world: Arc<World>,
+    pub world_name: String,
+    pub seed: u64,
+    pub vehicle: Vehicle,
+    pub feed: VoxelFeed,
+    pub heatmap_size: (u32, u32),
+    pub step: Duration,
+    pub steps_per_tick: u64,
+    pub max_mission_steps: u64,
+    /// Engagement should take a few seconds; give up well after the runtime's own retries.
+    pub max_preroll_steps: u64,
+    policy: PolicyConfig,
+    settings: SimSettings,
+    intrinsics: Intrinsics,
+    mount: GimbalMount,
+    route: Vec<[f64; 2]>,
+    route_index: usize,
+    recording: Recording,
+    strip_every: u64,
+    out_dir: Option<PathBuf>,
+    progress: Option<indicatif::ProgressBar>,
+    mission_steps: u64,
+    goal_reached: bool,
+}
+
+impl Mission {
+    fn new(config: &SimConfig, options: &RunOptions) -> Result<Self> {
+        let s = &config.sim;
+        let world_name = options.world.clone().unwrap_or_else(|| s.world.clone());
+        let seed = options.seed.unwrap_or(s.seed);
+        let seconds = options.seconds.unwrap_or(s.seconds);
+        check("--seconds", seconds, 1.0, 3600.0)?;
+        let mut policy = config.policy;
+        if let Some(mode) = options.camera {
+            policy.camera_mode = mode;
+        }
+        let world = Arc::new(World::generate(&world_name, seed)?);
+        let vehicle = Vehicle::at_start(VehicleParams::default(), &world)?;
+        // The mission: waypoints along a collision-free route (the reactive policy is local; a
+        // drone's mission planner hands it the next waypoint the same way).
+        let route = world
+            .free_path(
+                VehicleParams::default().radius + ROUTE_MARGIN_M,
+                world.start.z,
+                ROUTE_CELL_M,
+            )
+            .with_context(|| format!("world {world_name} seed {seed} has no free route"))?;
+        let stream_hz = 1000.0 / s.step_ms as f64;
+        let steps_per_tick = (stream_hz / s.policy_hz).round() as u64;
+        let max_mission_steps = (seconds * stream_hz).ceil() as u64;
+        let tag = format!("{:?}", policy.camera_mode).to_lowercase();
+        let progress = options.progress.then(|| {
+            let bar = indicatif::ProgressBar::new(max_mission_steps);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {msg} ({elapsed})")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar.set_prefix(format!("sim {world_name} {tag}"));
+            bar
+        });
+        if let Some(dir) = &options.out_dir {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let heatmap_size = (
+            config.attention.heatmap_width,
+            config.attention.heatmap_height,
+        );
+        Ok(Self {
+            world,
+            world_name,
+            seed,
+            vehicle,
+            feed: VoxelFeed {
+                stats: VoxelStatistics::new(s.voxel_size_m)?,
+                pending: VecDeque::new(),
+                mask: None,
+                threshold: s.fixation_threshold,
+                heatmap_size,
+                render_ms: Vec::new(),
+            },
+            heatmap_size,
+            step: Duration::from_millis(s.step_ms),
+            steps_per_tick,
+            max_mission_steps,
+            max_preroll_steps: (30.0 * stream_hz) as u64,
+            policy,
+            settings: s.clone(),
+            intrinsics: Intrinsics::d455(s.camera_width, s.camera_height)?,
+            mount: GimbalMount::default(),
+            route,
+            route_index: 0,
+            recording: Recording {
+                trajectory: Vec::new(),
+                headings: Vec::new(),
+                strip: Vec::new(),
+            },
+            strip_every: (max_mission_steps / steps_per_tick / u64::from(s.strip_frames.max(1)))
+                .max(1),
+            out_dir: options.out_dir.clone(),
+            progress,
+            mission_steps: 0,
+            goal_reached: false,
+        })
+    }
+
+    pub fn stream_hz(&self) -> f64 {
+        1.0 / self.step.as_secs_f64()
+    }
+
+    pub fn renderer(&self) -> Renderer {
+        Renderer::new(self.intrinsics, RenderSettings::default())
+    }
+
+    pub fn camera_model(&self) -> CameraModelConfig {
+        super::camera::camera_model(&self.intrinsics)
+    }
+
+    /// The servos' physics, both at `centre` counts, with this flight's noise seed.
+    pub fn servo_motion(&self, centre: u16) -> [ServoMotion; 2] {
+        let params = ServoParams {
+            max_speed_counts_s: self.settings.servo_max_speed_counts_s,
+            noise_std_counts: self.settings.servo_noise_std_counts,
+        };
+        [
+            ServoMotion::new(centre, params, self.seed),
+            ServoMotion::new(centre, params, self.seed ^ 0x9e37_79b9_7f4a_7c15),
+        ]
+    }
+
+    /// The camera's true pose for the servos' true (fractional) positions in counts.
+    pub fn camera_pose(&self, gimbal: &GimbalConfig, pan_raw: f64, tilt_raw: f64) -> CameraPose {
+        let st = self.vehicle.state();
         CameraPose::on_gimbal(
             st.position,
             st.yaw,
-            pan_deg.to_radians(),
-            tilt_deg.to_radians(),
-            &mount,
+            raw_to_angle(&gimbal.yaw.calibration(), pan_raw).to_radians(),
+            raw_to_angle(&gimbal.pitch.calibration(), tilt_raw).to_radians(),
+            &self.mount,
         )
-    };
-
-    // The simulated D455: on request (lock-step) or at the policy rate (real time).
-    let pose_slot = PoseSlot::new(StampedPose {
-        pose: pose_of(&vehicle, 0.0, 0.0),
-        stamp_ns: 0,
-    });
-    let (frame_requests, shutter) = if lock_step {
-        let (requests, shutter) = crossbeam_channel::unbounded();
-        (Some(requests), Shutter::OnRequest(shutter))
-    } else {
-        let period = Duration::from_secs_f64(1.0 / s.policy_hz);
-        let pose = pose_slot.clone();
-        (None, Shutter::Paced { pose, period })
-    };
-    let (truth_tx, truth) = crossbeam_channel::unbounded();
-    let camera = SimCamera::new(world.clone(), renderer, shutter, Some(truth_tx));
-
-    // The simulated PX4 on UDP loopback and the two servos on a pseudo-terminal.
-    let mut px4 = Px4Endpoint::bind(0, Px4Rules::default()).context("binding the simulated PX4")?;
-    let centre = GimbalConfig::with_port(PathBuf::new()).yaw.offset_counts;
-    let defaults = GimbalConfig::with_port(PathBuf::new());
-    let mut servos = SimServos::spawn(
-        defaults.yaw.servo_id,
-        defaults.pitch.servo_id,
-        centre,
-        ServoParams {
-            max_speed_counts_s: s.servo_max_speed_counts_s,
-            noise_std_counts: s.servo_noise_std_counts,
-        },
-        seed,
-    )?;
-
-    // The mission: waypoints along a collision-free route (the reactive policy is local; a
-    // drone's mission planner hands it the next waypoint the same way).
-    let route = world
-        .free_path(
-            VehicleParams::default().radius + ROUTE_MARGIN_M,
-            world.start.z,
-            ROUTE_CELL_M,
-        )
-        .with_context(|| format!("world {world_name} seed {seed} has no free route"))?;
-    let mut route_index = 0usize;
-
-    // The runtime, exactly as `gazepilot run` starts it, with the simulator as its peers.
-    let runtime_config = runtime_config(
-        config,
-        policy_config,
-        px4.connection_string()?,
-        servos.path(),
-        &mount,
-        world.goal,
-        options
-            .out_dir
-            .as_ref()
-            .map(|dir| dir.join(format!("flightlog-{tag}.jsonl"))),
-    )?;
-    if let Some(dir) = &options.out_dir {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let gimbal_config = runtime_config.gimbal.clone().expect("set above");
-    let (yaw_cal, pitch_cal) = (
-        gimbal_config.yaw.calibration(),
-        gimbal_config.pitch.calibration(),
-    );
-    let (ticks, tick_rx) = if lock_step {
-        let (ticks, rx) = crossbeam_channel::unbounded();
-        (Some(ticks), Some(rx))
-    } else {
-        (None, None)
-    };
-    let mut waypoints = LatestWriter::<Vector3<f32>>::new();
-    let waypoint_reader = waypoints.reader();
-    let mut runtime = Runtime::start_with(
-        runtime_config,
-        Box::new(camera),
-        RuntimeOptions {
-            policy: None,
-            policy_ticks: tick_rx,
-            waypoints: Some(waypoint_reader),
-            observe: true,
-        },
-    )
-    .context("starting the runtime against the simulator")?;
-    let mut watch = runtime.take_observers().expect("observe was asked for");
-    let mut attention_watch = watch
-        .attention
-        .take()
-        .context("the sim config turns GazeLNN off ([attention] enabled = false)")?;
-    let mut gimbal_commands = watch
-        .gimbal_commands
-        .take()
-        .expect("a gimbal is configured");
-    let mut gimbal_feedback = watch
-        .gimbal_feedback
-        .take()
-        .expect("a gimbal is configured");
 
-    let step = Duration::from_millis(s.step_ms);
-    let stream_hz = 1000.0 / s.step_ms as f64;
-    let steps_per_tick = (stream_hz / s.policy_hz).round() as u64;
-    let max_mission_steps = (seconds * stream_hz).ceil() as u64;
-    // Engagement should take a few seconds; give up well after the runtime's own retries.
-    let max_preroll_steps = (30.0 * stream_hz) as u64;
-    let strip_every =
-        (max_mission_steps / steps_per_tick / u64::from(s.strip_frames.max(1))).max(1);
+    /// The route point to fly at now (see [`next_waypoint`]).
+    pub fn next_waypoint(&mut self) -> Vector3<f32> {
+        next_waypoint(
+            &self.route,
+            &mut self.route_index,
+            &self.vehicle,
+            self.world.goal,
+        )
+    }
 
-    let progress = options.progress.then(|| {
-        let bar = indicatif::ProgressBar::new(max_mission_steps);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {msg} ({elapsed})")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        bar.set_prefix(format!("sim {world_name} {tag}"));
-        bar
-    });
+    /// The runtime's config for this flight (see [`runtime_config`]).
+    pub fn runtime_config(
+        &self,
+        config: &SimConfig,
+        px4_connection: String,
+        servo_port: Option<&Path>,
+    ) -> Result<Config> {
+        let tag = format!("{:?}", self.policy.camera_mode).to_lowercase();
+        runtime_config(
+            config,
+            self.policy,
+            px4_connection,
+            servo_port.unwrap_or(Path::new("/dev/null")),
+            &self.mount,
+            self.world.goal,
+            self.out_dir
+                .as_ref()
+                .map(|dir| dir.join(format!("flightlog-{tag}.jsonl"))),
+        )
+    }
 
-    let mut feed = VoxelFeed {
-        stats: VoxelStatistics::new(s.voxel_size_m)?,
-        pending: VecDeque::new(),
-        mask: None,
-        threshold: s.fixation_threshold,
-        heatmap_size: (
-            config.attention.heatmap_width,
-            config.attention.heatmap_height,
-        ),
-        render_ms: Vec::new(),
-    };
-    let mut recording = Recording {
-        trajectory: Vec::new(),
-        headings: Vec::new(),
-        strip: Vec::new(),
-    };
-    let mut last_attended: Option<u64> = None;
-    let (mut requested_frames, mut sync_timeouts) = (0u64, 0u64);
-    let mut sim_time = Duration::ZERO;
-    let mut mission_steps = 0u64;
-    let mut preroll_steps = 0u64;
-    let mut mission_start = None;
-    let mut goal_reached = false;
+    /// Records the vehicle and the camera at a policy tick of the mission.
+    pub fn record(&mut self, pose: &CameraPose) {
+        self.recording
+            .trajectory
+            .push(self.vehicle.state().position);
+        self.recording.headings.push((pose.position, pose.yaw));
+    }
 
-    let outcome: Result<()> = loop {
-        // 1. The simulated PX4 receives what the runtime sent.
-        let received_before = px4.sim.stats().setpoints;
-        if lock_step {
-            wait_until(
-                "setpoint",
-                &mut px4,
-                sim_time,
-                &vehicle,
-                &mut sync_timeouts,
-                |p| p.sim.stats().setpoints > received_before,
-            );
-        } else {
-            let due = wall_start + sim_time;
-            if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
-            px4.pump(sim_time, vehicle.state(), &vehicle.attitude());
+    /// GazeLNN's output on frame `seq`, the `tick`-th of the mission.
+    pub fn attended(
+        &mut self,
+        seq: u64,
+        frame: &CameraFrame,
+        fixations: &[[f32; 2]],
+        heatmap: &[f32],
+        tick: u64,
+    ) -> Result<()> {
+        self.feed.attended(seq, heatmap)?;
+        if self.out_dir.is_some()
+            && self.recording.strip.len() < self.settings.strip_frames as usize
+            && tick.is_multiple_of(self.strip_every)
+        {
+            self.recording
+                .strip
+                .push(strip_row(frame, fixations, heatmap, self.heatmap_size));
         }
-        if let Some(error) = runtime.failure() {
-            break Err(anyhow::anyhow!("the runtime failed: {error}"));
-        }
+        Ok(())
+    }
 
-        // 2. Before the mission the vehicle waits on the ground for PX4's rules, the runtime's
-        // engage logic and its supervisor's release; the camera and GazeLNN already run, from
-        // the start pose. The mission clock starts once all of that has happened, so when it
-        // did in wall time does not change the mission.
-        if mission_start.is_none() {
-            let engaged = watch.health.latest().is_some_and(|h| h.engaged);
-            if px4.sim.armed() && px4.sim.in_offboard() && engaged && !runtime.status().holding {
-                mission_start = Some(sim_time);
-                // The frames of the wait on the ground are not part of the mission's grids.
-                truth.try_iter().for_each(drop);
-                last_attended = attention_watch.latest().map(|a| a.frame().seq);
-            } else {
-                // Frames keep the camera and attention fresh for the supervisor's release; the
-                // policy is not ticked, so it takes its first step on the mission's first tick
-                // whenever the release came in wall time.
-                if let Some(frame_requests) = &frame_requests {
-                    if preroll_steps.is_multiple_of(steps_per_tick) {
-                        capture_and_attend(
-                            frame_requests,
-                            pose_of(&vehicle, 0.0, 0.0),
-                            &mut requested_frames,
-                            &mut attention_watch,
-                            &mut px4,
-                            sim_time,
-                            &vehicle,
-                            &mut sync_timeouts,
-                        );
-                    }
-                }
-                preroll_steps += 1;
-                if preroll_steps > max_preroll_steps {
-                    break Err(anyhow::anyhow!(
-                        "the runtime did not engage offboard within {} s of sim time (PX4 stats {:?}); see the log",
-                        max_preroll_steps / stream_hz as u64,
-                        px4.sim.stats()
-                    ));
-                }
-                sim_time += step;
-                continue;
-            }
-        }
-
-        // 3. A policy tick: the mission's waypoint, a frame at this instant's camera pose; in
-        // lock-step the runtime's GazeLNN, policy, MAVLink and serial threads each finish
-        // their part of the tick before sim time goes on.
-        if mission_steps.is_multiple_of(steps_per_tick) {
-            let tick = mission_steps / steps_per_tick;
-            waypoints.publish(next_waypoint(
-                &route,
-                &mut route_index,
-                &vehicle,
-                world.goal,
-            ));
-            let [pan_raw, tilt_raw] = servos.positions();
-            let pose = pose_of(
-                &vehicle,
-                raw_to_angle(&yaw_cal, pan_raw),
-                raw_to_angle(&pitch_cal, tilt_raw),
-            );
-            match (&frame_requests, &ticks) {
-                (Some(frame_requests), Some(ticks)) => {
-                    // The runtime holds the newest odometry and potentiometer readings.
-                    if let Some(odometry_us) = px4.sim.last_odometry_us() {
-                        wait_until(
-                            "telemetry",
-                            &mut px4,
-                            sim_time,
-                            &vehicle,
-                            &mut sync_timeouts,
-                            |_| {
-                                watch
-                                    .telemetry
-                                    .latest()
-                                    .is_some_and(|t| t.autopilot_time_us >= odometry_us)
-                            },
-                        );
-                    }
-                    let readings = servos.readings();
-                    wait_until(
-                        "servo feedback",
-                        &mut px4,
-                        sim_time,
-                        &vehicle,
-                        &mut sync_timeouts,
-                        |_| {
-                            gimbal_feedback.latest().is_some_and(|f| {
-                                f.value.yaw.reading.map(|r| r.raw) == Some(readings[0])
-                                    && f.value.pitch.reading.map(|r| r.raw) == Some(readings[1])
-                            })
-                        },
-                    );
-                    // The frame, and GazeLNN's prediction on it.
-                    capture_and_attend(
-                        frame_requests,
-                        pose,
-                        &mut requested_frames,
-                        &mut attention_watch,
-                        &mut px4,
-                        sim_time,
-                        &vehicle,
-                        &mut sync_timeouts,
-                    );
-                    // The policy step, its setpoint at PX4 and its servo goals on the bus.
-                    let ticked = Instant::now();
-                    let _ = ticks.send(());
-                    wait_until(
-                        "policy command",
-                        &mut px4,
-                        sim_time,
-                        &vehicle,
-                        &mut sync_timeouts,
-                        |_| watch.commands.latest().is_some_and(|c| c.stamp > ticked),
-                    );
-                    if let Some(command) = watch.commands.latest().copied() {
-                        wait_until(
-                            "setpoint with the command",
-                            &mut px4,
-                            sim_time,
-                            &vehicle,
-                            &mut sync_timeouts,
-                            |p| {
-                                let sp = p.sim.last_setpoint();
-                                sp.velocity
-                                    == Vector3::new(
-                                        f64::from(command.vn),
-                                        f64::from(command.ve),
-                                        f64::from(command.vd),
-                                    )
-                                    && sp.yaw_rate == f64::from(command.yaw_rate)
-                            },
-                        );
-                    }
-                    wait_until(
-                        "gimbal command",
-                        &mut px4,
-                        sim_time,
-                        &vehicle,
-                        &mut sync_timeouts,
-                        |_| gimbal_commands.latest().is_some_and(|c| c.at > ticked),
-                    );
-                    if let Some(command) = gimbal_commands.latest().map(|c| c.value) {
-                        let goals = [
-                            yaw_cal.angle_to_raw(command.yaw_deg),
-                            pitch_cal.angle_to_raw(command.pitch_deg),
-                        ];
-                        wait_until(
-                            "servo goals",
-                            &mut px4,
-                            sim_time,
-                            &vehicle,
-                            &mut sync_timeouts,
-                            |_| servos.goals() == goals,
-                        );
-                    }
-                }
-                _ => pose_slot.set(StampedPose {
-                    pose,
-                    stamp_ns: sim_time.as_nanos() as u64,
-                }),
-            }
-            recording.trajectory.push(vehicle.state().position);
-            recording.headings.push((pose.position, pose.yaw));
-
-            // What the camera rendered and what GazeLNN made of it, for the voxel grids.
-            for frame in truth.try_iter() {
-                feed.rendered(frame);
-            }
-            let fresh = attention_watch
-                .latest()
-                .filter(|a| last_attended.is_none_or(|seen| a.frame().seq > seen));
-            if let Some(attended) = fresh {
-                let seq = attended.frame().seq;
-                last_attended = Some(seq);
-                if let Err(error) = feed.attended(seq, attended.heatmap()) {
-                    break Err(error);
-                }
-                if options.out_dir.is_some()
-                    && recording.strip.len() < s.strip_frames as usize
-                    && tick.is_multiple_of(strip_every)
-                {
-                    recording.strip.push(strip_row(
-                        attended.frame(),
-                        attended.fixations(),
-                        attended.heatmap(),
-                        feed.heatmap_size,
-                    ));
-                }
-            }
-        }
-
-        // 4. Physics.
-        if let Err(error) = vehicle.set_setpoint(px4.sim.vehicle_setpoint()) {
-            break Err(anyhow::Error::new(error).context("the simulated PX4's setpoint"));
-        }
-        vehicle.advance(&world, step.as_secs_f64());
-        servos.step(step.as_secs_f64());
-        sim_time += step;
-        mission_steps += 1;
-
-        let to_goal = (vehicle.state().position - world.goal).xy().norm();
-        if let Some(bar) = &progress {
-            bar.set_position(mission_steps);
+    /// Counts one mission step after physics; `true` when the mission is over (the goal
+    /// reached or the time up).
+    pub fn after_step(&mut self) -> bool {
+        self.mission_steps += 1;
+        let to_goal = (self.vehicle.state().position - self.world.goal)
+            .xy()
+            .norm();
+        if let Some(bar) = &self.progress {
+            bar.set_position(self.mission_steps);
             bar.set_message(format!(
                 "t {:.1} s, {:.1} m to goal, {} collisions",
-                mission_steps as f64 / stream_hz,
+                self.mission_steps as f64 / self.stream_hz(),
                 to_goal,
-                vehicle.collisions()
+                self.vehicle.collisions()
             ));
         }
-        if to_goal < s.goal_radius_m {
-            goal_reached = true;
-            break Ok(());
+        if to_goal < self.settings.goal_radius_m {
+            self.goal_reached = true;
         }
-        if mission_steps >= max_mission_steps {
-            break Ok(());
-        }
+        self.goal_reached || self.mission_steps >= self.max_mission_steps
+    }
+}
+
+/// Flies one mission with the configured executor and returns its summary.
+pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
+    let wall = Stopwatch::start();
+    let executor = options.executor.unwrap_or(config.sim.executor);
+    let mut mission = Mission::new(config, options)?;
+    let flown = match executor {
+        Executor::LockStep => super::lockstep::fly(config, &mut mission),
+        Executor::Sil => super::sil::fly(config, &mut mission),
     };
-    if let Some(bar) = &progress {
+    if let Some(bar) = &mission.progress {
         bar.finish_and_clear();
     }
-    // End the camera stream and the external clock, then stop the runtime (link last).
-    drop(frame_requests);
-    drop(ticks);
-    let runtime_summary = runtime.stop();
-    outcome?;
-    if let Some(error) = runtime_summary.errors.first() {
-        bail!("the runtime reported an error: {error}");
-    }
-    for frame in truth.try_iter() {
-        feed.rendered(frame);
-    }
-    feed.finish()?;
-    recording.trajectory.push(vehicle.state().position);
-
-    let wall = wall_start.elapsed().as_secs_f64();
-    let summary = feed.stats.summary();
-    let px4_stats = px4.sim.stats();
-    let stage = |name: &str| {
-        runtime_summary
-            .latency
-            .iter()
-            .find(|l| l.stage == name)
-            .map_or_else(Latency::default, |l| Latency {
-                p50_ms: l.p50_ms,
-                p99_ms: l.p99_ms,
-                samples: l.count,
-            })
-    };
+    let flown = flown?;
+    mission.feed.finish()?;
+    mission
+        .recording
+        .trajectory
+        .push(mission.vehicle.state().position);
+    let summary = mission.feed.stats.summary();
+    let r = &flown.runtime;
     let result = SimSummary {
-        world: world_name,
-        seed,
-        camera: policy_config.camera_mode,
-        clock,
-        goal_reached,
-        time_s: mission_steps as f64 / stream_hz,
-        path_length_m: vehicle.path_length(),
-        collisions: vehicle.collisions(),
-        min_obstacle_distance_m: vehicle.min_obstacle_distance(),
-        offboard_engaged: mission_start.is_some(),
-        offboard_rejected: px4_stats.offboard_rejected,
-        offboard_losses: px4_stats.offboard_losses,
-        setpoints_received: px4_stats.setpoints,
-        setpoint_rate_hz: runtime_summary.setpoint_rate_hz,
-        max_setpoint_gap_ms: runtime_summary.max_setpoint_gap_ms,
-        max_setpoint_gap_sim_ms: px4_stats.max_setpoint_gap.as_secs_f64() * 1e3,
-        frames: runtime_summary.frames,
-        attention_frames: runtime_summary.attended_frames,
-        dropped_frames: runtime_summary.dropped_frames,
-        rejected_actions: runtime_summary.rejected_actions,
-        held_steps: runtime_summary.held_steps,
-        failsafe_events: runtime_summary.failsafe_events.len(),
-        sync_timeouts,
+        world: mission.world_name.clone(),
+        seed: mission.seed,
+        camera: mission.policy.camera_mode,
+        executor,
+        goal_reached: mission.goal_reached,
+        time_s: mission.mission_steps as f64 / mission.stream_hz(),
+        path_length_m: mission.vehicle.path_length(),
+        collisions: mission.vehicle.collisions(),
+        min_obstacle_distance_m: mission.vehicle.min_obstacle_distance(),
+        offboard_engaged: flown.offboard_engaged,
+        offboard_rejected: flown.px4.offboard_rejected,
+        offboard_losses: flown.px4.offboard_losses,
+        setpoints_received: flown.px4.setpoints,
+        setpoint_rate_hz: r.setpoint_rate_hz,
+        max_setpoint_gap_ms: r.max_setpoint_gap_ms,
+        max_setpoint_gap_sim_ms: flown.px4.max_setpoint_gap.as_secs_f64() * 1e3,
+        frames: r.frames,
+        attention_frames: r.attention_frames,
+        dropped_frames: r.dropped_frames,
+        rejected_actions: r.rejected_actions,
+        held_steps: r.held_steps,
+        failsafe_events: r.failsafe_events,
         latency: StageLatency {
-            render: Latency::of(&mut feed.render_ms),
-            attention: stage("attention"),
-            policy: stage("policy"),
-            end_to_end: stage("end_to_end"),
+            render: Latency::of(&mut mission.feed.render_ms),
+            attention: r.attention,
+            policy: r.policy,
+            end_to_end: r.end_to_end,
         },
         voxels_total: summary.all.voxels,
         fixation_voxels: summary.fixation.voxels,
         voxels: summary.all,
         fixation: summary.fixation,
-        wall_s: wall,
+        wall_s: wall.elapsed().as_secs_f64(),
     };
-    if let Some(dir) = &options.out_dir {
-        write_outputs(dir, &world, &feed.stats, &recording, &result)?;
+    if let Some(dir) = &mission.out_dir {
+        write_outputs(
+            dir,
+            &mission.world,
+            &mission.feed.stats,
+            &mission.recording,
+            &result,
+        )?;
     }
     Ok(result)
 }
@@ -1062,7 +829,7 @@ pub fn format_summary(s: &SimSummary) -> String {
         "world {} seed {} camera {:?} ({:?})\n\
          goal reached: {}  time {:.1} s  path {:.1} m  collisions {}  min obstacle distance {:.2} m\n\
          offboard engaged: {} (rejected {}, losses {})  setpoints {:.1} Hz, max gap {:.0} ms wall / {:.0} ms sim\n\
-         frames {} (GazeLNN {}), dropped {}, rejected {}, held steps {}, failsafe events {}, lock-step sync timeouts {}\n\
+         frames {} (GazeLNN {}), dropped {}, rejected {}, held steps {}, failsafe events {}\n\
          latency: render {}; attention {}; policy {}; frame to setpoint {}\n\
          full grid:     {}\n\
          fixation grid: {}\n\
@@ -1070,7 +837,7 @@ pub fn format_summary(s: &SimSummary) -> String {
         s.world,
         s.seed,
         s.camera,
-        s.clock,
+        s.executor,
         s.goal_reached,
         s.time_s,
         s.path_length_m,
@@ -1088,7 +855,6 @@ pub fn format_summary(s: &SimSummary) -> String {
         s.rejected_actions,
         s.held_steps,
         s.failsafe_events,
-        s.sync_timeouts,
         lat(&s.latency.render),
         lat(&s.latency.attention),
         lat(&s.latency.policy),

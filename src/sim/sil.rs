@@ -1,0 +1,211 @@
+//! The software-in-the-loop executor: the threaded flight runtime, started as `gazepilot run`
+//! starts it, against simulated peers over the real protocols.
+//!
+//! Its camera thread reads a [`SimCamera`] paced at the policy rate, its GazeLNN and core
+//! stages run unchanged, its MAVLink threads talk to a [`Px4Endpoint`] over UDP loopback and
+//! its serial thread to [`SimServos`] over a pseudo-terminal. Sim time follows the wall clock
+//! (the runtime keeps its own timers, as in flight), so a flight depends on the machine's load;
+//! the lock-step executor ([`super::lockstep`]) is the deterministic one. The simulator only adds
+//! what a mission planner would (the next waypoint) and watches the runtime's slots.
+
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+
+use crate::gimbal::GimbalConfig;
+use crate::pipeline::latest::LatestWriter;
+use crate::pipeline::{Runtime, RuntimeOptions};
+use crate::time::MonotonicClock;
+
+use super::camera::{PoseSlot, Shutter, SimCamera, StampedPose};
+use super::px4::{Px4Endpoint, Px4Rules};
+use super::runner::{Flown, Latency, Mission, RuntimeFigures, SimConfig};
+use super::servos::{ServoParams, SimServos};
+
+/// Flies `mission` through the threaded runtime in real time.
+pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
+    let s = &config.sim;
+    let clock = MonotonicClock::shared();
+    let wall_start = clock.now();
+    let defaults = GimbalConfig::with_port("");
+    let centre = defaults.yaw.offset_counts;
+    let pose_at = |mission: &Mission, positions: [f64; 2]| {
+        mission.camera_pose(&defaults, positions[0], positions[1])
+    };
+
+    // The simulated D455 at the policy rate, the simulated PX4 on UDP loopback and the two
+    // servos on a pseudo-terminal.
+    let pose_slot = PoseSlot::new(StampedPose {
+        pose: pose_at(mission, [f64::from(centre); 2]),
+        stamp_ns: 0,
+    });
+    let shutter = Shutter::Paced {
+        pose: pose_slot.clone(),
+        period: Duration::from_secs_f64(1.0 / s.policy_hz),
+        clock: clock.clone(),
+    };
+    let (truth_tx, truth) = crossbeam_channel::unbounded();
+    let camera = SimCamera::new(
+        mission.world.clone(),
+        mission.renderer(),
+        shutter,
+        Some(truth_tx),
+    );
+    let mut px4 = Px4Endpoint::bind(0, Px4Rules::default()).context("binding the simulated PX4")?;
+    let mut servos = SimServos::spawn(
+        defaults.yaw.servo_id,
+        defaults.pitch.servo_id,
+        centre,
+        ServoParams {
+            max_speed_counts_s: s.servo_max_speed_counts_s,
+            noise_std_counts: s.servo_noise_std_counts,
+        },
+        mission.seed,
+    )?;
+
+    let runtime_config =
+        mission.runtime_config(config, px4.connection_string()?, Some(servos.path()))?;
+    let gimbal_config = runtime_config
+        .gimbal
+        .clone()
+        .expect("set by runtime_config");
+    let mut waypoints = LatestWriter::new();
+    let waypoint_reader = waypoints.reader();
+    let mut runtime = Runtime::start_with(
+        runtime_config,
+        Box::new(camera),
+        RuntimeOptions {
+            policy: None,
+            clock: Some(clock.clone()),
+            waypoints: Some(waypoint_reader),
+            observe: true,
+        },
+    )
+    .context("starting the runtime against the simulator")?;
+    let mut watch = runtime.take_observers().expect("observe was asked for");
+    let mut attention = watch
+        .attention
+        .take()
+        .context("the sim config turns GazeLNN off ([attention] enabled = false)")?;
+
+    let mut sim_time = Duration::ZERO;
+    let mut preroll_steps = 0u64;
+    let mut mission_steps = 0u64;
+    let mut mission_started = false;
+    let mut last_attended: Option<u64> = None;
+    let outcome: Result<()> = loop {
+        clock.sleep_until(wall_start + sim_time);
+        px4.pump(
+            sim_time,
+            mission.vehicle.state(),
+            &mission.vehicle.attitude(),
+        );
+        if let Some(error) = runtime.failure() {
+            break Err(anyhow::anyhow!("the runtime failed: {error}"));
+        }
+        // Before the mission the vehicle waits on the ground for PX4's rules, the runtime's
+        // engage logic and its failsafe's release.
+        if !mission_started {
+            let engaged = watch.health.latest().is_some_and(|h| h.engaged);
+            if px4.sim.armed() && px4.sim.in_offboard() && engaged && !runtime.status().holding {
+                mission_started = true;
+                // The frames of the wait on the ground are not part of the mission's grids.
+                truth.try_iter().for_each(drop);
+                last_attended = attention.latest().map(|a| a.frame().seq);
+            } else {
+                preroll_steps += 1;
+                if preroll_steps > mission.max_preroll_steps {
+                    break Err(anyhow::anyhow!(
+                        "the runtime did not engage offboard within {} s (PX4 stats {:?}); see the log",
+                        mission.max_preroll_steps / mission.stream_hz() as u64,
+                        px4.sim.stats()
+                    ));
+                }
+                sim_time += mission.step;
+                continue;
+            }
+        }
+        let tick = mission_steps / mission.steps_per_tick;
+        if mission_steps.is_multiple_of(mission.steps_per_tick) {
+            waypoints.publish(mission.next_waypoint());
+            let pose =
+                mission.camera_pose(&gimbal_config, servos.positions()[0], servos.positions()[1]);
+            pose_slot.set(StampedPose {
+                pose,
+                stamp_ns: sim_time.as_nanos() as u64,
+            });
+            mission.record(&pose);
+        }
+        // What the camera rendered and what GazeLNN made of it, for the voxel grids.
+        for frame in truth.try_iter() {
+            mission.feed.rendered(frame);
+        }
+        let fresh = attention
+            .latest()
+            .filter(|a| last_attended.is_none_or(|seen| a.frame().seq > seen));
+        if let Some(attended) = fresh {
+            let seq = attended.frame().seq;
+            last_attended = Some(seq);
+            let result = mission.attended(
+                seq,
+                attended.frame(),
+                attended.fixations(),
+                attended.heatmap(),
+                tick,
+            );
+            if let Err(error) = result {
+                break Err(error);
+            }
+        }
+        // Physics.
+        if let Err(error) = mission.vehicle.set_setpoint(px4.sim.vehicle_setpoint()) {
+            break Err(anyhow::Error::new(error).context("the simulated PX4's setpoint"));
+        }
+        let dt = mission.step.as_secs_f64();
+        mission.vehicle.advance(&mission.world, dt);
+        servos.step(dt);
+        sim_time += mission.step;
+        mission_steps += 1;
+        if mission.after_step() {
+            break Ok(());
+        }
+    };
+    // Stop the runtime (the link last), then count what the camera rendered last.
+    let summary = runtime.stop();
+    outcome?;
+    if let Some(error) = summary.errors.first() {
+        bail!("the runtime reported an error: {error}");
+    }
+    for frame in truth.try_iter() {
+        mission.feed.rendered(frame);
+    }
+    let stage = |name: &str| {
+        summary
+            .latency
+            .iter()
+            .find(|l| l.stage == name)
+            .map_or_else(Latency::default, |l| Latency {
+                p50_ms: l.p50_ms,
+                p99_ms: l.p99_ms,
+                samples: l.count,
+            })
+    };
+    Ok(Flown {
+        offboard_engaged: mission_started,
+        px4: px4.sim.stats(),
+        runtime: RuntimeFigures {
+            frames: summary.frames,
+            attention_frames: summary.attended_frames,
+            dropped_frames: summary.dropped_frames,
+            policy_steps: summary.policy_steps,
+            rejected_actions: summary.rejected_actions,
+            held_steps: summary.held_steps,
+            failsafe_events: summary.failsafe_events.len(),
+            setpoint_rate_hz: summary.setpoint_rate_hz,
+            max_setpoint_gap_ms: summary.max_setpoint_gap_ms,
+            attention: stage("attention"),
+            policy: stage("policy"),
+            end_to_end: stage("end_to_end"),
+        },
+    })
+}
