@@ -178,6 +178,7 @@ fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
     let link = FlightLink::start(
         &config,
         LinkIo {
+            clock: gazepilot::time::MonotonicClock::shared(),
             commands: commands.reader(),
             telemetry,
             health,

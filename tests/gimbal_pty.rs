@@ -33,7 +33,13 @@ impl Rig {
         config.validate().expect("valid test config");
         let (commands, command_rx) = latest();
         let (feedback_tx, feedback) = latest();
-        let thread = GimbalThread::spawn(&config, command_rx, feedback_tx).expect("driver starts");
+        let thread = GimbalThread::spawn(
+            &config,
+            gazepilot::time::MonotonicClock::shared(),
+            command_rx,
+            feedback_tx,
+        )
+        .expect("driver starts");
         Self {
             bus,
             config,
@@ -44,8 +50,10 @@ impl Rig {
     }
 
     fn command(&mut self, yaw_deg: f64, pitch_deg: f64) {
-        self.commands
-            .publish(Stamped::now(GimbalCommand { yaw_deg, pitch_deg }));
+        self.commands.publish(Stamped {
+            value: GimbalCommand { yaw_deg, pitch_deg },
+            at: std::time::Instant::now(),
+        });
     }
 
     /// Waits for feedback satisfying `done`, failing with the last feedback seen.
@@ -190,7 +198,12 @@ fn a_missing_port_is_a_clear_error() {
     let config = GimbalConfig::with_port("/dev/does-not-exist-gimbal");
     let (_tx, commands) = latest();
     let (feedback, _rx) = latest();
-    let err = match GimbalThread::spawn(&config, commands, feedback) {
+    let err = match GimbalThread::spawn(
+        &config,
+        gazepilot::time::MonotonicClock::shared(),
+        commands,
+        feedback,
+    ) {
         Err(e) => e,
         Ok(_) => panic!("opening a missing device must fail"),
     };

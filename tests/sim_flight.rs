@@ -1,5 +1,5 @@
-//! The simulator against the runtime itself (`pipeline::Runtime`, in lock-step and in real
-//! time), and the simulated PX4's offboard-loss rule seen from a MAVLink client on UDP.
+//! The simulator against the flight core (lock-step) and the threaded runtime (software in the
+//! loop), and the simulated PX4's offboard-loss rule seen from a MAVLink client on UDP.
 
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
@@ -26,37 +26,74 @@ fn fly(camera: CameraMode, world: Option<&str>) -> runner::SimSummary {
     runner::fly(&config, &options).expect("the flight runs")
 }
 
-/// Lock-step is a function of world and seed: two short flights agree to the last bit on
-/// everything that happened after engagement.
-#[test]
-fn lock_step_flights_of_one_seed_are_identical() {
-    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
-    let options = RunOptions {
-        seconds: Some(4.0),
-        ..RunOptions::default()
-    };
-    let a = runner::fly(&config, &options).expect("the first flight runs");
-    let b = runner::fly(&config, &options).expect("the second flight runs");
-    assert_eq!(a.sync_timeouts + b.sync_timeouts, 0, "{a:#?}\n{b:#?}");
-    let mission = |s: &runner::SimSummary| {
-        (
-            s.path_length_m.to_bits(),
-            s.min_obstacle_distance_m.to_bits(),
-            s.voxels_total,
-            s.fixation_voxels,
+/// Busy loops in other processes, one per core, until dropped.
+struct Saturated(Vec<std::process::Child>);
+
+impl Saturated {
+    fn all_cores() -> Self {
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        Self(
+            (0..cores)
+                .map(|_| {
+                    std::process::Command::new("sh")
+                        .args(["-c", "while :; do :; done"])
+                        .spawn()
+                        .expect("sh starts")
+                })
+                .collect(),
         )
-    };
-    assert_eq!(mission(&a), mission(&b), "{a:#?}\n{b:#?}");
-    assert!(a.path_length_m > 1.0, "it flew, {a:#?}");
+    }
 }
 
-/// Real time: the runtime's own timers drive the camera and the policy (the flight setting).
-/// A short flight; what it checks does not depend on how fast this machine is.
+impl Drop for Saturated {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Everything a flight did, without what measures this machine (latencies, wall time).
+fn flown(s: &runner::SimSummary) -> serde_json::Value {
+    let mut value = serde_json::to_value(s).unwrap();
+    let fields = value.as_object_mut().unwrap();
+    fields.remove("latency");
+    fields.remove("wall_s");
+    value
+}
+
+/// Lock-step is a function of world and seed, by construction: two flights of one seed agree
+/// to the last bit, one on an idle machine and one while every core is busy in another
+/// process.
 #[test]
-fn in_real_time_the_runtime_flies_on_its_own_timers() {
+fn lock_step_flights_of_one_seed_are_identical_under_load() {
     let config = SimConfig::default_config().expect("embedded sim.toml is valid");
     let options = RunOptions {
-        clock: Some(runner::ClockMode::RealTime),
+        seconds: Some(5.0),
+        ..RunOptions::default()
+    };
+    let idle = runner::fly(&config, &options).expect("the first flight runs");
+    let loaded = {
+        let _load = Saturated::all_cores();
+        runner::fly(&config, &options).expect("the second flight runs")
+    };
+    assert_eq!(flown(&idle), flown(&loaded), "{idle:#?}\n{loaded:#?}");
+    assert!(idle.path_length_m > 1.0, "it flew, {idle:#?}");
+    assert!(
+        idle.offboard_engaged && idle.fixation_voxels > 0,
+        "{idle:#?}"
+    );
+}
+
+/// Software in the loop: the threaded runtime flies on its own timers against the simulated
+/// PX4 on UDP and the servos on a pty (the flight setting). A short flight; what it checks
+/// does not depend on how fast this machine is.
+#[test]
+fn software_in_the_loop_flies_the_threaded_runtime_over_the_real_links() {
+    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    let options = RunOptions {
+        executor: Some(runner::Executor::Sil),
         seconds: Some(10.0),
         ..RunOptions::default()
     };
@@ -66,10 +103,9 @@ fn in_real_time_the_runtime_flies_on_its_own_timers() {
     assert_eq!((s.offboard_losses, s.collisions), (0, 0), "{what}");
     assert!(s.path_length_m > 1.0, "it flew, {what}");
     assert!(s.attention_frames > 0 && s.voxels_total > 0, "{what}");
-    assert_eq!(s.sync_timeouts, 0, "real time waits for nothing, {what}");
 }
 
-/// One lock-step flight of the default world with the active camera (~30 s of wall time).
+/// One lock-step flight of the default world with the active camera (~16 s of wall time).
 #[test]
 fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
     let s = fly(CameraMode::Active, None);

@@ -61,8 +61,8 @@ build() {
 }
 
 # Under QEMU: the library's unit tests, the GazeLNN parity and predict tests, and the config
-# files. The simulator's tests, the loopback and pty tests fly whole missions with real-time
-# deadlines and take minutes natively; they stay on x86-64, and `agree` flies one short mission.
+# files. The simulator's tests, the loopback and pty tests fly whole missions and take minutes
+# natively; they stay on x86-64, and `agree` flies one short lock-step mission on both.
 run_tests() {
   step "tests for $TARGET under QEMU"
   xcargo test --profile "$PROFILE" --target "$TARGET" --lib --test attention --test config_files
@@ -77,9 +77,13 @@ agree() {
   qemu-aarch64-static "$BINARY" predict assets/osie-samples/*.jpg --out "$dir/aarch64" \
     >"$dir/aarch64.jsonl"
   python3 tools/same_fixations.py "$dir/x86_64.jsonl" "$dir/aarch64.jsonl"
-  # No sim flight here: `gazepilot sim` drives its servos over a pseudo-terminal, and QEMU's
-  # user mode does not implement the TCGETS2 ioctl that serialport configures a port with
-  # (ENOSYS, "Function not implemented"; seen with qemu-user-static 7.2).
+  # A short lock-step flight on both: the flight core, the MAVLink decoder, the offboard state
+  # machine and the SCS driver, in memory (the SIL executor's pty needs the TCGETS2 ioctl, which
+  # qemu-user-static 7.2 lacks, so it stays on the real target).
+  step "a lock-step sim flight on both architectures"
+  target/release/gazepilot sim --seconds 4 --json >"$dir/x86_64-sim.json"
+  qemu-aarch64-static "$BINARY" sim --seconds 4 --json >"$dir/aarch64-sim.json"
+  python3 tools/same_flight.py "$dir/x86_64-sim.json" "$dir/aarch64-sim.json"
 }
 
 package() {

@@ -176,7 +176,7 @@ impl Graphs {
                          inputs: TVec<TValue>|
          -> Result<(), AttentionError> {
             state.run_plan_with_eval(inputs, |ctx, op_state, node, input| {
-                let begun = std::time::Instant::now();
+                let begun = crate::time::Stopwatch::start();
                 let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
                 let spent = begun.elapsed();
                 match times

@@ -149,7 +149,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .expect("the template is valid"),
     );
     bar.set_message(source.as_ref().map_or("Human".to_string(), |s| s.name()));
-    let started = std::time::Instant::now();
+    let started = gazepilot::time::Stopwatch::start();
     let report = evaluate(&dataset, &images, source.as_deref_mut(), &cfg, |_| {
         bar.inc(1)
     })?;

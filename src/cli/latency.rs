@@ -4,7 +4,6 @@ use anyhow::{Context, Result};
 use clap::Args;
 use gazepilot::attention::{AttentionConfig, GazeLnn, ModelSource};
 use std::path::PathBuf;
-use std::time::Instant;
 
 #[derive(Args)]
 pub struct LatencyArgs {
@@ -39,9 +38,9 @@ pub fn run(args: LatencyArgs) -> Result<()> {
         }
         let mut ms = Vec::with_capacity(args.runs);
         for _ in 0..args.runs {
-            let start = Instant::now();
+            let start = gazepilot::time::Stopwatch::start();
             what()?;
-            ms.push(start.elapsed().as_secs_f64() * 1e3);
+            ms.push(start.elapsed_ms());
         }
         ms.sort_by(f64::total_cmp);
         Ok(ms[ms.len() / 2])

@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
@@ -89,7 +89,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     .context("cannot open the camera")?;
     let stop = install_stop_handler();
     let runtime = Runtime::start(config, camera)?;
-    let started = Instant::now();
+    let started = gazepilot::time::Stopwatch::start();
     let mut failed_at = None;
     loop {
         std::thread::sleep(Duration::from_millis(100));
@@ -104,7 +104,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             break;
         }
         if runtime.failure().is_some() {
-            let at = *failed_at.get_or_insert_with(Instant::now);
+            let at = *failed_at.get_or_insert_with(gazepilot::time::Stopwatch::start);
             if at.elapsed().as_secs_f64() >= args.hold_on_failure_s {
                 break;
             }

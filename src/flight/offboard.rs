@@ -438,7 +438,7 @@ mod tests {
     impl Bench {
         fn new(config: FlightConfig) -> Self {
             config.validate().unwrap();
-            let t0 = Instant::now();
+            let t0 = crate::time::test_instant();
             Self {
                 t0,
                 now: t0,

@@ -242,7 +242,7 @@ mod tests {
             ve: -0.5,
             vd: 0.25,
             yaw_rate: 0.3,
-            stamp: Instant::now(),
+            stamp: crate::time::test_instant(),
         };
         let MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) = velocity_setpoint(&command, PX4, 777)
         else {
@@ -263,7 +263,7 @@ mod tests {
             ve: 0.5,
             vd: -0.1,
             yaw_rate: -0.7,
-            stamp: Instant::now(),
+            stamp: crate::time::test_instant(),
         };
         let message = velocity_setpoint(&command, PX4, 1);
         let mut payload = [0u8; 255];
@@ -290,7 +290,7 @@ mod tests {
 
     #[test]
     fn hold_is_zero_and_finite() {
-        let hold = VelocityCommand::hold(Instant::now());
+        let hold = VelocityCommand::hold(crate::time::test_instant());
         assert!(hold.is_hold() && hold.is_finite());
         let nan = VelocityCommand {
             yaw_rate: f32::NAN,

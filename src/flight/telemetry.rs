@@ -352,7 +352,7 @@ mod tests {
 
     #[test]
     fn heartbeat_sets_armed_and_offboard() {
-        let t0 = Instant::now();
+        let t0 = crate::time::test_instant();
         let mut telemetry = Telemetry::default();
         let applied = telemetry.apply(&header(1, 1), &heartbeat(true, px4_mode::OFFBOARD), PX4, t0);
         assert_eq!(applied, Applied::Updated);
@@ -368,7 +368,7 @@ mod tests {
 
     #[test]
     fn messages_from_other_systems_and_gcs_are_ignored() {
-        let t0 = Instant::now();
+        let t0 = crate::time::test_instant();
         let mut telemetry = Telemetry::default();
         let offboard = heartbeat(true, px4_mode::OFFBOARD);
         assert_eq!(
@@ -403,7 +403,7 @@ mod tests {
             &header(1, 1),
             &MavMessage::HEARTBEAT(hb),
             PX4,
-            Instant::now(),
+            crate::time::test_instant(),
         );
         assert!(telemetry.armed);
         assert!(!telemetry.offboard);
@@ -431,7 +431,7 @@ mod tests {
 
     #[test]
     fn odometry_rotates_body_velocity_into_ned() {
-        let now = Instant::now();
+        let now = crate::time::test_instant();
         let mut telemetry = Telemetry::default();
         // Facing east (yaw +90 deg), flying forward at 2 m/s: that is +2 m/s east.
         let odom = odometry(std::f32::consts::FRAC_PI_2, [2.0, 0.0, 0.5]);
@@ -455,14 +455,14 @@ mod tests {
             &header(1, 1),
             &MavMessage::ODOMETRY(odom),
             PX4,
-            Instant::now(),
+            crate::time::test_instant(),
         );
         assert_eq!(telemetry.velocity_ned, Vector3::new(1.0, 2.0, 3.0));
     }
 
     #[test]
     fn invalid_odometry_is_rejected_and_keeps_the_old_pose() {
-        let now = Instant::now();
+        let now = crate::time::test_instant();
         let mut telemetry = Telemetry::default();
         telemetry.apply(
             &header(1, 1),
@@ -490,7 +490,7 @@ mod tests {
 
     #[test]
     fn local_position_attitude_and_landed_state() {
-        let t0 = Instant::now();
+        let t0 = crate::time::test_instant();
         let mut telemetry = Telemetry::default();
         let pos = LOCAL_POSITION_NED_DATA {
             time_boot_ms: 4_000,
@@ -545,7 +545,7 @@ mod tests {
 
     #[test]
     fn command_ack_is_handed_back() {
-        let now = Instant::now();
+        let now = crate::time::test_instant();
         let mut telemetry = Telemetry::default();
         let ack = COMMAND_ACK_DATA {
             command: MavCmd::MAV_CMD_DO_SET_MODE,

@@ -532,7 +532,6 @@ impl GimbalThread {
 mod tests {
     use super::*;
     use crate::gimbal::emulator::{Fault as BusFault, LoopbackPort, ServoBusEmulator};
-    use std::collections::VecDeque;
 
     fn driver() -> GimbalDriver<LoopbackPort> {
         let mut config = GimbalConfig::with_port("/dev/null");
@@ -573,10 +572,17 @@ mod tests {
         // A yaw reply from an earlier, timed-out exchange still waits in the input.
         d.port.bus.servo_mut(1).unwrap().follow_goal = false;
         d.port.bus.servo_mut(1).unwrap().set_present_position(100);
-        let mut late = Vec::new();
         let n = scs::encode_read_present_position(&mut d.tx, 1).unwrap();
-        d.port.stream.feed(&mut d.port.bus, &d.tx[..n], &mut late);
-        d.port.pending.extend(late.iter().copied());
+        let before = d.port.discard_input().unwrap();
+        assert_eq!(before, 0);
+        d.port.write_all(&d.tx[..n]).unwrap();
+        let late_len = {
+            // What the port now holds unread: the late reply.
+            let mut probe = d.port.bus.clone();
+            let mut bytes = Vec::new();
+            crate::gimbal::emulator::ServoBusStream::new().feed(&mut probe, &d.tx[..n], &mut bytes);
+            bytes.len()
+        };
         d.port.bus.servo_mut(1).unwrap().set_present_position(700);
 
         let fb = d.cycle(GimbalCommand::default());
@@ -585,7 +591,7 @@ mod tests {
             Some(700),
             "the current position"
         );
-        assert_eq!(fb.counters.stale_bytes, late.len() as u64);
+        assert_eq!(fb.counters.stale_bytes, late_len as u64);
         assert_eq!(fb.counters.reads_ok, 2);
     }
 
@@ -650,23 +656,20 @@ mod tests {
     fn a_silent_servo_is_flagged_after_the_timeout_and_recovers() {
         let mut config = GimbalConfig::with_port("/dev/null");
         config.servo_timeout_ms = 20;
+        let clock = crate::time::ManualClock::new(0);
         let mut d = GimbalDriver::new(
             LoopbackPort::new(ServoBusEmulator::pan_tilt(1, 2)),
             &config,
-            crate::time::ManualClock::new(0).shared(),
+            clock.shared(),
         );
         d.port.bus.servo_mut(2).unwrap().silent = true;
         let fb = d.cycle(GimbalCommand::default());
         assert!(fb.pitch.reading.is_none());
-        // Wait on the flag rather than on the clock: no timing assertion.
-        let mut fb = fb;
-        for _ in 0..1000 {
-            if fb.servo_timeout() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(2));
-            fb = d.cycle(GimbalCommand::default());
-        }
+        // On the manual clock: silent for exactly the timeout is not yet a timeout.
+        clock.advance(Duration::from_millis(20));
+        assert!(!d.cycle(GimbalCommand::default()).servo_timeout());
+        clock.advance(Duration::from_millis(1));
+        let fb = d.cycle(GimbalCommand::default());
         assert!(fb.pitch.timed_out && !fb.yaw.timed_out, "{fb:?}");
         assert!(fb.counters.timeouts >= 1);
         d.port.bus.servo_mut(2).unwrap().silent = false;

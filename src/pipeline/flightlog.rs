@@ -272,7 +272,7 @@ mod tests {
     fn writes_json_lines_and_latencies() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("log/flight.jsonl");
-        let t0 = Instant::now();
+        let t0 = crate::time::test_instant();
         let (tx, rx) = crossbeam_channel::bounded(16);
         let (stx, srx) = crossbeam_channel::bounded::<SentSetpoint>(16);
         tx.send(Record::Timing {

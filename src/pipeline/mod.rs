@@ -471,7 +471,6 @@ impl Runtime {
             Pace::Every(Duration::from_secs_f64(1.0 / rate_hz)),
             Box::new(move || core_stage.cycle()),
         )?;
-        drop(spawn);
         drop(log);
         abort.disarm();
         tracing::info!(

@@ -235,7 +235,7 @@ mod tests {
 
     #[test]
     fn holds_at_start_releases_after_recovery_time_and_reacts_to_each_input() {
-        let t0 = Instant::now();
+        let t0 = crate::time::test_instant();
         let config = FailsafeConfig {
             recover_after_ms: 100,
             ..FailsafeConfig::default()

@@ -31,6 +31,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::flight::setpoint::velocity_from_setpoint;
 use crate::flight::telemetry::px4_mode;
+use crate::time::{Clock, Stopwatch};
 
 use super::vehicle::{VehicleState, VelocitySetpoint};
 
@@ -117,6 +118,8 @@ pub struct Px4Sim {
     stats: Px4Stats,
     events: Vec<Px4Event>,
     last_odometry_us: Option<u64>,
+    /// The instant sim time zero stands for, to stamp decoded setpoints.
+    epoch: Instant,
 }
 
 fn stream(message_id: u32, rate_hz: f64) -> Stream {
@@ -159,6 +162,7 @@ impl Px4Sim {
             stats: Px4Stats::default(),
             events: Vec::new(),
             last_odometry_us: None,
+            epoch: crate::time::MonotonicClock::new().zero(),
         }
     }
 
@@ -255,8 +259,8 @@ impl Px4Sim {
     pub fn handle(&mut self, message: &MavMessage, now: Duration) -> Option<MavMessage> {
         match message {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(data) => {
-                // The stamp is unused here; the rules run on the injected time.
-                match velocity_from_setpoint(data, Instant::now()) {
+                // The rules run on sim time; the stamp only says when it arrived.
+                match velocity_from_setpoint(data, self.epoch + now) {
                     Ok(command) => self.on_setpoint(
                         VelocitySetpoint {
                             velocity: Vector3::new(
@@ -497,8 +501,9 @@ pub struct Px4Endpoint {
     header: MavHeader,
     buffer: Vec<u8>,
     outgoing: Vec<MavMessage>,
-    /// Wall-clock arrival of the last setpoint and the longest wall gap between two.
-    last_setpoint_wall: Option<Instant>,
+    /// Wall-clock arrival of the last setpoint (since bind) and the longest wall gap.
+    wall: Stopwatch,
+    last_setpoint_wall: Option<Duration>,
     pub max_setpoint_gap_wall: Duration,
     pub send_errors: u64,
     pub decode_errors: u64,
@@ -520,6 +525,7 @@ impl Px4Endpoint {
             },
             buffer: vec![0; 2048],
             outgoing: Vec::with_capacity(16),
+            wall: Stopwatch::start(),
             last_setpoint_wall: None,
             max_setpoint_gap_wall: Duration::ZERO,
             send_errors: 0,
@@ -558,7 +564,7 @@ impl Px4Endpoint {
             let mut reader = mavlink::MavlinkReader::new(&self.buffer[..n]);
             while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
                 if matches!(message, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)) {
-                    let wall = Instant::now();
+                    let wall = self.wall.elapsed();
                     if let Some(last) = self.last_setpoint_wall {
                         self.max_setpoint_gap_wall = self.max_setpoint_gap_wall.max(wall - last);
                     }
@@ -623,7 +629,7 @@ mod tests {
             ve: 0.0,
             vd: 0.0,
             yaw_rate: 0.1,
-            stamp: Instant::now(),
+            stamp: crate::time::test_instant(),
         };
         velocity_setpoint(&command, TARGET, 0)
     }
