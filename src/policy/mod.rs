@@ -7,10 +7,13 @@
 //!                                                   | NaN/inf: ActionRejected -> supervisor holds
 //! ```
 //!
-//! [`ReactivePolicy`] is the baseline and the fallback; a learned policy implements the same
-//! [`Policy`] trait later. Frames are documented in [`crate::perception::frames`].
+//! A policy is a [`Navigator`] (where the vehicle goes) and a [`GazeController`] (where the
+//! camera looks) side by side ([`SplitPolicy`]); the reactive parts are the baseline and the
+//! fallback, and a learned policy replaces either part, or implements [`Policy`] whole. Frames are documented in [`crate::perception::frames`].
 
 pub mod action;
+pub mod gaze;
+pub mod navigator;
 pub mod observation;
 pub mod reactive;
 
@@ -20,8 +23,10 @@ pub use action::{
     Action, ActionLimits, ActionRejected, ActionShaper, ActionSmoother, ClampFlags, ShapedAction,
     VelocitySetpointNed,
 };
+pub use gaze::{ActiveGaze, GazeController, StaticGaze};
+pub use navigator::{Motion, Navigator, PotentialField};
 pub use observation::{Observation, ObservationBuilder, ObservationInputs, RobotState};
-pub use reactive::{CameraMode, ReactiveConfig, ReactivePolicy};
+pub use reactive::{CameraMode, ReactiveConfig, SplitPolicy};
 
 use crate::perception::{check_positive, ConfigValueError};
 
@@ -64,8 +69,8 @@ impl PolicyConfig {
         self.reactive.validate().map_err(|e| e.within("reactive"))
     }
 
-    pub fn reactive_policy(&self) -> Result<ReactivePolicy, ConfigValueError> {
-        ReactivePolicy::new(self.reactive, self.limits, self.camera_mode)
+    pub fn reactive_policy(&self) -> Result<SplitPolicy, ConfigValueError> {
+        SplitPolicy::reactive(self.reactive, self.limits, self.camera_mode)
             .map_err(|e| e.within("reactive"))
     }
 

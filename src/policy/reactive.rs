@@ -1,5 +1,6 @@
-//! The reactive policy: the baseline the learned policy must beat and the fallback the supervisor
-//! switches to when it cannot be trusted.
+//! The reactive policy, a [`PotentialField`] navigator and a [`StaticGaze`] or [`ActiveGaze`]
+//! controller side by side ([`SplitPolicy`]): the baseline the learned policy must beat and the
+//! fallback when it cannot be trusted. Its rules:
 //!
 //! All in the yaw-only vehicle frame (x forward, y right, z down):
 //! - goal seeking: head for the goal at the cruise speed, slowing in proportion near it;
@@ -21,18 +22,14 @@
 //!   least recently. Without it GazeLNN's lean toward one side of the image walks the camera
 //!   to that side's limit, where it stays.
 
-use std::collections::VecDeque;
-
-use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::action::{Action, ActionLimits};
+use super::gaze::{ActiveGaze, GazeController, StaticGaze};
+use super::navigator::{Navigator, PotentialField};
 use super::observation::Observation;
 use super::Policy;
-use crate::perception::frames::{gimbal_rotation, optical_to_gimbal, vehicle_to_local_ned};
-use crate::perception::{
-    check_positive, check_range, CameraAngles, ConfigValueError, OccupancyGrid,
-};
+use crate::perception::{check_positive, check_range, ConfigValueError};
 
 /// Where the camera looks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -180,400 +177,48 @@ impl ReactiveConfig {
     }
 }
 
-/// Braking passes per step (see `horizontal_velocity`).
-const BRAKING_PASSES: usize = 3;
-
-/// Head-on, one side must carry this much less obstacle weight (relative) to be "freer".
-const SIDE_MARGIN: f32 = 0.2;
-
-/// The side of the goal direction on which an obstacle is being passed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Side {
-    Left,
-    Right,
+/// A navigator and a gaze controller side by side: the policy the runtime flies. The reactive
+/// parts by default ([`SplitPolicy::reactive`]); a learned navigator or gaze controller replaces
+/// either through [`SplitPolicy::new`].
+pub struct SplitPolicy {
+    navigator: Box<dyn Navigator + Send>,
+    gaze: Box<dyn GazeController + Send>,
 }
 
-/// See the module docs. Its only state is the side it last chose to pass an obstacle on, kept
-/// while the obstacle is in the way so that noise in the grid cannot make it chatter left and
-/// right in front of a wall; it can take over at any time.
-#[derive(Debug, Clone)]
-pub struct ReactivePolicy {
-    config: ReactiveConfig,
-    limits: ActionLimits,
-    camera_mode: CameraMode,
-    passing_side: Option<Side>,
-    /// Unit directions (NED, world-aligned) of the last aims, newest last.
-    recent_aims: VecDeque<Vector3<f32>>,
-    /// An exploratory saccade under way: its target (vehicle frame) and the steps left before
-    /// it is given up. Saccades are ballistic: the heatmaps of a camera in motion do not
-    /// redirect them.
-    saccade: Option<(CameraAngles, u32)>,
-}
+impl SplitPolicy {
+    pub fn new(navigator: Box<dyn Navigator + Send>, gaze: Box<dyn GazeController + Send>) -> Self {
+        Self { navigator, gaze }
+    }
 
-impl ReactivePolicy {
-    /// `limits` bound the camera aim to the gimbal's range (the shaper clamps the rest).
-    pub fn new(
+    /// The reactive navigator with the static or active gaze; `limits` bound the camera aim to
+    /// the gimbal's range (the shaper clamps the rest).
+    pub fn reactive(
         config: ReactiveConfig,
         limits: ActionLimits,
         camera_mode: CameraMode,
     ) -> Result<Self, ConfigValueError> {
         config.validate()?;
         limits.validate().map_err(|e| e.within("limits"))?;
-        Ok(Self {
-            config,
-            limits,
-            camera_mode,
-            passing_side: None,
-            recent_aims: VecDeque::new(),
-            saccade: None,
-        })
-    }
-
-    pub fn camera_mode(&self) -> CameraMode {
-        self.camera_mode
-    }
-
-    /// Horizontal velocity: goal seeking plus avoidance, capped by braking and the cruise speed.
-    fn horizontal_velocity(
-        &mut self,
-        to_goal: Vector2<f32>,
-        arrived: bool,
-        grid: &OccupancyGrid,
-    ) -> Vector2<f32> {
-        let c = self.config;
-        let distance = to_goal.norm();
-        let goal_direction = if arrived || distance < 1e-6 {
-            None
-        } else {
-            Some(to_goal / distance)
+        let gaze: Box<dyn GazeController + Send> = match camera_mode {
+            CameraMode::Static => Box::new(StaticGaze),
+            CameraMode::Active => Box::new(ActiveGaze::new(config, limits)),
         };
-        let seek = goal_direction.map_or(Vector2::zeros(), |d| {
-            d * c.cruise_speed_m_s.min(c.goal_gain_per_s * distance)
-        });
-
-        let mut velocity = seek;
-        if let Some((direction, weight, slide)) = self.repulsion(grid, goal_direction) {
-            velocity += direction * (weight * c.repulsion_gain * c.cruise_speed_m_s);
-            velocity += slide * (weight * c.tangential_gain * c.cruise_speed_m_s);
-        }
-        // Braking: the speed of approach to the nearest obstacle ahead is capped by its distance.
-        // Only that component is removed, so sliding along a wall survives. A few passes, since
-        // removing one approach can point the velocity at the next obstacle.
-        let half_width = c.braking_half_angle_deg.to_radians();
-        for _ in 0..BRAKING_PASSES {
-            if velocity.norm() < 1e-6 {
-                return Vector2::zeros();
-            }
-            let heading = velocity.y.atan2(velocity.x);
-            let Some(obstacle) = grid.nearest_obstacle_towards(heading, half_width) else {
-                break;
-            };
-            let room = (obstacle.distance_m - c.stop_distance_m)
-                / (c.slow_down_distance_m - c.stop_distance_m);
-            let cap = c.cruise_speed_m_s * room.clamp(0.0, 1.0);
-            let toward = if obstacle.distance_m > 1e-6 {
-                obstacle.position_m / obstacle.distance_m
-            } else {
-                velocity.normalize()
-            };
-            let approach = velocity.dot(&toward);
-            if approach <= cap {
-                break;
-            }
-            velocity -= toward * (approach - cap);
-        }
-        let speed = velocity.norm();
-        if speed > c.cruise_speed_m_s {
-            velocity * (c.cruise_speed_m_s / speed)
-        } else {
-            velocity
-        }
-    }
-
-    /// The push away from obstacles: (unit-or-shorter mean direction, largest weight, sliding
-    /// term scaled by how much the push opposes the goal). `None` when nothing is in range.
-    fn repulsion(
-        &mut self,
-        grid: &OccupancyGrid,
-        goal_direction: Option<Vector2<f32>>,
-    ) -> Option<(Vector2<f32>, f32, Vector2<f32>)> {
-        let c = self.config;
-        let span = c.influence_radius_m - c.safety_radius_m;
-        let (mut sum, mut total, mut largest) = (Vector2::zeros(), 0.0f32, 0.0f32);
-        // Obstacle weight on each side of the goal direction (positive = right of it).
-        let (mut right, mut left) = (0.0f32, 0.0f32);
-        for cell in grid.occupied_cells() {
-            let distance = cell.norm();
-            if distance >= c.influence_radius_m || distance < 1e-6 {
-                continue;
-            }
-            let weight = ((c.influence_radius_m - distance) / span)
-                .clamp(0.0, 1.0)
-                .powi(2);
-            let away = -cell / distance;
-            let push = match goal_direction {
-                // Beside the path: only the sideways part of the push.
-                Some(goal)
-                    if (goal.x * cell.y - goal.y * cell.x).abs() >= c.passage_half_width_m =>
-                {
-                    away - goal * away.dot(&goal)
-                }
-                _ => away,
-            };
-            sum += push * weight;
-            total += weight;
-            largest = largest.max(weight);
-            if let Some(goal) = goal_direction {
-                let side = goal.x * cell.y - goal.y * cell.x;
-                if side > 0.0 {
-                    right += weight;
-                } else if side < 0.0 {
-                    left += weight;
-                }
-            }
-        }
-        if total <= 0.0 {
-            self.passing_side = None;
-            return None;
-        }
-        let direction = sum / total;
-        let slide = match goal_direction {
-            Some(goal) if direction.dot(&goal) < 0.0 => {
-                let norm = direction.norm();
-                if norm < 1e-6 {
-                    Vector2::zeros()
-                } else {
-                    // The direction along the obstacle that passes it on the goal's right.
-                    let along = Vector2::new(-direction.y, direction.x) / norm;
-                    let right_of_goal = Vector2::new(-goal.y, goal.x);
-                    let along_right = if along.dot(&right_of_goal) >= 0.0 {
-                        along
-                    } else {
-                        -along
-                    };
-                    // Prefer the side closer to the goal; head-on, the clearly freer side, else
-                    // the side already chosen, else the right.
-                    let toward_goal = along_right.dot(&goal);
-                    let side = if toward_goal.abs() > 0.1 {
-                        if toward_goal > 0.0 {
-                            Side::Right
-                        } else {
-                            Side::Left
-                        }
-                    } else if right < left * (1.0 - SIDE_MARGIN) {
-                        Side::Right
-                    } else if left < right * (1.0 - SIDE_MARGIN) {
-                        Side::Left
-                    } else {
-                        self.passing_side.unwrap_or(Side::Right)
-                    };
-                    self.passing_side = Some(side);
-                    let along = if side == Side::Right {
-                        along_right
-                    } else {
-                        -along_right
-                    };
-                    along * (-direction.dot(&goal) / norm)
-                }
-            }
-            _ => {
-                self.passing_side = None;
-                Vector2::zeros()
-            }
-        };
-        Some((direction, largest, slide))
-    }
-
-    /// How much of a cell pointing along `direction` (unit, world frame) survives the
-    /// inhibition of return: 1 far from every recent aim, near 0 on one.
-    fn not_yet_attended(&self, direction: &Vector3<f32>) -> f32 {
-        let sigma = self.config.inhibition_of_return_deg.to_radians();
-        if sigma <= 0.0 {
-            return 1.0;
-        }
-        let nearest = self.angle_to_recent_aims(direction);
-        if nearest.is_finite() {
-            1.0 - (-0.5 * (nearest / sigma).powi(2)).exp()
-        } else {
-            1.0
-        }
-    }
-
-    /// The angle (radians) from `direction` (unit, world frame) to the nearest recent aim;
-    /// infinite when there is none.
-    fn angle_to_recent_aims(&self, direction: &Vector3<f32>) -> f32 {
-        self.recent_aims
-            .iter()
-            .map(|aim| aim.dot(direction).clamp(-1.0, 1.0).acos())
-            .fold(f32::INFINITY, f32::min)
-    }
-
-    fn remember_aim(&mut self, direction: Vector3<f32>) {
-        let memory = self.config.inhibition_memory_steps as usize;
-        if memory == 0 {
-            return;
-        }
-        while self.recent_aims.len() >= memory {
-            self.recent_aims.pop_front();
-        }
-        self.recent_aims.push_back(direction);
-    }
-
-    /// Camera angles that put the weighted centre of the heatmap's strong, not yet attended
-    /// cells on the optical axis, within the gimbal limits; an exploratory saccade when that
-    /// would look at nothing new (see the module docs); the current angles when the heatmap is
-    /// empty.
-    fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
-        let width = obs.depth.width() as usize;
-        let peak = obs
-            .heatmap
-            .iter()
-            .copied()
-            .filter(|v| v.is_finite())
-            .fold(0.0f32, f32::max);
-        let fallback = self.limits.clamp_camera(obs.camera).0;
-        if let Some((target, steps_left)) = self.saccade.take() {
-            let arrived = (target.yaw_rad - obs.camera.yaw_rad).abs() <= SACCADE_ARRIVED_RAD
-                && (target.pitch_rad - obs.camera.pitch_rad).abs() <= SACCADE_ARRIVED_RAD;
-            if !arrived && steps_left > 0 {
-                self.saccade = Some((target, steps_left - 1));
-                return target;
-            }
-        }
-        if peak <= 0.0 || width == 0 {
-            return fallback;
-        }
-        let threshold = self.config.heatmap_peak_fraction * peak;
-        // Optical ray -> vehicle (yaw-only) frame -> world-aligned NED.
-        let camera_to_vehicle = gimbal_rotation(obs.camera) * optical_to_gimbal();
-        let to_world = vehicle_to_local_ned(obs.state.yaw_rad) * camera_to_vehicle;
-        let (mut raw_total, mut total, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        for (index, &value) in obs.heatmap.iter().enumerate() {
-            // Weights relative to the threshold, so cells just above it barely count.
-            if value.is_finite() && value > threshold {
-                let (u, v) = ((index % width) as f32, (index / width) as f32);
-                let seen = match self.recent_aims.is_empty() {
-                    true => 1.0,
-                    false => {
-                        self.not_yet_attended(&(to_world * obs.intrinsics.ray(u, v)).normalize())
-                    }
-                };
-                let weight = f64::from(value - threshold);
-                raw_total += weight;
-                total += weight * f64::from(seen);
-                su += weight * f64::from(seen) * f64::from(u);
-                sv += weight * f64::from(seen) * f64::from(v);
-            }
-        }
-        let explore_below = f64::from(self.config.explore_below_novelty);
-        let salient_aim = match total > 1e-9 {
-            true => {
-                let ray = obs.intrinsics.ray((su / total) as f32, (sv / total) as f32);
-                CameraAngles::pointing_along(&(camera_to_vehicle * ray))
-            }
-            false => None,
-        };
-        let aim = match salient_aim {
-            Some(target) if total >= explore_below * raw_total => {
-                let (aimed, pitch_clamped, yaw_clamped) = self.limits.clamp_camera(target);
-                let out_of_reach = (pitch_clamped || yaw_clamped)
-                    && self.not_yet_attended(&world_axis(aimed, obs.state.yaw_rad))
-                        < explore_below as f32;
-                match out_of_reach {
-                    true => self.explore(obs.state.yaw_rad, fallback),
-                    false => aimed,
-                }
-            }
-            _ if explore_below > 0.0 => self.explore(obs.state.yaw_rad, fallback),
-            _ => return fallback,
-        };
-        self.remember_aim(world_axis(aim, obs.state.yaw_rad));
-        aim
-    }
-
-    /// Launches an exploratory saccade to the least attended aim.
-    fn explore(&mut self, yaw: f32, current: CameraAngles) -> CameraAngles {
-        let target = self.least_attended_aim(yaw, current);
-        self.saccade = Some((target, SACCADE_MAX_STEPS));
-        target
-    }
-
-    /// The level aim within the yaw limits whose direction is farthest from every remembered
-    /// aim (the one looked along least recently); ties go to the aim nearest `current`.
-    fn least_attended_aim(&self, yaw: f32, current: CameraAngles) -> CameraAngles {
-        let limit = self.limits.camera_yaw_limit_deg.to_radians();
-        let mut best: Option<(f32, CameraAngles)> = None;
-        for i in 0..=EXPLORE_CANDIDATES {
-            let aim = CameraAngles {
-                pitch_rad: 0.0,
-                yaw_rad: -limit + 2.0 * limit * i as f32 / EXPLORE_CANDIDATES as f32,
-            };
-            let distance = self.angle_to_recent_aims(&world_axis(aim, yaw));
-            let better = match best {
-                None => true,
-                Some((d, b)) => {
-                    distance > d + 1e-4
-                        || (distance >= d - 1e-4
-                            && (aim.yaw_rad - current.yaw_rad).abs()
-                                < (b.yaw_rad - current.yaw_rad).abs())
-                }
-            };
-            if better {
-                best = Some((distance, aim));
-            }
-        }
-        best.map_or(current, |(_, aim)| aim)
+        Ok(Self::new(Box::new(PotentialField::new(config)), gaze))
     }
 }
 
-/// The optical axis (unit, world-aligned NED) of the camera at `angles` on a vehicle at `yaw`.
-fn world_axis(angles: CameraAngles, yaw: f32) -> Vector3<f32> {
-    (vehicle_to_local_ned(yaw) * gimbal_rotation(angles) * optical_to_gimbal() * Vector3::z())
-        .normalize()
-}
-
-/// A saccade has arrived when the gimbal reads within this of its target on both axes.
-const SACCADE_ARRIVED_RAD: f32 = 0.05;
-
-/// Policy steps a saccade may take before it is given up (a gimbal that cannot get there).
-const SACCADE_MAX_STEPS: u32 = 10;
-
-/// Level aims tried by an exploratory saccade, spread evenly over the yaw range (+1).
-const EXPLORE_CANDIDATES: usize = 12;
-
-impl Policy for ReactivePolicy {
+impl Policy for SplitPolicy {
     fn reset(&mut self) {
-        self.passing_side = None;
-        self.recent_aims.clear();
-        self.saccade = None;
+        self.navigator.reset();
+        self.gaze.reset();
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
-        let c = self.config;
-        let to_goal = obs.goal_in_vehicle_frame();
-        let arrived = to_goal.norm() <= c.arrival_radius_m;
-        let horizontal =
-            self.horizontal_velocity(Vector2::new(to_goal.x, to_goal.y), arrived, &obs.occupancy);
-        let vertical = if arrived {
-            0.0
-        } else {
-            (c.vertical_gain_per_s * to_goal.z)
-                .clamp(-c.max_vertical_speed_m_s, c.max_vertical_speed_m_s)
-        };
-        let goal_far_enough_to_face = to_goal.x.hypot(to_goal.y) > c.arrival_radius_m;
-        let yaw_rate = if goal_far_enough_to_face {
-            c.yaw_gain_per_s * to_goal.y.atan2(to_goal.x)
-        } else {
-            0.0
-        };
-        let camera = match self.camera_mode {
-            CameraMode::Static => CameraAngles::CENTRED,
-            CameraMode::Active => self.aim_camera(obs),
-        };
+        let motion = self.navigator.navigate(obs);
         Action {
-            velocity_m_s: Vector3::new(horizontal.x, horizontal.y, vertical),
-            yaw_rate_rad_s: yaw_rate,
-            camera,
+            velocity_m_s: motion.velocity_m_s,
+            yaw_rate_rad_s: motion.yaw_rate_rad_s,
+            camera: self.gaze.aim(obs),
         }
     }
 }
@@ -581,6 +226,8 @@ impl Policy for ReactivePolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perception::{CameraAngles, OccupancyGrid};
+    use nalgebra::Vector3;
     use crate::perception::{BodyTilt, DepthFrame, OccupancyConfig, PinholeIntrinsics};
     use crate::policy::observation::RobotState;
     use std::f32::consts::FRAC_PI_2;
@@ -621,8 +268,8 @@ mod tests {
         }
     }
 
-    fn policy(mode: CameraMode) -> ReactivePolicy {
-        ReactivePolicy::new(ReactiveConfig::default(), ActionLimits::default(), mode).unwrap()
+    fn policy(mode: CameraMode) -> SplitPolicy {
+        SplitPolicy::reactive(ReactiveConfig::default(), ActionLimits::default(), mode).unwrap()
     }
 
     #[test]
@@ -840,7 +487,7 @@ mod tests {
         let third = looking.act(&obs).camera;
         assert!((third.yaw_rad - limit).abs() < 1e-5, "{third:?}");
         // With exploration off it keeps tracking the region.
-        let mut tracking = ReactivePolicy::new(
+        let mut tracking = SplitPolicy::reactive(
             ReactiveConfig {
                 explore_below_novelty: 0.0,
                 ..ReactiveConfig::default()
@@ -909,7 +556,7 @@ mod tests {
         let err = bad.validate().unwrap_err();
         assert_eq!(err.key, "influence_radius_m");
         assert!(err.allowed.contains("safety_radius_m = 0.6"));
-        assert!(ReactivePolicy::new(
+        assert!(SplitPolicy::reactive(
             ReactiveConfig::default(),
             ActionLimits {
                 max_speed_m_s: 0.0,

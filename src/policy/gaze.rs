@@ -1,0 +1,224 @@
+//! The gaze controller: where the camera looks. [`StaticGaze`] keeps it forward (the paper's
+//! baseline); [`ActiveGaze`] aims it at the heatmap's strong cells with a world-frame inhibition
+//! of return and exploratory saccades (see [`super::reactive`]); a learned gaze controller
+//! implements [`GazeController`] too.
+
+use std::collections::VecDeque;
+
+use nalgebra::Vector3;
+
+use super::action::ActionLimits;
+use super::observation::Observation;
+use super::reactive::ReactiveConfig;
+use crate::perception::frames::{gimbal_rotation, optical_to_gimbal, vehicle_to_local_ned};
+use crate::perception::CameraAngles;
+
+/// Turns an observation into camera angles (vehicle frame).
+pub trait GazeController {
+    fn aim(&mut self, obs: &Observation) -> CameraAngles;
+
+    /// Forgets any state carried between steps.
+    fn reset(&mut self) {}
+}
+
+/// Forward-facing, pitch = yaw = 0.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StaticGaze;
+
+impl GazeController for StaticGaze {
+    fn aim(&mut self, _obs: &Observation) -> CameraAngles {
+        CameraAngles::CENTRED
+    }
+}
+
+/// Aimed at where GazeLNN predicts a human would look, moving on from what it has seen.
+#[derive(Debug, Clone)]
+pub struct ActiveGaze {
+    config: ReactiveConfig,
+    limits: ActionLimits,
+    /// Unit directions (NED, world-aligned) of the last aims, newest last.
+    recent_aims: VecDeque<Vector3<f32>>,
+    /// An exploratory saccade under way: its target (vehicle frame) and the steps left before
+    /// it is given up. Saccades are ballistic: the heatmaps of a camera in motion do not
+    /// redirect them.
+    saccade: Option<(CameraAngles, u32)>,
+}
+
+impl GazeController for ActiveGaze {
+    fn aim(&mut self, obs: &Observation) -> CameraAngles {
+        self.aim_camera(obs)
+    }
+
+    fn reset(&mut self) {
+        self.recent_aims.clear();
+        self.saccade = None;
+    }
+}
+
+impl ActiveGaze {
+    /// `limits` bound the aim to the gimbal's range.
+    pub fn new(config: ReactiveConfig, limits: ActionLimits) -> Self {
+        Self {
+            config,
+            limits,
+            recent_aims: VecDeque::new(),
+            saccade: None,
+        }
+    }
+
+    /// How much of a cell pointing along `direction` (unit, world frame) survives the
+    /// inhibition of return: 1 far from every recent aim, near 0 on one.
+    fn not_yet_attended(&self, direction: &Vector3<f32>) -> f32 {
+        let sigma = self.config.inhibition_of_return_deg.to_radians();
+        if sigma <= 0.0 {
+            return 1.0;
+        }
+        let nearest = self.angle_to_recent_aims(direction);
+        if nearest.is_finite() {
+            1.0 - (-0.5 * (nearest / sigma).powi(2)).exp()
+        } else {
+            1.0
+        }
+    }
+
+    /// The angle (radians) from `direction` (unit, world frame) to the nearest recent aim;
+    /// infinite when there is none.
+    fn angle_to_recent_aims(&self, direction: &Vector3<f32>) -> f32 {
+        self.recent_aims
+            .iter()
+            .map(|aim| aim.dot(direction).clamp(-1.0, 1.0).acos())
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    fn remember_aim(&mut self, direction: Vector3<f32>) {
+        let memory = self.config.inhibition_memory_steps as usize;
+        if memory == 0 {
+            return;
+        }
+        while self.recent_aims.len() >= memory {
+            self.recent_aims.pop_front();
+        }
+        self.recent_aims.push_back(direction);
+    }
+
+    /// Camera angles that put the weighted centre of the heatmap's strong, not yet attended
+    /// cells on the optical axis, within the gimbal limits; an exploratory saccade when that
+    /// would look at nothing new (see the module docs); the current angles when the heatmap is
+    /// empty.
+    fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
+        let width = obs.depth.width() as usize;
+        let peak = obs
+            .heatmap
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(0.0f32, f32::max);
+        let fallback = self.limits.clamp_camera(obs.camera).0;
+        if let Some((target, steps_left)) = self.saccade.take() {
+            let arrived = (target.yaw_rad - obs.camera.yaw_rad).abs() <= SACCADE_ARRIVED_RAD
+                && (target.pitch_rad - obs.camera.pitch_rad).abs() <= SACCADE_ARRIVED_RAD;
+            if !arrived && steps_left > 0 {
+                self.saccade = Some((target, steps_left - 1));
+                return target;
+            }
+        }
+        if peak <= 0.0 || width == 0 {
+            return fallback;
+        }
+        let threshold = self.config.heatmap_peak_fraction * peak;
+        // Optical ray -> vehicle (yaw-only) frame -> world-aligned NED.
+        let camera_to_vehicle = gimbal_rotation(obs.camera) * optical_to_gimbal();
+        let to_world = vehicle_to_local_ned(obs.state.yaw_rad) * camera_to_vehicle;
+        let (mut raw_total, mut total, mut su, mut sv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for (index, &value) in obs.heatmap.iter().enumerate() {
+            // Weights relative to the threshold, so cells just above it barely count.
+            if value.is_finite() && value > threshold {
+                let (u, v) = ((index % width) as f32, (index / width) as f32);
+                let seen = match self.recent_aims.is_empty() {
+                    true => 1.0,
+                    false => {
+                        self.not_yet_attended(&(to_world * obs.intrinsics.ray(u, v)).normalize())
+                    }
+                };
+                let weight = f64::from(value - threshold);
+                raw_total += weight;
+                total += weight * f64::from(seen);
+                su += weight * f64::from(seen) * f64::from(u);
+                sv += weight * f64::from(seen) * f64::from(v);
+            }
+        }
+        let explore_below = f64::from(self.config.explore_below_novelty);
+        let salient_aim = match total > 1e-9 {
+            true => {
+                let ray = obs.intrinsics.ray((su / total) as f32, (sv / total) as f32);
+                CameraAngles::pointing_along(&(camera_to_vehicle * ray))
+            }
+            false => None,
+        };
+        let aim = match salient_aim {
+            Some(target) if total >= explore_below * raw_total => {
+                let (aimed, pitch_clamped, yaw_clamped) = self.limits.clamp_camera(target);
+                let out_of_reach = (pitch_clamped || yaw_clamped)
+                    && self.not_yet_attended(&world_axis(aimed, obs.state.yaw_rad))
+                        < explore_below as f32;
+                match out_of_reach {
+                    true => self.explore(obs.state.yaw_rad, fallback),
+                    false => aimed,
+                }
+            }
+            _ if explore_below > 0.0 => self.explore(obs.state.yaw_rad, fallback),
+            _ => return fallback,
+        };
+        self.remember_aim(world_axis(aim, obs.state.yaw_rad));
+        aim
+    }
+
+    /// Launches an exploratory saccade to the least attended aim.
+    fn explore(&mut self, yaw: f32, current: CameraAngles) -> CameraAngles {
+        let target = self.least_attended_aim(yaw, current);
+        self.saccade = Some((target, SACCADE_MAX_STEPS));
+        target
+    }
+
+    /// The level aim within the yaw limits whose direction is farthest from every remembered
+    /// aim (the one looked along least recently); ties go to the aim nearest `current`.
+    fn least_attended_aim(&self, yaw: f32, current: CameraAngles) -> CameraAngles {
+        let limit = self.limits.camera_yaw_limit_deg.to_radians();
+        let mut best: Option<(f32, CameraAngles)> = None;
+        for i in 0..=EXPLORE_CANDIDATES {
+            let aim = CameraAngles {
+                pitch_rad: 0.0,
+                yaw_rad: -limit + 2.0 * limit * i as f32 / EXPLORE_CANDIDATES as f32,
+            };
+            let distance = self.angle_to_recent_aims(&world_axis(aim, yaw));
+            let better = match best {
+                None => true,
+                Some((d, b)) => {
+                    distance > d + 1e-4
+                        || (distance >= d - 1e-4
+                            && (aim.yaw_rad - current.yaw_rad).abs()
+                                < (b.yaw_rad - current.yaw_rad).abs())
+                }
+            };
+            if better {
+                best = Some((distance, aim));
+            }
+        }
+        best.map_or(current, |(_, aim)| aim)
+    }
+}
+
+/// The optical axis (unit, world-aligned NED) of the camera at `angles` on a vehicle at `yaw`.
+fn world_axis(angles: CameraAngles, yaw: f32) -> Vector3<f32> {
+    (vehicle_to_local_ned(yaw) * gimbal_rotation(angles) * optical_to_gimbal() * Vector3::z())
+        .normalize()
+}
+
+/// A saccade has arrived when the gimbal reads within this of its target on both axes.
+const SACCADE_ARRIVED_RAD: f32 = 0.05;
+
+/// Policy steps a saccade may take before it is given up (a gimbal that cannot get there).
+const SACCADE_MAX_STEPS: u32 = 10;
+
+/// Level aims tried by an exploratory saccade, spread evenly over the yaw range (+1).
+const EXPLORE_CANDIDATES: usize = 12;

@@ -1,0 +1,236 @@
+//! The navigator: where the vehicle goes. [`PotentialField`] is the reactive one (goal seeking,
+//! obstacle avoidance over the occupancy grid, braking, yaw toward the goal; see
+//! [`super::reactive`] for the rules); a learned navigator implements [`Navigator`] too.
+
+use nalgebra::{Vector2, Vector3};
+
+use super::observation::Observation;
+use super::reactive::ReactiveConfig;
+use crate::perception::OccupancyGrid;
+
+/// The vehicle's part of an action, in the yaw-only vehicle frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    pub velocity_m_s: Vector3<f32>,
+    pub yaw_rate_rad_s: f32,
+}
+
+/// Turns an observation into body velocity and yaw rate.
+pub trait Navigator {
+    fn navigate(&mut self, obs: &Observation) -> Motion;
+
+    /// Forgets any state carried between steps.
+    fn reset(&mut self) {}
+}
+
+/// Braking passes per step (see `horizontal_velocity`).
+const BRAKING_PASSES: usize = 3;
+
+/// Head-on, one side must carry this much less obstacle weight (relative) to be "freer".
+const SIDE_MARGIN: f32 = 0.2;
+
+/// The side of the goal direction on which an obstacle is being passed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Left,
+    Right,
+}
+
+/// The reactive navigator. Its only state is the side it last chose to pass an obstacle on,
+/// kept while the obstacle is in the way so that noise in the grid cannot make it chatter left
+/// and right in front of a wall; it can take over at any time.
+#[derive(Debug, Clone)]
+pub struct PotentialField {
+    config: ReactiveConfig,
+    passing_side: Option<Side>,
+}
+
+impl PotentialField {
+    pub fn new(config: ReactiveConfig) -> Self {
+        Self {
+            config,
+            passing_side: None,
+        }
+    }
+
+    /// Horizontal velocity: goal seeking plus avoidance, capped by braking and the cruise speed.
+    fn horizontal_velocity(
+        &mut self,
+        to_goal: Vector2<f32>,
+        arrived: bool,
+        grid: &OccupancyGrid,
+    ) -> Vector2<f32> {
+        let c = self.config;
+        let distance = to_goal.norm();
+        let goal_direction = if arrived || distance < 1e-6 {
+            None
+        } else {
+            Some(to_goal / distance)
+        };
+        let seek = goal_direction.map_or(Vector2::zeros(), |d| {
+            d * c.cruise_speed_m_s.min(c.goal_gain_per_s * distance)
+        });
+
+        let mut velocity = seek;
+        if let Some((direction, weight, slide)) = self.repulsion(grid, goal_direction) {
+            velocity += direction * (weight * c.repulsion_gain * c.cruise_speed_m_s);
+            velocity += slide * (weight * c.tangential_gain * c.cruise_speed_m_s);
+        }
+        // Braking: the speed of approach to the nearest obstacle ahead is capped by its distance.
+        // Only that component is removed, so sliding along a wall survives. A few passes, since
+        // removing one approach can point the velocity at the next obstacle.
+        let half_width = c.braking_half_angle_deg.to_radians();
+        for _ in 0..BRAKING_PASSES {
+            if velocity.norm() < 1e-6 {
+                return Vector2::zeros();
+            }
+            let heading = velocity.y.atan2(velocity.x);
+            let Some(obstacle) = grid.nearest_obstacle_towards(heading, half_width) else {
+                break;
+            };
+            let room = (obstacle.distance_m - c.stop_distance_m)
+                / (c.slow_down_distance_m - c.stop_distance_m);
+            let cap = c.cruise_speed_m_s * room.clamp(0.0, 1.0);
+            let toward = if obstacle.distance_m > 1e-6 {
+                obstacle.position_m / obstacle.distance_m
+            } else {
+                velocity.normalize()
+            };
+            let approach = velocity.dot(&toward);
+            if approach <= cap {
+                break;
+            }
+            velocity -= toward * (approach - cap);
+        }
+        let speed = velocity.norm();
+        if speed > c.cruise_speed_m_s {
+            velocity * (c.cruise_speed_m_s / speed)
+        } else {
+            velocity
+        }
+    }
+
+    /// The push away from obstacles: (unit-or-shorter mean direction, largest weight, sliding
+    /// term scaled by how much the push opposes the goal). `None` when nothing is in range.
+    fn repulsion(
+        &mut self,
+        grid: &OccupancyGrid,
+        goal_direction: Option<Vector2<f32>>,
+    ) -> Option<(Vector2<f32>, f32, Vector2<f32>)> {
+        let c = self.config;
+        let span = c.influence_radius_m - c.safety_radius_m;
+        let (mut sum, mut total, mut largest) = (Vector2::zeros(), 0.0f32, 0.0f32);
+        // Obstacle weight on each side of the goal direction (positive = right of it).
+        let (mut right, mut left) = (0.0f32, 0.0f32);
+        for cell in grid.occupied_cells() {
+            let distance = cell.norm();
+            if distance >= c.influence_radius_m || distance < 1e-6 {
+                continue;
+            }
+            let weight = ((c.influence_radius_m - distance) / span)
+                .clamp(0.0, 1.0)
+                .powi(2);
+            let away = -cell / distance;
+            let push = match goal_direction {
+                // Beside the path: only the sideways part of the push.
+                Some(goal)
+                    if (goal.x * cell.y - goal.y * cell.x).abs() >= c.passage_half_width_m =>
+                {
+                    away - goal * away.dot(&goal)
+                }
+                _ => away,
+            };
+            sum += push * weight;
+            total += weight;
+            largest = largest.max(weight);
+            if let Some(goal) = goal_direction {
+                let side = goal.x * cell.y - goal.y * cell.x;
+                if side > 0.0 {
+                    right += weight;
+                } else if side < 0.0 {
+                    left += weight;
+                }
+            }
+        }
+        if total <= 0.0 {
+            self.passing_side = None;
+            return None;
+        }
+        let direction = sum / total;
+        let slide = match goal_direction {
+            Some(goal) if direction.dot(&goal) < 0.0 => {
+                let norm = direction.norm();
+                if norm < 1e-6 {
+                    Vector2::zeros()
+                } else {
+                    // The direction along the obstacle that passes it on the goal's right.
+                    let along = Vector2::new(-direction.y, direction.x) / norm;
+                    let right_of_goal = Vector2::new(-goal.y, goal.x);
+                    let along_right = if along.dot(&right_of_goal) >= 0.0 {
+                        along
+                    } else {
+                        -along
+                    };
+                    // Prefer the side closer to the goal; head-on, the clearly freer side, else
+                    // the side already chosen, else the right.
+                    let toward_goal = along_right.dot(&goal);
+                    let side = if toward_goal.abs() > 0.1 {
+                        if toward_goal > 0.0 {
+                            Side::Right
+                        } else {
+                            Side::Left
+                        }
+                    } else if right < left * (1.0 - SIDE_MARGIN) {
+                        Side::Right
+                    } else if left < right * (1.0 - SIDE_MARGIN) {
+                        Side::Left
+                    } else {
+                        self.passing_side.unwrap_or(Side::Right)
+                    };
+                    self.passing_side = Some(side);
+                    let along = if side == Side::Right {
+                        along_right
+                    } else {
+                        -along_right
+                    };
+                    along * (-direction.dot(&goal) / norm)
+                }
+            }
+            _ => {
+                self.passing_side = None;
+                Vector2::zeros()
+            }
+        };
+        Some((direction, largest, slide))
+    }
+}
+
+impl Navigator for PotentialField {
+    fn reset(&mut self) {
+        self.passing_side = None;
+    }
+
+    fn navigate(&mut self, obs: &Observation) -> Motion {
+        let c = self.config;
+        let to_goal = obs.goal_in_vehicle_frame();
+        let arrived = to_goal.norm() <= c.arrival_radius_m;
+        let horizontal =
+            self.horizontal_velocity(Vector2::new(to_goal.x, to_goal.y), arrived, &obs.occupancy);
+        let vertical = if arrived {
+            0.0
+        } else {
+            (c.vertical_gain_per_s * to_goal.z)
+                .clamp(-c.max_vertical_speed_m_s, c.max_vertical_speed_m_s)
+        };
+        let goal_far_enough_to_face = to_goal.x.hypot(to_goal.y) > c.arrival_radius_m;
+        let yaw_rate = if goal_far_enough_to_face {
+            c.yaw_gain_per_s * to_goal.y.atan2(to_goal.x)
+        } else {
+            0.0
+        };
+        Motion {
+            velocity_m_s: Vector3::new(horizontal.x, horizontal.y, vertical),
+            yaw_rate_rad_s: yaw_rate,
+        }
+    }
+}
