@@ -5,6 +5,7 @@
 //! can be tested without the others.
 
 pub mod attention;
+pub mod bus;
 pub mod camera;
 pub mod config;
 pub mod eval;

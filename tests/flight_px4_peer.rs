@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use gazepilot::bus::LatestWriter;
 use gazepilot::flight::{
-    FlightConfig, FlightHealth, FlightLink, LatestWriter, LinkIo, Telemetry, TelemetryRates,
-    VelocityCommand,
+    FlightConfig, FlightHealth, FlightLink, LinkIo, Telemetry, TelemetryRates, VelocityCommand,
 };
 use serde_json::Value;
 

@@ -4,10 +4,10 @@
 
 use std::time::{Duration, Instant};
 
+use gazepilot::bus::{latest, LatestReader, LatestWriter, Stamped};
 use gazepilot::gimbal::emulator::{Fault, PtyServoBus, ServoBusEmulator};
 use gazepilot::gimbal::{
-    latest, BusCounters, GimbalCommand, GimbalConfig, GimbalError, GimbalFeedback, GimbalThread,
-    LatestReader, LatestWriter, Stamped,
+    BusCounters, GimbalCommand, GimbalConfig, GimbalError, GimbalFeedback, GimbalThread,
 };
 
 /// Generous: the machine is shared, and these are guards against hanging, not timings.

@@ -17,9 +17,9 @@ use gazepilot::camera::{
 use gazepilot::config::Config;
 use gazepilot::gimbal::emulator::{PtyServoBus, ServoBusEmulator};
 use gazepilot::gimbal::GimbalConfig;
-use gazepilot::pipeline::supervisor::FailsafeEventKind;
 use gazepilot::pipeline::{Runtime, RuntimeOptions, Status, Summary};
 use gazepilot::policy::{Action, Observation, Policy};
+use gazepilot::tick::failsafe::FailsafeEventKind;
 use mavlink::dialects::common::{
     MavAutopilot, MavFrame, MavMessage, MavModeFlag, MavState, MavType, ATTITUDE_QUATERNION_DATA,
     HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,

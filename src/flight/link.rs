@@ -21,10 +21,10 @@ use mavlink::{
 };
 
 use super::config::{ConfigErrors, ConnectionSpec, FlightConfig};
-use super::latest::{LatestReader, LatestWriter};
 use super::offboard::{FlightEvent, FlightHealth, OffboardController};
 use super::setpoint::{self, Target, VelocityCommand};
 use super::telemetry::{Applied, CommandAck, Source, Telemetry};
+use crate::bus::{LatestReader, LatestWriter};
 use crate::time::ClockRef;
 
 /// How long a blocked read waits before the rx thread looks at the stop flag.

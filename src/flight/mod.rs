@@ -8,14 +8,12 @@
 //! - [`config`]: the `[flight]` config section.
 
 pub mod config;
-pub mod latest;
 pub mod link;
 pub mod offboard;
 pub mod setpoint;
 pub mod telemetry;
 
 pub use config::{ConfigError, ConfigErrors, ConnectionSpec, FlightConfig, TelemetryRates};
-pub use latest::{LatestReader, LatestWriter};
 pub use link::{FlightLink, LinkError, LinkIo, LinkStats, SentSetpoint};
 pub use offboard::{FlightEvent, FlightHealth, OffboardController};
 pub use setpoint::{Target, VelocityCommand};

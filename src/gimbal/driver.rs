@@ -18,7 +18,7 @@ use thiserror::Error;
 
 use super::calibration::{AxisCalibration, GimbalConfig};
 use super::scs::{self, FrameError, PacketParser, ReplyError};
-use crate::pipeline::latest::{LatestReader, LatestWriter, Stamped};
+use crate::bus::{LatestReader, LatestWriter, Stamped};
 use crate::time::ClockRef;
 
 /// The serial port as the driver needs it: bytes both ways and a settable read timeout.

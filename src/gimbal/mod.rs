@@ -16,4 +16,3 @@ pub use driver::{
     GimbalFeedback, GimbalThread, ServoPort, StopFlag,
 };
 // The serial thread hands off through the crate's one latest-value slot.
-pub use crate::pipeline::latest::{latest, LatestReader, LatestWriter, Stamped};

@@ -16,9 +16,9 @@ use crossbeam_channel::{Receiver, Sender};
 use serde::Serialize;
 use serde_json::json;
 
-use super::supervisor::FailsafeEvent;
 use crate::flight::{SentSetpoint, Telemetry};
 use crate::gimbal::GimbalFeedback;
+use crate::tick::failsafe::FailsafeEvent;
 
 /// A pipeline stage whose latency is measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -18,9 +18,7 @@
 //! command is older than `flight.command_timeout_ms`.
 
 pub mod flightlog;
-pub mod latest;
 pub mod stage;
-pub mod supervisor;
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -31,16 +29,16 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use crate::attention::GazeLnn;
+use crate::bus::{latest, LatestReader, LatestWriter, Stamped};
 use crate::camera::{CameraSource, Frame, FrameStatus};
 use crate::config::Config;
 use crate::flight::{FlightHealth, FlightLink, LinkIo, LinkStats, Telemetry, VelocityCommand};
 use crate::gimbal::{GimbalCommand, GimbalFeedback, GimbalThread};
+use crate::tick::failsafe::{reason, FailsafeEvent};
 use crate::tick::{AttentionInput, Core, FrameInput, TickInputs};
 use crate::time::{ClockRef, MonotonicClock, Stopwatch};
 use flightlog::{FlightLog, LogSender, Record, Stage, StageLatency};
-use latest::{LatestReader, LatestWriter, Stamped};
 use stage::{spawn_stage, Flow, Pace, Throttle};
-use supervisor::{reason, FailsafeEvent};
 
 pub use crate::tick::BoxedPolicy;
 
@@ -162,7 +160,7 @@ impl<T> Ring<T> {
 struct Shared {
     started: Instant,
     stop: Arc<AtomicBool>,
-    /// The supervisor's reason bits; the hold flag is [`HOLD_BIT`].
+    /// The failsafe's reason bits; the hold flag is [`HOLD_BIT`].
     failsafe: AtomicU32,
     frames: AtomicU64,
     dropped_frames: AtomicU64,
@@ -199,7 +197,7 @@ fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 pub struct Status {
     /// The policy's output is replaced by hold.
     pub holding: bool,
-    /// The failing checks (see [`supervisor::reason`]).
+    /// The failing checks (see [`reason`]).
     pub reasons: Vec<&'static str>,
     pub frames: u64,
     pub policy_steps: u64,
@@ -372,7 +370,7 @@ impl Runtime {
         let (gimbal, mut gimbal_commands, [feedback_for_core, feedback_for_observer]) =
             match &config.gimbal {
                 Some(gimbal_config) => {
-                    let (command_pub, command_sub) = latest::latest::<Stamped<GimbalCommand>>();
+                    let (command_pub, command_sub) = latest::<Stamped<GimbalCommand>>();
                     let mut feedback_pub = LatestWriter::<Stamped<GimbalFeedback>>::new();
                     let readers = [(); 2].map(|()| Some(feedback_pub.reader()));
                     let thread = GimbalThread::spawn(

@@ -226,10 +226,10 @@ impl Policy for SplitPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::perception::{CameraAngles, OccupancyGrid};
-    use nalgebra::Vector3;
     use crate::perception::{BodyTilt, DepthFrame, OccupancyConfig, PinholeIntrinsics};
+    use crate::perception::{CameraAngles, OccupancyGrid};
     use crate::policy::observation::RobotState;
+    use nalgebra::Vector3;
     use std::f32::consts::FRAC_PI_2;
 
     const CAMERA: PinholeIntrinsics = PinholeIntrinsics {

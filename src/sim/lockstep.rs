@@ -20,13 +20,13 @@ use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
 
 use crate::attention::GazeLnn;
+use crate::bus::Stamped;
 use crate::camera::Frame as CameraFrame;
 use crate::flight::setpoint::{velocity_setpoint, Target};
 use crate::flight::telemetry::{Applied, Source};
 use crate::flight::{FlightHealth, OffboardController, Telemetry, VelocityCommand};
 use crate::gimbal::emulator::{EmulatedServo, LoopbackPort, ServoBusEmulator};
 use crate::gimbal::{GimbalCommand, GimbalConfig, GimbalDriver, GimbalFeedback};
-use crate::pipeline::latest::Stamped;
 use crate::tick::{AttentionInput, Core, FrameInput, TickInputs};
 use crate::time::{Clock, ManualClock, Stopwatch};
 

@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 
+use crate::bus::LatestWriter;
 use crate::gimbal::GimbalConfig;
-use crate::pipeline::latest::LatestWriter;
 use crate::pipeline::{Runtime, RuntimeOptions};
 use crate::time::MonotonicClock;
 

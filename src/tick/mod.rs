@@ -13,21 +13,23 @@
 //! samples latest-value slots on a thread, the lock-step simulator ([`crate::sim::lockstep`])
 //! calls it with a manual clock. The same inputs at the same times give the same outputs.
 
+pub mod failsafe;
+
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use nalgebra::Vector3;
 
+use crate::bus::Stamped;
 use crate::camera::Frame;
 use crate::config::Config;
 use crate::flight::{FlightHealth, Telemetry, VelocityCommand};
 use crate::gimbal::{GimbalCommand, GimbalFeedback};
 use crate::perception::{BodyTilt, CameraAngles, CameraModelConfig, HeatmapRef};
-use crate::pipeline::latest::Stamped;
-use crate::pipeline::supervisor::{Failsafe, FailsafeEvent, Inputs as FailsafeInputs};
 use crate::policy::{ActionShaper, ObservationBuilder, ObservationInputs, Policy, RobotState};
 use crate::time::Stopwatch;
+use failsafe::{Failsafe, FailsafeEvent, Inputs as FailsafeInputs};
 
 /// A policy the core can own (and a flight executor can move to its thread).
 pub type BoxedPolicy = Box<dyn Policy + Send>;
@@ -95,7 +97,7 @@ pub struct StepTiming {
 pub struct TickOutputs {
     /// The policy's output is replaced by hold.
     pub holding: bool,
-    /// The failing checks (see [`crate::pipeline::supervisor::reason`]).
+    /// The failing checks (see [`failsafe::reason`]).
     pub reasons: u32,
     /// A new command: every policy period, and at once when a hold begins.
     pub command: Option<Command>,

@@ -1,8 +1,7 @@
 //! A latest-value hand-off: the producer never blocks, each consumer reads the newest value.
 //!
-//! The one generic slot of the crate (moved here from `flight::latest`, which re-exports it):
-//! the pipeline's threads, the MAVLink link, the gimbal's serial thread and the simulator all
-//! hand values off through it.
+//! The one generic slot of the crate: the pipeline's stages, the MAVLink link, the gimbal's
+//! serial thread and the simulator all hand values off through it.
 //!
 //! Built on one single-slot crossbeam channel per reader (lock-free, no allocation after setup):
 //! publishing evicts a value the reader has not taken yet, and a reader keeps the last value it

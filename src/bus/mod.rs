@@ -1,0 +1,8 @@
+//! The bottom of the crate: the vocabulary every module shares and nothing else.
+//!
+//! - [`latest`]: the latest-value hand-off slot and [`Stamped`] values, which the executors, the
+//!   MAVLink link, the gimbal's serial thread and the simulator pass data through.
+
+pub mod latest;
+
+pub use latest::{latest, LatestReader, LatestWriter, Stamped};
