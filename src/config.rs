@@ -15,7 +15,6 @@
 //! Every table rejects unknown keys. [`Config::validate`] returns every out-of-range value at
 //! once, each with its dotted key path, the value and what is allowed.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
@@ -25,10 +24,12 @@ use crate::attention::{AttentionConfig, ModelSource};
 /// Where `gazepilot run` and `gazepilot record` look for the flight config by default (the
 /// path the deployment guide installs it to).
 pub const DEFAULT_CONFIG_PATH: &str = "/etc/gazepilot/flight.toml";
+use crate::bus::issue::first_issue;
+use crate::bus::{ConfigIssue, Validate};
 use crate::camera::CameraConfig;
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
-use crate::perception::{ConfigValueError, PerceptionConfig};
+use crate::perception::PerceptionConfig;
 use crate::policy::PolicyConfig;
 
 /// The whole config file.
@@ -153,21 +154,6 @@ impl Default for RuntimeConfig {
     }
 }
 
-/// One rejected value.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigIssue {
-    /// Dotted key path from the file's root, e.g. `failsafe.camera_max_age_ms`.
-    pub key: String,
-    pub value: String,
-    pub allowed: String,
-}
-
-impl fmt::Display for ConfigIssue {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} = {}: {}", self.key, self.value, self.allowed)
-    }
-}
-
 /// Everything wrong with a config file.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -228,37 +214,21 @@ impl Config {
         })
     }
 
-    /// Checks every table; returns every problem found (at most one per module table, whose
-    /// own validators stop at the first, and every problem in the runtime's tables).
+    /// Checks every table through [`Validate`]; returns every problem found (at most one per
+    /// module table whose own validator stops at the first, every problem of `[flight]` and of
+    /// the runtime's tables).
     pub fn validate(&self) -> Result<(), Vec<ConfigIssue>> {
         let mut issues = Vec::new();
-        let mut from_value = |section: &str, result: Result<(), ConfigValueError>| {
-            if let Err(e) = result {
-                let e = e.within(section);
-                issues.push(ConfigIssue {
-                    key: e.key,
-                    value: e.value,
-                    allowed: e.allowed,
-                });
-            }
-        };
-        from_value("camera", self.camera.validate());
-        from_value("perception", self.perception.validate());
-        from_value("policy", self.policy.validate());
-        if let Err(errors) = self.flight.validate_at("flight") {
-            issues.extend(errors.0.into_iter().map(|e| ConfigIssue {
-                key: e.key,
-                value: e.value,
-                allowed: e.allowed,
-            }));
-        }
-        if let Some(gimbal) = &self.gimbal {
-            if let Err(e) = gimbal.validate_at("gimbal") {
-                issues.push(ConfigIssue {
-                    key: e.key,
-                    value: e.value,
-                    allowed: e.allowed,
-                });
+        let tables: [(&str, Option<&dyn Validate>); 5] = [
+            ("camera", Some(&self.camera)),
+            ("perception", Some(&self.perception)),
+            ("policy", Some(&self.policy)),
+            ("flight", Some(&self.flight)),
+            ("gimbal", self.gimbal.as_ref().map(|g| g as &dyn Validate)),
+        ];
+        for (at, table) in tables {
+            if let Some(table) = table {
+                table.check(at, &mut issues);
             }
         }
         self.check_own(&mut issues);
@@ -271,11 +241,7 @@ impl Config {
 
     fn check_own(&self, issues: &mut Vec<ConfigIssue>) {
         let mut reject = |key: &str, value: String, allowed: &str| {
-            issues.push(ConfigIssue {
-                key: key.to_string(),
-                value,
-                allowed: allowed.to_string(),
-            })
+            issues.push(ConfigIssue::expected(key, value, allowed))
         };
         let a = &self.attention;
         if !(a.dt.is_finite() && a.dt > 0.0 && a.dt <= 100.0) {
@@ -384,6 +350,40 @@ fn key_path_at(text: &str, offset: usize) -> String {
         line_start = line_end;
     }
     table
+}
+
+impl Validate for crate::camera::CameraConfig {
+    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+        first_issue(at, self.validate(), issues);
+    }
+}
+
+impl Validate for PerceptionConfig {
+    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+        first_issue(at, self.validate(), issues);
+    }
+}
+
+impl Validate for PolicyConfig {
+    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+        first_issue(at, self.validate(), issues);
+    }
+}
+
+impl Validate for FlightConfig {
+    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+        if let Err(found) = FlightConfig::validate_at(self, at) {
+            issues.extend(found.0);
+        }
+    }
+}
+
+impl Validate for GimbalConfig {
+    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+        if let Err(issue) = GimbalConfig::validate_at(self, at) {
+            issues.push(issue);
+        }
+    }
 }
 
 #[cfg(test)]

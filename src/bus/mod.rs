@@ -2,7 +2,10 @@
 //!
 //! - [`latest`]: the latest-value hand-off slot and [`Stamped`] values, which the executors, the
 //!   MAVLink link, the gimbal's serial thread and the simulator pass data through.
+//! - [`issue`]: the one config-issue type and the [`Validate`] trait of every config table.
 
+pub mod issue;
 pub mod latest;
 
+pub use issue::{ConfigIssue, ConfigIssues, Validate};
 pub use latest::{latest, LatestReader, LatestWriter, Stamped};

@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 use super::replay::{ReplayOptions, ReplaySource};
 use super::v4l2::{V4l2Options, V4l2Source, V4l2StreamRequest};
 use super::{CameraError, CameraSource, Clock};
-use crate::perception::{check_positive, CameraModelConfig, ConfigValueError};
+use crate::perception::{check_positive, CameraModelConfig, ConfigIssue};
 
 /// Largest image side accepted (far above any D455 mode, low enough to catch typos).
 const MAX_SIDE: u32 = 8192;
@@ -135,9 +135,9 @@ pub struct ReplayConfig {
     pub pacing: Pacing,
 }
 
-fn check_side(key: &str, value: u32) -> Result<(), ConfigValueError> {
+fn check_side(key: &str, value: u32) -> Result<(), ConfigIssue> {
     if value == 0 || value > MAX_SIDE {
-        return Err(ConfigValueError::new(
+        return Err(ConfigIssue::expected(
             key,
             value,
             format!("an integer in [1, {MAX_SIDE}]"),
@@ -147,13 +147,13 @@ fn check_side(key: &str, value: u32) -> Result<(), ConfigValueError> {
 }
 
 impl V4l2Config {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         for (key, path) in [
             ("colour_device", &self.colour_device),
             ("depth_device", &self.depth_device),
         ] {
             if path.as_os_str().is_empty() {
-                return Err(ConfigValueError::new(
+                return Err(ConfigIssue::expected(
                     key,
                     "\"\"",
                     "a V4L2 device path such as /dev/video0",
@@ -161,7 +161,7 @@ impl V4l2Config {
             }
         }
         if self.colour_device == self.depth_device {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "depth_device",
                 format!("{:?}", self.depth_device.display().to_string()),
                 "a different node from colour_device (the D455 streams colour and depth on separate nodes)",
@@ -169,7 +169,7 @@ impl V4l2Config {
         }
         check_side("colour_width", self.colour_width)?;
         if !self.colour_width.is_multiple_of(2) {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "colour_width",
                 self.colour_width,
                 "an even width (YUYV packs two pixels in four bytes)",
@@ -179,7 +179,7 @@ impl V4l2Config {
         check_side("depth_width", self.depth_width)?;
         check_side("depth_height", self.depth_height)?;
         if self.fps == 0 || self.fps > MAX_FPS {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "fps",
                 self.fps,
                 format!("an integer in [1, {MAX_FPS}]"),
@@ -188,7 +188,7 @@ impl V4l2Config {
         check_positive("depth_unit_mm", self.depth_unit_mm, 100.0)?;
         let frame_ms = 1000 / u64::from(self.fps);
         if self.timeout_ms < frame_ms || self.timeout_ms > 60_000 {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "timeout_ms",
                 self.timeout_ms,
                 format!("an integer in [{frame_ms}, 60000] (at least one frame period)"),
@@ -221,7 +221,7 @@ impl V4l2Config {
 
 impl ReplayConfig {
     /// `dir` may stay empty unless replay is the chosen source (see [`CameraConfig::validate`]).
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         Ok(())
     }
 
@@ -236,12 +236,12 @@ impl ReplayConfig {
 impl CameraConfig {
     /// Checks the table (keys relative to it: `v4l2.fps`, `replay.dir`). Only the chosen
     /// source's table is checked, so a config may keep an unused table half-filled.
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         match self.source {
             SourceKind::V4l2 => self.v4l2.validate().map_err(|e| e.within("v4l2")),
             SourceKind::Replay => {
                 if self.replay.dir.as_os_str().is_empty() {
-                    return Err(ConfigValueError::new(
+                    return Err(ConfigIssue::expected(
                         "replay.dir",
                         "\"\"",
                         "the directory of a recording (written by `gazepilot record`) when source = \"replay\"",

@@ -4,6 +4,7 @@
 use std::fmt;
 use std::time::Duration;
 
+use crate::bus::{ConfigIssue, ConfigIssues};
 use serde::{Deserialize, Serialize};
 
 /// The companion link to PX4.
@@ -135,46 +136,19 @@ impl ConnectionSpec {
     }
 }
 
-/// One rejected config value: which key, what it held, what is allowed.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{key} = {value}: {allowed}")]
-pub struct ConfigError {
-    pub key: String,
-    pub value: String,
-    pub allowed: String,
-}
-
-/// All rejected values of one section, reported together so a user fixes them in one pass.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigErrors(pub Vec<ConfigError>);
-
-impl fmt::Display for ConfigErrors {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        for (i, error) in self.0.iter().enumerate() {
-            if i > 0 {
-                writeln!(f)?;
-            }
-            write!(f, "{error}")?;
-        }
-        Ok(())
-    }
-}
-
-impl std::error::Error for ConfigErrors {}
-
 /// Collects errors under a key prefix.
 struct Checker<'a> {
     prefix: &'a str,
-    errors: Vec<ConfigError>,
+    errors: Vec<ConfigIssue>,
 }
 
 impl Checker<'_> {
     fn reject(&mut self, key: &str, value: impl fmt::Display, allowed: impl Into<String>) {
-        self.errors.push(ConfigError {
-            key: format!("{}.{key}", self.prefix),
-            value: value.to_string(),
-            allowed: allowed.into(),
-        });
+        self.errors.push(ConfigIssue::new(
+            format!("{}.{key}", self.prefix),
+            value,
+            allowed,
+        ));
     }
 
     fn range_f64(&mut self, key: &str, value: f64, min: f64, max: f64, why: &str) {
@@ -198,12 +172,12 @@ impl Checker<'_> {
 
 impl FlightConfig {
     /// Checks every value; errors name keys under `flight.`.
-    pub fn validate(&self) -> Result<(), ConfigErrors> {
+    pub fn validate(&self) -> Result<(), ConfigIssues> {
         self.validate_at("flight")
     }
 
     /// Checks every value; errors name keys under `prefix` (where the section sits in the file).
-    pub fn validate_at(&self, prefix: &str) -> Result<(), ConfigErrors> {
+    pub fn validate_at(&self, prefix: &str) -> Result<(), ConfigIssues> {
         let mut check = Checker {
             prefix,
             errors: Vec::new(),
@@ -281,13 +255,13 @@ impl FlightConfig {
         if check.errors.is_empty() {
             Ok(())
         } else {
-            Err(ConfigErrors(check.errors))
+            Err(ConfigIssues(check.errors))
         }
     }
 
     /// The parsed connection string (call after [`validate`](Self::validate)).
-    pub fn connection_spec(&self) -> Result<ConnectionSpec, ConfigError> {
-        ConnectionSpec::parse(&self.connection).map_err(|allowed| ConfigError {
+    pub fn connection_spec(&self) -> Result<ConnectionSpec, ConfigIssue> {
+        ConnectionSpec::parse(&self.connection).map_err(|allowed| ConfigIssue {
             key: "flight.connection".to_string(),
             value: format!("{:?}", self.connection),
             allowed,

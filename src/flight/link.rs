@@ -20,10 +20,11 @@ use mavlink::{
     UdpMode,
 };
 
-use super::config::{ConfigErrors, ConnectionSpec, FlightConfig};
+use super::config::{ConnectionSpec, FlightConfig};
 use super::offboard::{FlightEvent, FlightHealth, OffboardController};
 use super::setpoint::{self, Target, VelocityCommand};
 use super::telemetry::{Applied, CommandAck, Source, Telemetry};
+use crate::bus::ConfigIssues;
 use crate::bus::{LatestReader, LatestWriter};
 use crate::time::ClockRef;
 
@@ -36,7 +37,7 @@ const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
     #[error("invalid flight config:\n{0}")]
-    Config(#[from] ConfigErrors),
+    Config(#[from] ConfigIssues),
     #[error("cannot open MAVLink connection {connection:?}: {source}")]
     Open {
         connection: String,
@@ -181,7 +182,7 @@ impl FlightLink {
         config.validate()?;
         let spec = config
             .connection_spec()
-            .map_err(|e| ConfigErrors(vec![e]))?;
+            .map_err(|e| ConfigIssues(vec![e]))?;
         let (connection, polls) = open(&spec).map_err(|source| LinkError::Open {
             connection: config.connection.clone(),
             source,

@@ -13,7 +13,7 @@ pub mod offboard;
 pub mod setpoint;
 pub mod telemetry;
 
-pub use config::{ConfigError, ConfigErrors, ConnectionSpec, FlightConfig, TelemetryRates};
+pub use config::{ConnectionSpec, FlightConfig, TelemetryRates};
 pub use link::{FlightLink, LinkError, LinkIo, LinkStats, SentSetpoint};
 pub use offboard::{FlightEvent, FlightHealth, OffboardController};
 pub use setpoint::{Target, VelocityCommand};

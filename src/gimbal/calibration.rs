@@ -7,9 +7,9 @@
 use std::path::PathBuf;
 
 use serde::Deserialize;
-use thiserror::Error;
 
 use super::scs::{MAX_SERVO_ID, POSITION_MAX};
+use crate::bus::ConfigIssue;
 
 /// SCS servos turn about 300 degrees over their 1024 position counts.
 pub const SCS_COUNTS_PER_DEGREE: f64 = 1024.0 / 300.0;
@@ -19,25 +19,6 @@ pub const SCS_CENTRE: u16 = 512;
 pub const SCS_BAUD_RATES: [u32; 8] = [
     1_000_000, 500_000, 250_000, 128_000, 115_200, 76_800, 57_600, 38_400,
 ];
-
-/// A config value that is out of range: names the key path, the value and what is allowed.
-#[derive(Debug, Clone, PartialEq, Error)]
-#[error("{key} = {value}: {allowed}")]
-pub struct ConfigError {
-    pub key: String,
-    pub value: String,
-    pub allowed: String,
-}
-
-impl ConfigError {
-    fn new(key: String, value: impl std::fmt::Display, allowed: impl Into<String>) -> Self {
-        Self {
-            key,
-            value: value.to_string(),
-            allowed: allowed.into(),
-        }
-    }
-}
 
 /// Calibration of one axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -112,31 +93,31 @@ impl AxisConfig {
         }
     }
 
-    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+    fn validate(&self, key: &str) -> Result<(), ConfigIssue> {
         let at = |field: &str| format!("{key}.{field}");
         if self.servo_id > MAX_SERVO_ID {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("servo_id"),
                 self.servo_id,
                 format!("expected a servo id in 0..={MAX_SERVO_ID} (254 is broadcast)"),
             ));
         }
         if self.offset_counts > POSITION_MAX {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("offset_counts"),
                 self.offset_counts,
                 format!("expected raw counts in 0..={POSITION_MAX}"),
             ));
         }
         if self.direction != 1 && self.direction != -1 {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("direction"),
                 self.direction,
                 "expected 1 or -1 (-1 when the servo is mounted reversed)",
             ));
         }
         if !(self.counts_per_degree.is_finite() && (0.5..=20.0).contains(&self.counts_per_degree)) {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("counts_per_degree"),
                 self.counts_per_degree,
                 format!("expected 0.5..=20 (SCS: 1024 counts over 300 deg = {SCS_COUNTS_PER_DEGREE:.4})"),
@@ -147,7 +128,7 @@ impl AxisConfig {
         let headroom = f64::from(self.offset_counts.min(POSITION_MAX - self.offset_counts));
         let max_limit = headroom / self.counts_per_degree;
         if !(self.limit_deg.is_finite() && self.limit_deg > 0.0 && self.limit_deg <= max_limit) {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("limit_deg"),
                 self.limit_deg,
                 format!(
@@ -205,29 +186,29 @@ impl GimbalConfig {
     }
 
     /// Checks every range, naming keys under `gimbal.`.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         self.validate_at("gimbal")
     }
 
     /// Checks every range, naming keys under `prefix.` (for a section mounted elsewhere).
-    pub fn validate_at(&self, prefix: &str) -> Result<(), ConfigError> {
+    pub fn validate_at(&self, prefix: &str) -> Result<(), ConfigIssue> {
         let at = |field: &str| format!("{prefix}.{field}");
         if self.port.as_os_str().is_empty() {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("port"),
                 "\"\"",
                 "expected the serial device path, e.g. /dev/ttyUSB0",
             ));
         }
         if !SCS_BAUD_RATES.contains(&self.baud) {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("baud"),
                 self.baud,
                 format!("expected a baud rate SCS servos support: {SCS_BAUD_RATES:?}"),
             ));
         }
         if !(self.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz)) {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("rate_hz"),
                 self.rate_hz,
                 format!("expected {MIN_RATE_HZ}..={MAX_RATE_HZ} Hz"),
@@ -237,7 +218,7 @@ impl GimbalConfig {
         let period_ms = 1000.0 / self.rate_hz;
         let max_read_timeout = (period_ms / 2.0).floor() as u64;
         if self.read_timeout_ms == 0 || self.read_timeout_ms > max_read_timeout {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("read_timeout_ms"),
                 self.read_timeout_ms,
                 format!(
@@ -249,7 +230,7 @@ impl GimbalConfig {
         }
         let min_servo_timeout = (2.0 * period_ms).ceil() as u64;
         if !(min_servo_timeout..=10_000).contains(&self.servo_timeout_ms) {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("servo_timeout_ms"),
                 self.servo_timeout_ms,
                 format!(
@@ -261,7 +242,7 @@ impl GimbalConfig {
         self.yaw.validate(&at("yaw"))?;
         self.pitch.validate(&at("pitch"))?;
         if self.yaw.servo_id == self.pitch.servo_id {
-            return Err(ConfigError::new(
+            return Err(ConfigIssue::new(
                 at("pitch.servo_id"),
                 self.pitch.servo_id,
                 format!(

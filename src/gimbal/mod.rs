@@ -10,7 +10,7 @@ pub mod driver;
 pub mod emulator;
 pub mod scs;
 
-pub use calibration::{AxisCalibration, AxisConfig, ConfigError, GimbalConfig};
+pub use calibration::{AxisCalibration, AxisConfig, GimbalConfig};
 pub use driver::{
     open_port, AxisFeedback, AxisReading, BusCounters, GimbalCommand, GimbalDriver, GimbalError,
     GimbalFeedback, GimbalThread, ServoPort, StopFlag,

@@ -7,7 +7,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{check_positive, check_range, ConfigValueError};
+use super::{check_positive, check_range, ConfigIssue};
 
 /// Largest image side accepted from a config: far above any D455 mode, low enough to catch typos.
 const MAX_IMAGE_SIDE: u32 = 8192;
@@ -90,10 +90,10 @@ impl PinholeIntrinsics {
         2.0 * (self.width as f32 / (2.0 * self.fx)).atan()
     }
 
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         for (key, side) in [("width", self.width), ("height", self.height)] {
             if side == 0 || side > MAX_IMAGE_SIDE {
-                return Err(ConfigValueError::new(
+                return Err(ConfigIssue::expected(
                     key,
                     side,
                     format!("an integer in [1, {MAX_IMAGE_SIDE}]"),
@@ -149,12 +149,12 @@ impl ExtrinsicsConfig {
         )
     }
 
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         let m = self.matrix();
         let orthogonality_error = (m * m.transpose() - Matrix3::identity()).abs().max();
         let determinant = m.determinant();
         if !orthogonality_error.is_finite() || orthogonality_error > 1e-3 || determinant <= 0.0 {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "rotation",
                 format!(
                     "{:?} (|R R^T - I| = {orthogonality_error:.2e}, det = {determinant:.4})",
@@ -196,7 +196,7 @@ impl Default for CameraModelConfig {
 }
 
 impl CameraModelConfig {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         self.depth.validate().map_err(|e| e.within("depth"))?;
         self.colour.validate().map_err(|e| e.within("colour"))?;
         self.depth_to_colour

@@ -12,7 +12,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{check_positive, check_range, ConfigValueError, GridRef, PerceptionError};
+use super::{check_positive, check_range, ConfigIssue, GridRef, PerceptionError};
 
 /// Largest output side accepted from a config.
 const MAX_OUTPUT_SIDE: u32 = 1024;
@@ -84,13 +84,13 @@ impl Default for DepthConfig {
 }
 
 impl DepthConfig {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         for (key, side) in [
             ("output_width", self.output_width),
             ("output_height", self.output_height),
         ] {
             if side == 0 || side > MAX_OUTPUT_SIDE {
-                return Err(ConfigValueError::new(
+                return Err(ConfigIssue::expected(
                     key,
                     side,
                     format!("an integer in [1, {MAX_OUTPUT_SIDE}]"),
@@ -102,7 +102,7 @@ impl DepthConfig {
             && self.max_range_m > self.min_range_m
             && self.max_range_m <= 100.0)
         {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "max_range_m",
                 self.max_range_m,
                 format!(
@@ -179,10 +179,10 @@ impl DepthProcessor {
         config: DepthConfig,
         input_width: u32,
         input_height: u32,
-    ) -> Result<Self, ConfigValueError> {
+    ) -> Result<Self, ConfigIssue> {
         config.validate()?;
         if config.output_width > input_width || config.output_height > input_height {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "output_width x output_height",
                 format!("{}x{}", config.output_width, config.output_height),
                 format!("at most the input size {input_width}x{input_height} (downsampling only)"),

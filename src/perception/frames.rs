@@ -16,7 +16,7 @@
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{check_range, ConfigValueError};
+use super::{check_range, ConfigIssue};
 
 /// Camera orientation relative to the body: pitch up and yaw right positive, radians.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -109,7 +109,7 @@ impl Default for MountConfig {
 }
 
 impl MountConfig {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         for (name, vector) in [
             ("pivot_in_body_m", self.pivot_in_body_m),
             ("camera_from_pivot_m", self.camera_from_pivot_m),

@@ -29,51 +29,14 @@ pub use frames::{BodyTilt, CameraAngles, MountConfig};
 pub use occupancy::{Obstacle, ObstacleMemory, OccupancyBuilder, OccupancyConfig, OccupancyGrid};
 pub use registration::{HeatmapRef, HeatmapRegistrar};
 
-/// A configuration value outside what is allowed, with the key's path so a user can find it.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("config key `{key}` = {value}: expected {allowed}")]
-pub struct ConfigValueError {
-    /// Dotted path of the key, relative to the struct that was validated (see [`Self::within`]).
-    pub key: String,
-    /// The offending value as written.
-    pub value: String,
-    /// What would have been accepted.
-    pub allowed: String,
-}
-
-impl ConfigValueError {
-    pub fn new(
-        key: impl Into<String>,
-        value: impl std::fmt::Display,
-        allowed: impl Into<String>,
-    ) -> Self {
-        Self {
-            key: key.into(),
-            value: value.to_string(),
-            allowed: allowed.into(),
-        }
-    }
-
-    /// Prefixes the key with the path of the enclosing table, e.g. `fx` -> `depth.fx`.
-    pub fn within(mut self, parent: &str) -> Self {
-        if !parent.is_empty() {
-            self.key = format!("{parent}.{}", self.key);
-        }
-        self
-    }
-}
+pub use crate::bus::ConfigIssue;
 
 /// Checks that `value` is finite and within `[min, max]`.
-pub(crate) fn check_range(
-    key: &str,
-    value: f32,
-    min: f32,
-    max: f32,
-) -> Result<(), ConfigValueError> {
+pub(crate) fn check_range(key: &str, value: f32, min: f32, max: f32) -> Result<(), ConfigIssue> {
     if value.is_finite() && (min..=max).contains(&value) {
         Ok(())
     } else {
-        Err(ConfigValueError::new(
+        Err(ConfigIssue::expected(
             key,
             value,
             format!("a finite number in [{min}, {max}]"),
@@ -82,11 +45,11 @@ pub(crate) fn check_range(
 }
 
 /// Checks that `value` is finite and strictly positive, at most `max`.
-pub(crate) fn check_positive(key: &str, value: f32, max: f32) -> Result<(), ConfigValueError> {
+pub(crate) fn check_positive(key: &str, value: f32, max: f32) -> Result<(), ConfigIssue> {
     if value.is_finite() && value > 0.0 && value <= max {
         Ok(())
     } else {
-        Err(ConfigValueError::new(
+        Err(ConfigIssue::expected(
             key,
             value,
             format!("a finite number in (0, {max}]"),
@@ -131,7 +94,7 @@ pub struct PerceptionConfig {
 
 impl PerceptionConfig {
     /// Validates every table and the constraints between them (keys relative to this table).
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         self.camera.validate().map_err(|e| e.within("camera"))?;
         self.mount.validate().map_err(|e| e.within("mount"))?;
         self.depth.validate().map_err(|e| e.within("depth"))?;
@@ -140,7 +103,7 @@ impl PerceptionConfig {
             .map_err(|e| e.within("occupancy"))?;
         let depth_camera = &self.camera.depth;
         if self.depth.output_width > depth_camera.width {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "depth.output_width",
                 self.depth.output_width,
                 format!(
@@ -150,7 +113,7 @@ impl PerceptionConfig {
             ));
         }
         if self.depth.output_height > depth_camera.height {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "depth.output_height",
                 self.depth.output_height,
                 format!(

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::camera_model::{PinholeIntrinsics, RayTable};
 use super::depth::DepthFrame;
 use super::frames::{wrap_angle, BodyTilt, CameraAngles, MountConfig};
-use super::{check_positive, check_range, ConfigValueError, PerceptionError};
+use super::{check_positive, check_range, ConfigIssue, PerceptionError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -56,34 +56,34 @@ impl Default for OccupancyConfig {
 }
 
 impl OccupancyConfig {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         for (key, cells) in [
             ("cells_forward", self.cells_forward),
             ("cells_lateral", self.cells_lateral),
         ] {
             if cells == 0 || cells > 1024 {
-                return Err(ConfigValueError::new(key, cells, "an integer in [1, 1024]"));
+                return Err(ConfigIssue::expected(key, cells, "an integer in [1, 1024]"));
             }
         }
         check_positive("resolution_m", self.resolution_m, 5.0)?;
         let [low, high] = self.height_band_m;
         check_range("height_band_m[0]", low, -10.0, 10.0)?;
         if !(high.is_finite() && high > low && high <= 10.0) {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "height_band_m[1]",
                 high,
                 format!("a finite number in (height_band_m[0] = {low}, 10]"),
             ));
         }
         if self.memory_frames > 600 {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "memory_frames",
                 self.memory_frames,
                 "an integer in [0, 600] (0: memoryless)",
             ));
         }
         if self.min_hits == 0 {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "min_hits",
                 self.min_hits,
                 "an integer in [1, 65535]",
@@ -258,7 +258,7 @@ impl OccupancyBuilder {
         config: OccupancyConfig,
         mount: MountConfig,
         depth: &PinholeIntrinsics,
-    ) -> Result<Self, ConfigValueError> {
+    ) -> Result<Self, ConfigIssue> {
         config.validate()?;
         mount.validate().map_err(|e| e.within("mount"))?;
         Ok(Self {

@@ -10,7 +10,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::perception::frames::vehicle_to_local_ned;
-use crate::perception::{check_positive, CameraAngles, ConfigValueError};
+use crate::perception::{check_positive, CameraAngles, ConfigIssue};
 
 /// What a policy commands, in the yaw-only vehicle frame (x forward, y right, z down).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -79,7 +79,7 @@ pub enum ActionRejected {
 }
 
 impl ActionLimits {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         check_positive("max_speed_m_s", self.max_speed_m_s, 20.0)?;
         check_positive("max_yaw_rate_deg_s", self.max_yaw_rate_deg_s, 360.0)?;
         check_positive("camera_yaw_limit_deg", self.camera_yaw_limit_deg, 180.0)?;
@@ -149,7 +149,7 @@ pub struct ActionSmoother {
 
 impl ActionSmoother {
     /// `alpha` in (0, 1] is the weight of the newest action; 1 disables smoothing.
-    pub fn new(alpha: f32) -> Result<Self, ConfigValueError> {
+    pub fn new(alpha: f32) -> Result<Self, ConfigIssue> {
         check_positive("smoothing", alpha, 1.0)?;
         Ok(Self {
             alpha,
@@ -227,7 +227,7 @@ pub struct ActionShaper {
 }
 
 impl ActionShaper {
-    pub fn new(limits: ActionLimits, smoothing: f32) -> Result<Self, ConfigValueError> {
+    pub fn new(limits: ActionLimits, smoothing: f32) -> Result<Self, ConfigIssue> {
         limits.validate().map_err(|e| e.within("limits"))?;
         Ok(Self {
             limits,

@@ -28,7 +28,7 @@ pub use navigator::{Motion, Navigator, PotentialField};
 pub use observation::{Observation, ObservationBuilder, ObservationInputs, RobotState};
 pub use reactive::{CameraMode, ReactiveConfig, SplitPolicy};
 
-use crate::perception::{check_positive, ConfigValueError};
+use crate::perception::{check_positive, ConfigIssue};
 
 /// Anything that turns observations into actions. `act` may return anything, NaN included:
 /// [`ActionShaper`] is what makes an action safe to fly.
@@ -63,18 +63,18 @@ impl Default for PolicyConfig {
 }
 
 impl PolicyConfig {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         self.limits.validate().map_err(|e| e.within("limits"))?;
         check_positive("smoothing", self.smoothing, 1.0)?;
         self.reactive.validate().map_err(|e| e.within("reactive"))
     }
 
-    pub fn reactive_policy(&self) -> Result<SplitPolicy, ConfigValueError> {
+    pub fn reactive_policy(&self) -> Result<SplitPolicy, ConfigIssue> {
         SplitPolicy::reactive(self.reactive, self.limits, self.camera_mode)
             .map_err(|e| e.within("reactive"))
     }
 
-    pub fn action_shaper(&self) -> Result<ActionShaper, ConfigValueError> {
+    pub fn action_shaper(&self) -> Result<ActionShaper, ConfigIssue> {
         ActionShaper::new(self.limits, self.smoothing)
     }
 }

@@ -5,9 +5,9 @@ use nalgebra::Vector3;
 
 use crate::perception::frames::vehicle_to_local_ned;
 use crate::perception::{
-    BodyTilt, CameraAngles, ConfigValueError, DepthFrame, DepthImageRef, DepthProcessor,
-    HeatmapRef, HeatmapRegistrar, ObstacleMemory, OccupancyBuilder, OccupancyGrid,
-    PerceptionConfig, PerceptionError, PinholeIntrinsics,
+    BodyTilt, CameraAngles, ConfigIssue, DepthFrame, DepthImageRef, DepthProcessor, HeatmapRef,
+    HeatmapRegistrar, ObstacleMemory, OccupancyBuilder, OccupancyGrid, PerceptionConfig,
+    PerceptionError, PinholeIntrinsics,
 };
 
 /// The vehicle's state from telemetry, in LOCAL_NED (north, east, down; metres, m/s, radians).
@@ -70,7 +70,7 @@ pub struct ObservationBuilder {
 }
 
 impl ObservationBuilder {
-    pub fn new(config: &PerceptionConfig) -> Result<Self, ConfigValueError> {
+    pub fn new(config: &PerceptionConfig) -> Result<Self, ConfigIssue> {
         config.validate()?;
         let camera = &config.camera;
         let depth = DepthProcessor::new(config.depth, camera.depth.width, camera.depth.height)

@@ -29,7 +29,7 @@ use super::gaze::{ActiveGaze, GazeController, StaticGaze};
 use super::navigator::{Navigator, PotentialField};
 use super::observation::Observation;
 use super::Policy;
-use crate::perception::{check_positive, check_range, ConfigValueError};
+use crate::perception::{check_positive, check_range, ConfigIssue};
 
 /// Where the camera looks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -111,7 +111,7 @@ impl Default for ReactiveConfig {
 }
 
 impl ReactiveConfig {
-    pub fn validate(&self) -> Result<(), ConfigValueError> {
+    pub fn validate(&self) -> Result<(), ConfigIssue> {
         check_positive("cruise_speed_m_s", self.cruise_speed_m_s, 20.0)?;
         check_positive("goal_gain_per_s", self.goal_gain_per_s, 10.0)?;
         check_positive("arrival_radius_m", self.arrival_radius_m, 10.0)?;
@@ -122,7 +122,7 @@ impl ReactiveConfig {
             && self.influence_radius_m > self.safety_radius_m
             && self.influence_radius_m <= 20.0)
         {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "influence_radius_m",
                 self.influence_radius_m,
                 format!(
@@ -139,7 +139,7 @@ impl ReactiveConfig {
             && self.slow_down_distance_m > self.stop_distance_m
             && self.slow_down_distance_m <= 50.0)
         {
-            return Err(ConfigValueError::new(
+            return Err(ConfigIssue::expected(
                 "slow_down_distance_m",
                 self.slow_down_distance_m,
                 format!(
@@ -196,7 +196,7 @@ impl SplitPolicy {
         config: ReactiveConfig,
         limits: ActionLimits,
         camera_mode: CameraMode,
-    ) -> Result<Self, ConfigValueError> {
+    ) -> Result<Self, ConfigIssue> {
         config.validate()?;
         limits.validate().map_err(|e| e.within("limits"))?;
         let gaze: Box<dyn GazeController + Send> = match camera_mode {
