@@ -15,6 +15,7 @@ pub mod perception;
 pub mod pipeline;
 pub mod policy;
 pub mod sim;
+pub mod stats;
 pub mod tick;
 pub mod time;
 pub mod viz;

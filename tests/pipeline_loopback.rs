@@ -420,7 +420,7 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
     let attention = summary
         .latency
         .iter()
-        .find(|s| s.stage == "attention")
+        .find(|s| s.stage == gazepilot::pipeline::flightlog::Stage::Attention)
         .unwrap();
     assert!(attention.count > 0 && attention.p99_ms >= attention.p50_ms);
 

@@ -82,7 +82,7 @@ pub enum Record {
 /// p50 and p99 of one stage, in milliseconds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StageLatency {
-    pub stage: &'static str,
+    pub stage: Stage,
     pub count: usize,
     pub p50_ms: f64,
     pub p99_ms: f64,
@@ -94,15 +94,6 @@ pub struct LogTotals {
     pub stages: Vec<StageLatency>,
     pub lines: u64,
     pub write_errors: u64,
-}
-
-/// Nearest-rank percentile of sorted values.
-pub fn percentile(sorted: &[f32], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-    f64::from(sorted[rank.clamp(1, sorted.len()) - 1])
 }
 
 /// The logger thread's state.
@@ -196,10 +187,10 @@ impl FlightLog {
             let values = &mut self.latencies[stage as usize];
             values.sort_by(f32::total_cmp);
             self.totals.stages.push(StageLatency {
-                stage: stage.name(),
+                stage,
                 count: values.len(),
-                p50_ms: percentile(values, 50.0),
-                p99_ms: percentile(values, 99.0),
+                p50_ms: crate::stats::percentile(values, 50.0),
+                p99_ms: crate::stats::percentile(values, 99.0),
             });
         }
         self.totals
@@ -260,15 +251,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn percentiles_use_nearest_rank() {
-        let values: Vec<f32> = (1..=100).map(|v| v as f32).collect();
-        assert_eq!(percentile(&values, 50.0), 50.0);
-        assert_eq!(percentile(&values, 99.0), 99.0);
-        assert_eq!(percentile(&[], 50.0), 0.0);
-        assert_eq!(percentile(&[7.0], 99.0), 7.0);
-    }
-
-    #[test]
     fn writes_json_lines_and_latencies() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("log/flight.jsonl");
@@ -293,7 +275,11 @@ mod tests {
         assert_eq!(lines[0]["type"], "timing");
         assert_eq!(lines[0]["stage"], "policy");
         assert_eq!(lines[1]["message"], "boom");
-        let policy = totals.stages.iter().find(|s| s.stage == "policy").unwrap();
+        let policy = totals
+            .stages
+            .iter()
+            .find(|s| s.stage == Stage::Policy)
+            .unwrap();
         assert_eq!((policy.count, policy.p50_ms), (1, 2.0));
     }
 }

@@ -253,7 +253,10 @@ impl Summary {
         for stage in &self.latency {
             text += &format!(
                 "  {:<12} n={:<6} p50 {:>7.2} ms  p99 {:>7.2} ms\n",
-                stage.stage, stage.count, stage.p50_ms, stage.p99_ms
+                stage.stage.name(),
+                stage.count,
+                stage.p50_ms,
+                stage.p99_ms
             );
         }
         for error in &self.errors {

@@ -208,10 +208,9 @@ impl Latency {
             return Self::default();
         }
         samples.sort_by(f64::total_cmp);
-        let at = |p: f64| samples[((samples.len() - 1) as f64 * p).round() as usize];
         Self {
-            p50_ms: at(0.5),
-            p99_ms: at(0.99),
+            p50_ms: crate::stats::percentile(samples, 50.0),
+            p99_ms: crate::stats::percentile(samples, 99.0),
             samples: samples.len(),
         }
     }

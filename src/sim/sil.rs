@@ -14,6 +14,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::bus::LatestWriter;
 use crate::gimbal::GimbalConfig;
+use crate::pipeline::flightlog::Stage;
 use crate::pipeline::{Runtime, RuntimeOptions};
 use crate::time::MonotonicClock;
 
@@ -179,7 +180,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     for frame in truth.try_iter() {
         mission.feed.rendered(frame);
     }
-    let stage = |name: &str| {
+    let stage = |name: Stage| {
         summary
             .latency
             .iter()
@@ -203,9 +204,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             failsafe_events: summary.failsafe_events.len(),
             setpoint_rate_hz: summary.setpoint_rate_hz,
             max_setpoint_gap_ms: summary.max_setpoint_gap_ms,
-            attention: stage("attention"),
-            policy: stage("policy"),
-            end_to_end: stage("end_to_end"),
+            attention: stage(Stage::Attention),
+            policy: stage(Stage::Policy),
+            end_to_end: stage(Stage::EndToEnd),
         },
     })
 }

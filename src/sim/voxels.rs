@@ -163,13 +163,7 @@ impl HitSummary {
         counts.sort_unstable();
         let n = counts.len();
         let hits: u64 = counts.iter().map(|&c| u64::from(c)).sum();
-        let percentile = |p: f64| {
-            let rank = p / 100.0 * (n - 1) as f64;
-            let lo = rank.floor() as usize;
-            let hi = rank.ceil() as usize;
-            let frac = rank - lo as f64;
-            f64::from(counts[lo]) * (1.0 - frac) + f64::from(counts[hi]) * frac
-        };
+        let percentile = |p: f64| crate::stats::percentile(&counts, p);
         Self {
             voxels: n,
             hits,
