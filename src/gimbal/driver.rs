@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use super::calibration::{AxisCalibration, GimbalConfig};
-use super::scs::{self, FrameError, PacketParser, ReplyError};
+use super::scs::{self, PacketError, PacketParser, ReplyError};
 use crate::bus::{LatestReader, LatestWriter, Stamped};
 use crate::time::ClockRef;
 
@@ -352,7 +352,7 @@ impl<P: ServoPort> GimbalDriver<P> {
         loop {
             while let Some(result) = self.parser.next_frame() {
                 match result
-                    .map_err(Fault::Frame)
+                    .map_err(Fault::Packet)
                     .and_then(|frame| scs::decode_position_reply(&frame, id).map_err(Fault::Reply))
                 {
                     Ok(raw) => {
@@ -398,7 +398,7 @@ impl<P: ServoPort> GimbalDriver<P> {
         }
         // Nothing valid before the deadline: a partial frame is a truncation, silence a timeout.
         if let Some(truncated) = self.parser.take_truncated() {
-            self.count(Fault::Frame(truncated), self.axes[axis].name);
+            self.count(Fault::Packet(truncated), self.axes[axis].name);
         } else if !saw_fault {
             self.counters.timeouts += 1;
             tracing::debug!(
@@ -412,9 +412,9 @@ impl<P: ServoPort> GimbalDriver<P> {
 
     fn count(&mut self, fault: Fault, axis: &'static str) {
         match fault {
-            Fault::Frame(FrameError::BadChecksum { .. }) => self.counters.bad_checksums += 1,
-            Fault::Frame(FrameError::Truncated { .. }) => self.counters.truncated += 1,
-            Fault::Frame(FrameError::BadLength { .. }) => self.counters.bad_replies += 1,
+            Fault::Packet(PacketError::BadChecksum { .. }) => self.counters.bad_checksums += 1,
+            Fault::Packet(PacketError::Truncated { .. }) => self.counters.truncated += 1,
+            Fault::Packet(PacketError::BadLength { .. }) => self.counters.bad_replies += 1,
             Fault::Reply(ReplyError::WrongId { .. }) => self.counters.wrong_ids += 1,
             Fault::Reply(_) => self.counters.bad_replies += 1,
         }
@@ -465,14 +465,14 @@ impl<P: ServoPort> GimbalDriver<P> {
 
 #[derive(Debug, Clone, Copy)]
 enum Fault {
-    Frame(FrameError),
+    Packet(PacketError),
     Reply(ReplyError),
 }
 
 impl std::fmt::Display for Fault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Fault::Frame(e) => e.fmt(f),
+            Fault::Packet(e) => e.fmt(f),
             Fault::Reply(e) => e.fmt(f),
         }
     }

@@ -14,7 +14,7 @@ use std::time::Duration;
 use super::driver::ServoPort;
 
 use super::scs::{
-    self, Frame, Instruction, PacketParser, BROADCAST_ID, GOAL_POSITION, POSITION_MAX,
+    self, Instruction, Packet, PacketParser, BROADCAST_ID, GOAL_POSITION, POSITION_MAX,
     PRESENT_POSITION,
 };
 
@@ -170,7 +170,7 @@ impl ServoBusEmulator {
     }
 
     /// Handles one decoded instruction frame, appending any reply bytes to `out`.
-    pub fn handle_frame(&mut self, frame: &Frame, out: &mut Vec<u8>) {
+    pub fn handle_frame(&mut self, frame: &Packet, out: &mut Vec<u8>) {
         self.stats.frames += 1;
         let Some(instruction) = Instruction::from_code(frame.code) else {
             return;
@@ -458,7 +458,10 @@ impl ServoPort for LoopbackPort {
 mod tests {
     use super::*;
 
-    fn exchange(bus: &mut ServoBusEmulator, request: &[u8]) -> Vec<Result<Frame, scs::FrameError>> {
+    fn exchange(
+        bus: &mut ServoBusEmulator,
+        request: &[u8],
+    ) -> Vec<Result<Packet, scs::PacketError>> {
         let mut stream = ServoBusStream::new();
         let mut out = Vec::new();
         stream.feed(bus, request, &mut out);
@@ -536,7 +539,7 @@ mod tests {
         bus.inject(Fault::Drop);
         assert!(matches!(
             exchange(&mut bus, &buf[..n])[..],
-            [Err(scs::FrameError::BadChecksum { id: 1, .. })]
+            [Err(scs::PacketError::BadChecksum { id: 1, .. })]
         ));
         assert_eq!(exchange(&mut bus, &buf[..n])[0].unwrap().id, 7);
         assert!(exchange(&mut bus, &buf[..n]).is_empty());

@@ -211,14 +211,14 @@ pub fn encode_status(
 /// One decoded frame. `code` is the instruction for host -> servo frames and the error flags
 /// for servo -> host status frames. The parameters live inline: decoding allocates nothing.
 #[derive(Clone, Copy, PartialEq, Eq)]
-pub struct Frame {
+pub struct Packet {
     pub id: u8,
     pub code: u8,
     params_len: u8,
     params: [u8; MAX_PARAMS],
 }
 
-impl Frame {
+impl Packet {
     pub fn params(&self) -> &[u8] {
         &self.params[..usize::from(self.params_len)]
     }
@@ -231,9 +231,9 @@ impl Frame {
     }
 }
 
-impl std::fmt::Debug for Frame {
+impl std::fmt::Debug for Packet {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Frame")
+        f.debug_struct("Packet")
             .field("id", &self.id)
             .field("code", &format_args!("{:#04x}", self.code))
             .field("params", &self.params())
@@ -243,7 +243,7 @@ impl std::fmt::Debug for Frame {
 
 /// A frame that was recognised by its header but could not be accepted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
-pub enum FrameError {
+pub enum PacketError {
     #[error(
         "bad checksum in frame from id {id}: expected {expected:#04x}, received {received:#04x}"
     )]
@@ -255,7 +255,7 @@ pub enum FrameError {
 }
 
 /// What [`PacketParser::next_frame`] found.
-pub type ParseResult = Result<Frame, FrameError>;
+pub type ParseResult = Result<Packet, PacketError>;
 
 /// Parser buffer: room for several maximal frames so a full buffer always holds a decision.
 pub const PARSER_CAPACITY: usize = 4 * MAX_FRAME_LEN;
@@ -368,7 +368,7 @@ impl PacketParser {
             if len < 2 {
                 // Not a frame we can decode: drop the first header byte and rescan.
                 self.discard(1);
-                return Some(Err(FrameError::BadLength { id, len }));
+                return Some(Err(PacketError::BadLength { id, len }));
             }
             let total = 4 + usize::from(len);
             if data.len() < total {
@@ -380,13 +380,13 @@ impl PacketParser {
             let expected = checksum(id, len, code, params);
             if expected != received {
                 self.discard(1);
-                return Some(Err(FrameError::BadChecksum {
+                return Some(Err(PacketError::BadChecksum {
                     id,
                     expected,
                     received,
                 }));
             }
-            let mut frame = Frame {
+            let mut frame = Packet {
                 id,
                 code,
                 params_len: params.len() as u8,
@@ -401,14 +401,14 @@ impl PacketParser {
     /// Clears the buffer. Returns a `Truncated` error when it held the beginning of a frame
     /// (a header and possibly more), so a caller that timed out can count it; other leftover
     /// bytes are counted as discarded garbage.
-    pub fn take_truncated(&mut self) -> Option<FrameError> {
+    pub fn take_truncated(&mut self) -> Option<PacketError> {
         let data = &self.buf[self.start..self.end];
         let result = match data {
-            [0xFF, 0xFF, id, len, ..] if *id != 0xFF => Some(FrameError::Truncated {
+            [0xFF, 0xFF, id, len, ..] if *id != 0xFF => Some(PacketError::Truncated {
                 received: data.len(),
                 expected: 4 + usize::from(*len),
             }),
-            [0xFF, 0xFF, ..] | [0xFF] => Some(FrameError::Truncated {
+            [0xFF, 0xFF, ..] | [0xFF] => Some(PacketError::Truncated {
                 received: data.len(),
                 expected: 6,
             }),
@@ -441,7 +441,7 @@ pub enum ReplyError {
 }
 
 /// Interprets a status frame as the reply to a 2-byte present-position READ of `expected_id`.
-pub fn decode_position_reply(frame: &Frame, expected_id: u8) -> Result<u16, ReplyError> {
+pub fn decode_position_reply(frame: &Packet, expected_id: u8) -> Result<u16, ReplyError> {
     if frame.id != expected_id {
         return Err(ReplyError::WrongId {
             expected: expected_id,
@@ -561,7 +561,7 @@ mod tests {
         let results = parse_all(&buf[..n + m]);
         assert!(matches!(
             results[0],
-            Err(FrameError::BadChecksum { id: 1, .. })
+            Err(PacketError::BadChecksum { id: 1, .. })
         ));
         let good: Vec<_> = results.iter().filter_map(|r| r.ok()).collect();
         assert_eq!(good.len(), 1);
@@ -592,7 +592,7 @@ mod tests {
         assert!(parser.next_frame().is_none());
         assert_eq!(
             parser.take_truncated(),
-            Some(FrameError::Truncated {
+            Some(PacketError::Truncated {
                 received: n - 2,
                 expected: n
             })
@@ -620,7 +620,7 @@ mod tests {
         let results = parse_all(&[0xFF, 0xFF, 0x01, 0x01, 0x00, 0x00]);
         assert!(matches!(
             results[0],
-            Err(FrameError::BadLength { id: 1, len: 1 })
+            Err(PacketError::BadLength { id: 1, len: 1 })
         ));
     }
 

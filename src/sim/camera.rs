@@ -16,7 +16,7 @@ use crossbeam_channel::{Receiver, Sender};
 use crate::camera::{CameraError, CameraSource, Frame as CameraFrame, FrameStatus, SourceInfo};
 use crate::perception::{CameraModelConfig, ExtrinsicsConfig, PinholeIntrinsics};
 
-use super::render::{CameraPose, Frame as RenderedFrame, Intrinsics, Renderer};
+use super::render::{CameraPose, Intrinsics, RenderedFrame, Renderer};
 use super::world::World;
 
 /// A camera pose and the sim time it holds for, in nanoseconds.

@@ -33,7 +33,7 @@ pub mod world;
 
 use std::path::PathBuf;
 
-pub use render::{CameraPose, Frame, GimbalMount, Intrinsics, RenderSettings, Renderer};
+pub use render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, RenderedFrame, Renderer};
 pub use topdown::{render_topdown, save_topdown, TopDownLayers};
 pub use vehicle::{Vehicle, VehicleParams, VehicleState, VelocitySetpoint};
 pub use voxels::{HeatmapMask, HitSummary, VoxelGrid, VoxelStatistics, VoxelSummary};

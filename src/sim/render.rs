@@ -135,9 +135,9 @@ impl CameraPose {
 }
 
 /// One rendered frame. Buffers are row-major, top row first, allocated once by
-/// [`Frame::new`] and overwritten by [`Renderer::render_into`].
+/// [`RenderedFrame::new`] and overwritten by [`Renderer::render_into`].
 #[derive(Debug, Clone)]
-pub struct Frame {
+pub struct RenderedFrame {
     pub intrinsics: Intrinsics,
     pub pose: CameraPose,
     /// RGB8, 3 bytes a pixel.
@@ -149,7 +149,7 @@ pub struct Frame {
     pub surface: Vec<u16>,
 }
 
-impl Frame {
+impl RenderedFrame {
     pub fn new(intrinsics: Intrinsics) -> Self {
         let n = intrinsics.pixel_count();
         Self {
@@ -256,8 +256,8 @@ impl Renderer {
     }
 
     /// A new frame buffer of this renderer's resolution.
-    pub fn new_frame(&self) -> Frame {
-        Frame::new(self.intrinsics)
+    pub fn new_frame(&self) -> RenderedFrame {
+        RenderedFrame::new(self.intrinsics)
     }
 
     /// Renders `world` from `pose` into `frame` (which must come from [`Renderer::new_frame`]
@@ -266,7 +266,7 @@ impl Renderer {
         &self,
         world: &World,
         pose: &CameraPose,
-        frame: &mut Frame,
+        frame: &mut RenderedFrame,
     ) -> Result<(), SimError> {
         if frame.intrinsics != self.intrinsics {
             return Err(SimError::FrameMismatch {
@@ -452,7 +452,7 @@ mod tests {
         };
         renderer.render_into(&world, &close, &mut frame).unwrap();
         assert_eq!(frame.depth_mm[9 * 32 + 16], 0);
-        let mut other = Frame::new(Intrinsics::d455(16, 9).unwrap());
+        let mut other = RenderedFrame::new(Intrinsics::d455(16, 9).unwrap());
         assert!(renderer.render_into(&world, &close, &mut other).is_err());
     }
 

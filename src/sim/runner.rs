@@ -364,7 +364,7 @@ impl VoxelFeed {
         Ok(())
     }
 
-    fn add(&mut self, frame: &super::render::Frame) -> Result<()> {
+    fn add(&mut self, frame: &super::render::RenderedFrame) -> Result<()> {
         let mask = match &self.mask {
             Some(heatmap) => Some(HeatmapMask::new(
                 heatmap,

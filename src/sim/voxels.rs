@@ -13,7 +13,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use super::render::{CameraPose, Frame, Intrinsics};
+use super::render::{CameraPose, Intrinsics, RenderedFrame};
 use super::world::{SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
 use super::SimError;
 
@@ -244,7 +244,7 @@ impl VoxelStatistics {
     }
 
     /// Adds a rendered frame, using its surface ids to leave out floor and ceiling.
-    pub fn add_frame(&mut self, frame: &Frame, heatmap: Option<&HeatmapMask>) {
+    pub fn add_frame(&mut self, frame: &RenderedFrame, heatmap: Option<&HeatmapMask>) {
         let include_planes = self.include_floor_and_ceiling;
         let surface = &frame.surface;
         self.add_depth_filtered(
