@@ -163,7 +163,7 @@ impl HitSummary {
         counts.sort_unstable();
         let n = counts.len();
         let hits: u64 = counts.iter().map(|&c| u64::from(c)).sum();
-        let percentile = |p: f64| crate::stats::percentile(&counts, p);
+        let percentile = |p: f64| crate::stats::percentile(counts, p);
         Self {
             voxels: n,
             hits,
