@@ -86,6 +86,36 @@ fn lock_step_flights_of_one_seed_are_identical_under_load() {
     );
 }
 
+/// With `--out` a lock-step flight writes what `gazepilot run` would: the runtime's flight log,
+/// with every setpoint PX4 received, beside the map, the strip and the summary.
+#[test]
+fn a_lock_step_flight_writes_the_runtime_flight_log() {
+    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    let dir = tempfile::tempdir().unwrap();
+    let options = RunOptions {
+        seconds: Some(2.0),
+        out_dir: Some(dir.path().to_path_buf()),
+        ..RunOptions::default()
+    };
+    let s = runner::fly(&config, &options).expect("the flight runs");
+    let log = std::fs::read_to_string(dir.path().join("flightlog-active.jsonl")).unwrap();
+    let of_type = |kind: &str| {
+        log.lines()
+            .filter(|line| serde_json::from_str::<serde_json::Value>(line).unwrap()["type"] == kind)
+            .count()
+    };
+    assert_eq!(of_type("setpoint") as u64, s.setpoints_received, "{s:#?}");
+    assert_eq!(of_type("frame") as u64, s.frames, "{s:#?}");
+    assert!(of_type("telemetry") > 0 && of_type("servo") > 0 && of_type("timing") > 0);
+    for name in [
+        "topdown-active.png",
+        "frames-active.png",
+        "summary-active.json",
+    ] {
+        assert!(dir.path().join(name).is_file(), "{name}");
+    }
+}
+
 /// Software in the loop: the threaded runtime flies on its own timers against the simulated
 /// PX4 on UDP and the servos on a pty (the flight setting). A short flight; what it checks
 /// does not depend on how fast this machine is.

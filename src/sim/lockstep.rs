@@ -24,9 +24,10 @@ use crate::bus::Stamped;
 use crate::camera::Frame as CameraFrame;
 use crate::flight::setpoint::{velocity_setpoint, Target};
 use crate::flight::telemetry::{Applied, Source};
-use crate::flight::{FlightHealth, OffboardController, Telemetry, VelocityCommand};
+use crate::flight::{FlightHealth, OffboardController, SentSetpoint, Telemetry, VelocityCommand};
 use crate::gimbal::emulator::{EmulatedServo, LoopbackPort, ServoBusEmulator};
 use crate::gimbal::{GimbalCommand, GimbalConfig, GimbalDriver, GimbalFeedback};
+use crate::pipeline::flightlog::{FlightLog, LogSender, Record, Stage};
 use crate::tick::{AttentionInput, Core, FrameInput, TickInputs};
 use crate::time::{Clock, ManualClock, Stopwatch};
 
@@ -81,13 +82,18 @@ impl MemoryLink {
         command: Option<&VelocityCommand>,
         t: Duration,
         now: std::time::Instant,
-    ) {
+    ) -> SentSetpoint {
         let setpoint = self.controller.setpoint(command, now);
         let boot_ms = u32::try_from(t.as_millis()).unwrap_or(u32::MAX);
         self.px4
             .handle(&velocity_setpoint(&setpoint, self.target, boot_ms), t);
         self.setpoints_sent += 1;
         self.controller.events().for_each(drop);
+        SentSetpoint {
+            command: setpoint,
+            sent_at: now,
+            engaged: self.controller.is_engaged(),
+        }
     }
 
     fn health(&self, now: std::time::Instant) -> FlightHealth {
@@ -177,6 +183,25 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let mut fixations: Vec<[f32; 2]> = Vec::with_capacity(8);
     let mut image = image::RgbImage::new(1, 1);
     let mut figures = RuntimeFigures::default();
+    // The runtime's flight log, as `gazepilot run` writes it; unbounded, so that no record is
+    // dropped and the log is as deterministic as the flight.
+    let flight_log = FlightLog::create(runtime_config.log.flight_log.as_deref(), started)
+        .with_context(|| {
+            format!(
+                "cannot create the flight log {:?}",
+                runtime_config.log.flight_log
+            )
+        })?;
+    let (record_tx, record_rx) = crossbeam_channel::unbounded();
+    let (setpoint_tx, setpoint_rx) = crossbeam_channel::unbounded();
+    let logger = std::thread::Builder::new()
+        .name("flight-log".into())
+        .spawn(move || flight_log.run(record_rx, setpoint_rx))
+        .context("cannot start the flight-log thread")?;
+    let log = LogSender {
+        tx: record_tx,
+        dropped: Default::default(),
+    };
     let (mut attention_ms, mut policy_ms, mut end_to_end_ms) = (Vec::new(), Vec::new(), Vec::new());
 
     let mut command: Option<VelocityCommand> = None;
@@ -211,6 +236,11 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             }
             figures.frames += 1;
             frame_at = Some(now);
+            log.send(Record::Frame {
+                at: now,
+                seq: frame.seq,
+                stamp_ns: frame.stamp_ns,
+            });
             let (w, h) = frame.colour_size();
             if image.dimensions() != (w, h) {
                 image = image::RgbImage::new(w, h);
@@ -227,6 +257,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
                     );
                     fixations.clone_from(&scanpath.fixations);
                     attention_ms.push(gazelnn.elapsed_ms());
+                    log.timing(Stage::Attention, now, gazelnn.elapsed());
                     figures.attention_frames += 1;
                     attention_at = Some(now);
                 }
@@ -252,6 +283,13 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             thread_failed: false,
         };
         let out = core.tick(&inputs, now);
+        log.send(Record::Telemetry(now, link.telemetry));
+        if let Some(servo) = &feedback {
+            log.send(Record::Servo(servo.at, servo.value));
+        }
+        for event in core.events() {
+            log.send(Record::Failsafe(event.clone()));
+        }
         figures.failsafe_events += core.events().len();
         if out.policy_step {
             figures.policy_steps += 1;
@@ -267,6 +305,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         }
         if let Some(timing) = out.timing {
             policy_ms.push(timing.policy.as_secs_f64() * 1e3);
+            log.timing(Stage::Observation, now, timing.observation);
+            log.timing(Stage::Policy, now, timing.policy);
+            log.timing(Stage::Shaping, now, timing.shaping);
         }
         if let Some(next) = out.command {
             command = Some(next.velocity);
@@ -277,7 +318,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         }
 
         // The setpoint to PX4, the goals to the servos.
-        link.send_setpoint(command.as_ref(), sim_time, now);
+        let _ = setpoint_tx.send(link.send_setpoint(command.as_ref(), sim_time, now));
         feedback = Some(Stamped {
             value: servos.cycle(gimbal_goal),
             at: now,
@@ -328,6 +369,8 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             break Ok(());
         }
     };
+    drop((log, setpoint_tx));
+    let _ = logger.join();
     outcome?;
     for rendered in truth.try_iter() {
         mission.feed.rendered(rendered);
