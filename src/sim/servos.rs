@@ -94,7 +94,6 @@ pub struct SimServos {
     bus: PtyServoBus,
     ids: [u8; 2],
     motion: [ServoMotion; 2],
-    readings: [u16; 2],
 }
 
 impl SimServos {
@@ -127,13 +126,7 @@ impl SimServos {
                 ServoMotion::new(centre, params, seed),
                 ServoMotion::new(centre, params, seed ^ 0x9e37_79b9_7f4a_7c15),
             ],
-            readings: [centre; 2],
         })
-    }
-
-    /// The potentiometer readings last published (pan, tilt).
-    pub fn readings(&self) -> [u16; 2] {
-        self.readings
     }
 
     /// The device path the runtime's serial thread opens.
@@ -141,26 +134,13 @@ impl SimServos {
         self.bus.path()
     }
 
-    /// The goal positions last written by the runtime (pan, tilt).
-    pub fn goals(&self) -> [u16; 2] {
-        let bus = self.bus.bus();
-        self.ids
-            .map(|id| bus.servo(id).map_or(0, EmulatedServo::goal_position))
-    }
-
     /// Advances both servos by `dt` seconds and publishes fresh noisy readings.
     pub fn step(&mut self, dt: f64) {
         let mut bus = self.bus.bus();
-        for ((id, motion), reading) in self
-            .ids
-            .iter()
-            .zip(&mut self.motion)
-            .zip(&mut self.readings)
-        {
+        for (id, motion) in self.ids.iter().zip(&mut self.motion) {
             if let Some(servo) = bus.servo_mut(*id) {
                 motion.step(servo.goal_position(), dt);
-                *reading = motion.reading();
-                servo.set_present_position(*reading);
+                servo.set_present_position(motion.reading());
             }
         }
     }
