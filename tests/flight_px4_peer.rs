@@ -7,11 +7,13 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gazepilot::bus::LatestWriter;
 use gazepilot::flight::{
-    FlightConfig, FlightHealth, FlightLink, LinkIo, Telemetry, TelemetryRates, VelocityCommand,
+    FlightConfig, FlightHealth, FlightLink, LinkIo, OnExit, Telemetry, TelemetryRates,
+    VelocityCommand,
 };
 use serde_json::Value;
 
@@ -26,7 +28,13 @@ fn repo() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The peer's Python, found (or its venv made) once for all the tests, which run in parallel.
 fn python() -> PathBuf {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(find_python).clone()
+}
+
+fn find_python() -> PathBuf {
     if let Some(python) = std::env::var_os("GAZEPILOT_PYTHON") {
         return python.into();
     }
@@ -100,15 +108,23 @@ impl Drop for PeerProcess {
     }
 }
 
-fn start_peer(report: &Path) -> (PeerProcess, u16) {
+fn start_peer(
+    report: &Path,
+    seconds: f64,
+    pilot_leaves_offboard_at: Option<f64>,
+) -> (PeerProcess, u16) {
     let python = python();
     require_pymavlink(&python);
-    let mut child = Command::new(&python)
+    let mut command = Command::new(&python);
+    command
         .arg(repo().join("tests/peers/px4_peer.py"))
         .arg("--report")
         .arg(report)
-        .args(["--duration", &PEER_SECONDS.to_string()])
-        .args(["--leave-offboard-at", &PILOT_LEAVES_OFFBOARD_AT.to_string()])
+        .args(["--duration", &seconds.to_string()]);
+    if let Some(at) = pilot_leaves_offboard_at {
+        command.args(["--leave-offboard-at", &at.to_string()]);
+    }
+    let mut child = command
         .stdout(Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {python:?}: {e}"));
@@ -157,7 +173,7 @@ fn runs<T: PartialEq + Copy>(items: impl IntoIterator<Item = T>) -> Vec<T> {
 fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
     let dir = tempfile::tempdir().unwrap();
     let report_path = dir.path().join("report.json");
-    let (mut peer, port) = start_peer(&report_path);
+    let (mut peer, port) = start_peer(&report_path, PEER_SECONDS, Some(PILOT_LEAVES_OFFBOARD_AT));
 
     let config = FlightConfig {
         connection: format!("udpout:127.0.0.1:{port}"),
@@ -325,4 +341,111 @@ fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
     assert!(final_telemetry.last.local_position.is_some());
     assert!(final_telemetry.last.attitude.is_some());
     assert!(final_telemetry.last.extended_sys_state.is_some());
+}
+
+/// Flies against the peer until `stop_at`, then stops the link as `gazepilot run` does at
+/// Ctrl-C, SIGTERM or `--seconds`; returns how long the stop took and the peer's report.
+fn fly_and_stop(on_exit: OnExit) -> (Duration, Value) {
+    const SECONDS: f64 = 5.0;
+    let stop_at = Duration::from_millis(2500);
+    let dir = tempfile::tempdir().unwrap();
+    let report_path = dir.path().join("report.json");
+    let (mut peer, port) = start_peer(&report_path, SECONDS, None);
+    let config = FlightConfig {
+        connection: format!("udpout:127.0.0.1:{port}"),
+        allow_offboard: true,
+        allow_arm: true,
+        engage_after_ms: 500,
+        on_exit,
+        ..FlightConfig::default()
+    };
+    let mut commands = LatestWriter::new();
+    let mut health = LatestWriter::<FlightHealth>::new();
+    let mut health_out = health.reader();
+    let link = FlightLink::start(
+        &config,
+        LinkIo {
+            clock: gazepilot::time::MonotonicClock::shared(),
+            commands: commands.reader(),
+            telemetry: LatestWriter::new(),
+            health,
+            setpoint_log: None,
+        },
+    )
+    .expect("link starts");
+    let started = Instant::now();
+    let mut engaged = false;
+    while started.elapsed() < stop_at {
+        commands.publish(VelocityCommand {
+            vn: 0.5,
+            ve: 0.0,
+            vd: 0.0,
+            yaw_rate: 0.0,
+            stamp: Instant::now(),
+        });
+        engaged |= health_out.get().is_some_and(|h| h.engaged);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(engaged, "never engaged before the stop");
+    let stopping = Instant::now();
+    link.stop().expect("clean stop");
+    let stop_took = stopping.elapsed();
+    let deadline = Instant::now() + Duration::from_secs_f64(SECONDS + 5.0);
+    while peer.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "the peer did not finish");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(peer.read_line().trim(), "DONE");
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+    (stop_took, report)
+}
+
+/// The DO_SET_MODE commands (176) the peer received, as (params, result).
+fn set_modes(report: &Value) -> Vec<(Vec<f32>, u64)> {
+    report["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["command"].as_u64() == Some(176))
+        .map(|c| (f32s(&c["params"]), c["result"].as_u64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn a_planned_stop_hands_px4_back_in_loiter_without_an_offboard_loss() {
+    let (stop_took, report) = fly_and_stop(OnExit::Hold);
+    eprintln!("stop took {stop_took:?}; peer: {}", report["final_mode"]);
+    let modes = set_modes(&report);
+    let last = modes.last().expect("DO_SET_MODE sent");
+    assert_eq!(
+        last.0[..3],
+        [1.0, 4.0, 3.0],
+        "AUTO.LOITER asked for: {modes:?}"
+    );
+    assert_eq!(last.1, 0, "and accepted");
+    assert_eq!(report["final_mode"], "AUTO.LOITER");
+    assert_eq!(
+        report["offboard_losses_s"],
+        serde_json::json!([]),
+        "{report}"
+    );
+    assert!(
+        stop_took < Duration::from_secs(1),
+        "the stop waited for PX4's answer, not the timeout: {stop_took:?}"
+    );
+}
+
+#[test]
+fn with_on_exit_none_the_stream_just_stops_and_px4_sees_an_offboard_loss() {
+    let (stop_took, report) = fly_and_stop(OnExit::LeaveToFailsafe);
+    assert!(
+        set_modes(&report)
+            .iter()
+            .all(|(params, _)| params[1] == 6.0),
+        "only OFFBOARD was asked for: {report}"
+    );
+    let losses = report["offboard_losses_s"].as_array().unwrap();
+    assert_eq!(losses.len(), 1, "the peer detects the loss: {report}");
+    assert!(stop_took < Duration::from_millis(500), "{stop_took:?}");
 }

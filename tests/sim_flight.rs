@@ -8,7 +8,7 @@ use gazepilot::flight::setpoint::{arm_disarm, set_mode_offboard, velocity_setpoi
 use gazepilot::flight::telemetry::px4_mode;
 use gazepilot::flight::VelocityCommand;
 use gazepilot::policy::CameraMode;
-use gazepilot::sim::px4::{Px4Endpoint, Px4Rules, AUTO_LOITER_SUB_MODE};
+use gazepilot::sim::px4::{Px4Endpoint, Px4Rules};
 use gazepilot::sim::runner::{self, RunOptions, SimConfig};
 use gazepilot::sim::{Vehicle, VehicleParams, World};
 use mavlink::dialects::common::{MavMessage, MavResult};
@@ -131,6 +131,10 @@ fn software_in_the_loop_flies_the_threaded_runtime_over_the_real_links() {
     let what = format!("{s:#?}");
     assert!(s.offboard_engaged, "{what}");
     assert_eq!((s.offboard_losses, s.collisions), (0, 0), "{what}");
+    assert_eq!(
+        s.px4_mode_at_end, "AUTO.LOITER",
+        "handed back at the stop, {what}"
+    );
     assert!(s.path_length_m > 1.0, "it flew, {what}");
     assert!(s.attention_frames > 0 && s.voxels_total > 0, "{what}");
 }
@@ -146,6 +150,10 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
     );
     assert_eq!(s.offboard_losses, 0, "{what}");
     assert!(s.goal_reached, "{what}");
+    assert_eq!(
+        s.px4_mode_at_end, "AUTO.LOITER",
+        "handed back at the end, {what}"
+    );
     assert_eq!(s.collisions, 0, "{what}");
     // In sim time (lock-step), so not a wall-clock timing assertion.
     assert!(
@@ -278,7 +286,7 @@ fn px4_leaves_offboard_about_one_second_after_the_setpoints_stop() {
     assert_eq!(px4.sim.vehicle_setpoint().velocity.norm(), 0.0, "holds");
     // Its heartbeats (1 Hz) report AUTO.LOITER to the client.
     receive(&client, &mut mode, &mut acks);
-    assert_eq!(mode, Some((px4_mode::AUTO, AUTO_LOITER_SUB_MODE)));
+    assert_eq!(mode, Some((px4_mode::AUTO, px4_mode::AUTO_LOITER)));
 }
 
 /// `gazepilot sim --compare --worlds --seeds`: one JSON pair per world and seed, and a bad

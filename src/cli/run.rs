@@ -2,7 +2,8 @@
 //!
 //! A thread failure (a panic anywhere) holds the vehicle (zero velocity, gimbal centred), and
 //! the command then stops and exits non-zero after `--hold-on-failure-s`, so systemd restarts
-//! it (`Restart=on-failure`); PX4's own offboard-loss failsafe covers the gap.
+//! it (`Restart=on-failure`). Every stop first hands PX4 back in the `[flight] on_exit` mode
+//! (AUTO.LOITER by default; see `flight::link`), so the autopilot sees no offboard loss.
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

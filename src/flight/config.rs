@@ -4,6 +4,7 @@
 use std::fmt;
 use std::time::Duration;
 
+use super::telemetry::px4_mode;
 use crate::bus::{ConfigIssue, ConfigIssues};
 use serde::{Deserialize, Serialize};
 
@@ -37,8 +38,40 @@ pub struct FlightConfig {
     pub command_ack_timeout_ms: u64,
     /// Retransmissions of an unacknowledged command before it is reported as failed.
     pub command_retries: u32,
+    /// What PX4 is asked for when the runtime stops while it holds PX4 in OFFBOARD.
+    pub on_exit: OnExit,
+    /// At a stop, hold setpoints stream until PX4 answers the `on_exit` mode change or this
+    /// much time has passed.
+    pub hand_back_timeout_ms: u64,
     /// Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL.
     pub telemetry: TelemetryRates,
+}
+
+/// The mode PX4 is handed back in at a stop (Ctrl-C, SIGTERM, `--seconds`, a fatal error), so
+/// the autopilot never sees an offboard loss from a planned stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnExit {
+    /// AUTO.LOITER: hold position where the vehicle is.
+    #[default]
+    Hold,
+    /// AUTO.LAND: land where the vehicle is.
+    Land,
+    /// Ask for nothing: the stream stops and PX4's offboard-loss failsafe (COM_OBL_RC_ACT)
+    /// decides.
+    #[serde(rename = "none")]
+    LeaveToFailsafe,
+}
+
+impl OnExit {
+    /// The PX4 AUTO sub mode asked for, if any.
+    pub fn auto_sub_mode(self) -> Option<u8> {
+        match self {
+            Self::Hold => Some(px4_mode::AUTO_LOITER),
+            Self::Land => Some(px4_mode::AUTO_LAND),
+            Self::LeaveToFailsafe => None,
+        }
+    }
 }
 
 /// Requested telemetry rates in Hz; 0 leaves PX4's configured rate alone.
@@ -78,6 +111,8 @@ impl Default for FlightConfig {
             allow_offboard: false,
             command_ack_timeout_ms: 300,
             command_retries: 4,
+            on_exit: OnExit::Hold,
+            hand_back_timeout_ms: 2000,
             telemetry: TelemetryRates::default(),
         }
     }
@@ -224,6 +259,13 @@ impl FlightConfig {
             5_000,
             "ms",
         );
+        check.range_u64(
+            "hand_back_timeout_ms",
+            self.hand_back_timeout_ms,
+            100,
+            10_000,
+            "ms (how long a stop waits for PX4 to take the vehicle back)",
+        );
         if self.command_retries > 10 {
             check.reject("command_retries", self.command_retries, "expected 0..=10");
         }
@@ -278,6 +320,10 @@ impl FlightConfig {
 
     pub fn command_timeout(&self) -> Duration {
         Duration::from_millis(self.command_timeout_ms)
+    }
+
+    pub fn hand_back_timeout(&self) -> Duration {
+        Duration::from_millis(self.hand_back_timeout_ms)
     }
 }
 

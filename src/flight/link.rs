@@ -5,6 +5,10 @@
 //! us); telemetry and health go out through [`LatestWriter`]s; acks travel rx -> tx on a small
 //! bounded channel. The rx thread and the tx thread lock only the connection's own reader and
 //! writer halves, which they do not share.
+//!
+//! Stopping hands PX4 back first: the tx thread streams hold setpoints and asks for the
+//! `[flight] on_exit` mode until PX4 has taken the vehicle or `hand_back_timeout_ms` passed, while
+//! the rx thread keeps reading PX4's answer; only then do both threads end.
 
 use std::io;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -139,9 +143,12 @@ fn worth_logging(count: u64) -> bool {
     count.is_power_of_two()
 }
 
-/// A running MAVLink link. Stops its threads on [`stop`](Self::stop) or drop.
+/// A running MAVLink link. Hands PX4 back and stops its threads on [`stop`](Self::stop) or drop.
 pub struct FlightLink {
+    /// Tells the tx thread to hand back and end.
     stop: Arc<AtomicBool>,
+    /// Tells the rx thread to end, once the tx thread has.
+    rx_stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
     rx: Option<JoinHandle<()>>,
     tx: Option<JoinHandle<()>>,
@@ -189,6 +196,7 @@ impl FlightLink {
         })?;
         let connection = Arc::new(connection);
         let stop = Arc::new(AtomicBool::new(false));
+        let rx_stop = Arc::new(AtomicBool::new(false));
         let counters = Arc::new(Counters::default());
         let (ack_tx, ack_rx) = crossbeam_channel::bounded(16);
         let LinkIo {
@@ -211,7 +219,7 @@ impl FlightLink {
             source,
             telemetry: telemetry_out,
             acks: ack_tx,
-            stop: stop.clone(),
+            stop: rx_stop.clone(),
             counters: counters.clone(),
         };
         let rx = std::thread::Builder::new()
@@ -236,6 +244,7 @@ impl FlightLink {
                 component_id: config.target_component,
             },
             period: config.setpoint_period(),
+            hand_back_timeout: config.hand_back_timeout(),
             controller: OffboardController::new(config, started),
             started,
             commands,
@@ -252,7 +261,7 @@ impl FlightLink {
         {
             Ok(tx) => tx,
             Err(source) => {
-                stop.store(true, Ordering::Relaxed);
+                rx_stop.store(true, Ordering::Relaxed);
                 let _ = rx.join();
                 return Err(LinkError::Spawn {
                     thread: "mavlink-tx",
@@ -263,6 +272,7 @@ impl FlightLink {
         tracing::info!(connection = %config.connection, rate_hz = config.setpoint_rate_hz, "MAVLink link started");
         Ok(Self {
             stop,
+            rx_stop,
             counters,
             rx: Some(rx),
             tx: Some(tx),
@@ -280,7 +290,8 @@ impl FlightLink {
             .all(|t| t.as_ref().is_some_and(|t| !t.is_finished()))
     }
 
-    /// Stops both threads (within about [`RX_POLL`]) and returns the final counters.
+    /// Hands PX4 back (within `hand_back_timeout_ms`), stops both threads (then within about
+    /// [`RX_POLL`]) and returns the final counters.
     pub fn stop(mut self) -> Result<LinkStats, LinkError> {
         self.shutdown()?;
         Ok(self.counters.snapshot())
@@ -288,7 +299,9 @@ impl FlightLink {
 
     fn shutdown(&mut self) -> Result<(), LinkError> {
         self.stop.store(true, Ordering::Relaxed);
+        // The rx thread reads PX4's answer to the hand-back: it ends after the tx thread.
         let tx = self.tx.take().map(JoinHandle::join);
+        self.rx_stop.store(true, Ordering::Relaxed);
         let rx = self.rx.take().map(JoinHandle::join);
         if matches!(tx, Some(Err(_))) {
             return Err(LinkError::Panicked("mavlink-tx"));
@@ -377,6 +390,7 @@ struct TxLoop {
     header: MavHeader,
     target: Target,
     period: Duration,
+    hand_back_timeout: Duration,
     controller: OffboardController,
     started: Instant,
     commands: LatestReader<VelocityCommand>,
@@ -408,8 +422,13 @@ impl TxLoop {
         let mut next_heartbeat = self.started;
         let mut last_setpoint: Option<Instant> = None;
         let mut telemetry = Telemetry::default();
-        while !self.stop.load(Ordering::Relaxed) {
+        let mut hand_back_until: Option<Instant> = None;
+        loop {
             let now = self.clock.now();
+            if hand_back_until.is_none() && self.stop.load(Ordering::Relaxed) {
+                self.controller.begin_hand_back();
+                hand_back_until = Some(now + self.hand_back_timeout);
+            }
             if now >= next_heartbeat {
                 if self.send(&setpoint::companion_heartbeat()) {
                     bump(&self.counters.heartbeats_sent);
@@ -429,6 +448,19 @@ impl TxLoop {
             if let Some(command) = self.controller.update(&telemetry, now) {
                 if self.send(&command) {
                     bump(&self.counters.commands_sent);
+                }
+            }
+            if let Some(until) = hand_back_until {
+                if self.controller.handed_back() {
+                    break;
+                }
+                if now >= until {
+                    tracing::warn!(
+                        timeout_ms = self.hand_back_timeout.as_millis() as u64,
+                        "PX4 did not take the vehicle back in time: stopping the setpoint stream \
+                         anyway (PX4's offboard-loss failsafe follows)"
+                    );
+                    break;
                 }
             }
 
@@ -474,6 +506,9 @@ impl TxLoop {
                 next_tick = now + self.period;
             }
             self.clock.sleep_until(next_tick);
+        }
+        for event in self.controller.events() {
+            log_event(&event);
         }
     }
 }

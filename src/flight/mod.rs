@@ -2,9 +2,9 @@
 //!
 //! - [`telemetry`]: pure parsing of PX4's messages into [`Telemetry`];
 //! - [`setpoint`]: pure builders of what we send (setpoints, heartbeat, commands);
-//! - [`offboard`]: the offboard state machine and the [`FlightHealth`] flags, time injected;
-//! - [`link`]: the rx and tx threads around them;
-//! - [`latest`]: the latest-value hand-off the threads use;
+//! - [`offboard`]: the offboard state machine, the hand-back at a stop and the [`FlightHealth`]
+//!   flags, time injected;
+//! - [`link`]: the rx and tx threads around them (hand-offs from [`crate::bus`]);
 //! - [`config`]: the `[flight]` config section.
 
 pub mod config;
@@ -13,7 +13,7 @@ pub mod offboard;
 pub mod setpoint;
 pub mod telemetry;
 
-pub use config::{ConnectionSpec, FlightConfig, TelemetryRates};
+pub use config::{ConnectionSpec, FlightConfig, OnExit, TelemetryRates};
 pub use link::{FlightLink, LinkError, LinkIo, LinkStats, SentSetpoint};
 pub use offboard::{FlightEvent, FlightHealth, OffboardController};
 pub use setpoint::{Target, VelocityCommand};

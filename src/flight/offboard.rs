@@ -8,6 +8,9 @@
 //! - we ask for OFFBOARD (and arm) only where the config allows it, once setpoints have streamed
 //!   for `engage_after_ms`, and only until PX4 has been seen in OFFBOARD once: after that a mode
 //!   change is the pilot's, and we never switch back on our own;
+//! - at a stop ([`OffboardController::begin_hand_back`]) setpoints hold, and if PX4 is in
+//!   OFFBOARD it is asked for the `[flight] on_exit` mode; the stream may end once PX4 has left
+//!   OFFBOARD or answered, so a planned stop is never an offboard loss;
 //! - commands go out one at a time (PX4's COMMAND_ACK names only the command, so two
 //!   SET_MESSAGE_INTERVALs in flight could not be told apart), with retries and backoff.
 
@@ -20,23 +23,28 @@ use mavlink::dialects::common::{
 };
 use mavlink::MessageData;
 
-use super::config::FlightConfig;
+use super::config::{FlightConfig, OnExit};
 use super::setpoint::{self, Target, VelocityCommand};
-use super::telemetry::{CommandAck, Telemetry};
+use super::telemetry::{px4_mode, CommandAck, Telemetry};
 
 /// A command we send PX4 and wait an acknowledgement for.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CommandKind {
-    MessageInterval { message_id: u32, rate_hz: f64 },
+    MessageInterval {
+        message_id: u32,
+        rate_hz: f64,
+    },
     SetModeOffboard,
     Arm,
+    /// The `[flight] on_exit` mode, at a stop.
+    HandBack(OnExit),
 }
 
 impl CommandKind {
     pub fn mav_cmd(&self) -> MavCmd {
         match self {
             Self::MessageInterval { .. } => MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            Self::SetModeOffboard => MavCmd::MAV_CMD_DO_SET_MODE,
+            Self::SetModeOffboard | Self::HandBack(_) => MavCmd::MAV_CMD_DO_SET_MODE,
             Self::Arm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         }
     }
@@ -50,6 +58,11 @@ impl CommandKind {
             } => setpoint::set_message_interval(target, message_id, rate_hz, confirmation),
             Self::SetModeOffboard => setpoint::set_mode_offboard(target, confirmation),
             Self::Arm => setpoint::arm_disarm(target, true, confirmation),
+            Self::HandBack(on_exit) => setpoint::set_mode_auto(
+                target,
+                on_exit.auto_sub_mode().unwrap_or(px4_mode::AUTO_LOITER),
+                confirmation,
+            ),
         }
     }
 }
@@ -91,6 +104,17 @@ pub enum FlightEvent {
         kind: CommandKind,
         failure: CommandFailure,
     },
+    /// The stream may stop: PX4 left OFFBOARD or answered the hand-back (or nothing was asked).
+    HandedBack,
+}
+
+/// Where a stop's hand-back stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum HandBack {
+    Flying,
+    /// Hold setpoints stream; the `on_exit` mode may be in flight.
+    Requested,
+    Done,
 }
 
 /// The flight link's health, for the supervisor. `Copy`, stamped, published every tx cycle.
@@ -143,6 +167,8 @@ pub struct OffboardController {
     ack_timeout: Duration,
     retries: u32,
     interval_requests: Vec<CommandKind>,
+    on_exit: OnExit,
+    hand_back: HandBack,
 
     queue: VecDeque<CommandKind>,
     in_flight: Option<InFlight>,
@@ -193,6 +219,8 @@ impl OffboardController {
             command_timeout: config.command_timeout(),
             ack_timeout: Duration::from_millis(config.command_ack_timeout_ms),
             retries: config.command_retries,
+            on_exit: config.on_exit,
+            hand_back: HandBack::Flying,
             queue: VecDeque::with_capacity(interval_requests.len() + 2),
             interval_requests,
             in_flight: None,
@@ -216,6 +244,9 @@ impl OffboardController {
     pub fn update(&mut self, telemetry: &Telemetry, now: Instant) -> Option<MavMessage> {
         self.update_heartbeat(telemetry, now);
         self.update_engagement();
+        if self.hand_back == HandBack::Requested && !self.px4_offboard {
+            self.finish_hand_back();
+        }
         self.request_engagement(now);
         self.next_transmission(now)
     }
@@ -234,7 +265,9 @@ impl OffboardController {
                 });
                 self.heartbeat_ever = true;
                 // PX4 may have rebooted while we did not hear it: ask for the streams again.
-                self.queue.extend(self.interval_requests.iter().copied());
+                if self.hand_back == HandBack::Flying {
+                    self.queue.extend(self.interval_requests.iter().copied());
+                }
             }
             (true, false) => {
                 self.events.push(FlightEvent::HeartbeatLost);
@@ -269,6 +302,37 @@ impl OffboardController {
         }
     }
 
+    /// Begins the hand-back of a stop: from now on setpoints hold, nothing else is asked for,
+    /// and if PX4 is in OFFBOARD the `[flight] on_exit` mode is requested next.
+    pub fn begin_hand_back(&mut self) {
+        if self.hand_back != HandBack::Flying {
+            return;
+        }
+        self.hand_back = HandBack::Requested;
+        self.queue.clear();
+        // A command still in flight would delay the hand-back by its retries; its late ack is
+        // ignored, since only the hand-back is in flight from now on.
+        self.in_flight = None;
+        if self.px4_offboard && self.on_exit != OnExit::LeaveToFailsafe {
+            self.queue.push_back(CommandKind::HandBack(self.on_exit));
+        } else {
+            self.finish_hand_back();
+        }
+    }
+
+    /// Whether the setpoint stream may stop without PX4 seeing an offboard loss (or, with
+    /// `on_exit = "none"`, because the user asked for PX4's failsafe).
+    pub fn handed_back(&self) -> bool {
+        self.hand_back == HandBack::Done
+    }
+
+    fn finish_hand_back(&mut self) {
+        if self.hand_back == HandBack::Requested {
+            self.hand_back = HandBack::Done;
+            self.events.push(FlightEvent::HandedBack);
+        }
+    }
+
     fn update_engagement(&mut self) {
         let engaged = self.heartbeat_ok && self.px4_offboard && self.armed;
         if engaged != self.engaged {
@@ -287,6 +351,9 @@ impl OffboardController {
     }
 
     fn request_engagement(&mut self, now: Instant) {
+        if self.hand_back != HandBack::Flying {
+            return;
+        }
         if !self.heartbeat_ok || now.saturating_duration_since(self.started) < self.engage_after {
             return;
         }
@@ -348,6 +415,10 @@ impl OffboardController {
         self.failed_commands += 1;
         self.events
             .push(FlightEvent::CommandFailed { kind, failure });
+        if matches!(kind, CommandKind::HandBack(_)) {
+            // Nothing more to try: PX4's offboard-loss failsafe takes over when we stop.
+            self.finish_hand_back();
+        }
     }
 
     /// Handles a COMMAND_ACK from PX4. Acks for commands not in flight (late duplicates) are
@@ -363,6 +434,9 @@ impl OffboardController {
             MavResult::MAV_RESULT_ACCEPTED => {
                 self.in_flight = None;
                 self.events.push(FlightEvent::CommandAccepted(flight.kind));
+                if matches!(flight.kind, CommandKind::HandBack(_)) {
+                    self.finish_hand_back();
+                }
             }
             MavResult::MAV_RESULT_IN_PROGRESS => {
                 flight.deadline = now + self.ack_timeout * 4;
@@ -390,7 +464,7 @@ impl OffboardController {
         }
         self.command_fresh = finite.is_some();
         match finite {
-            Some(command) if self.engaged => command,
+            Some(command) if self.engaged && self.hand_back == HandBack::Flying => command,
             _ => VelocityCommand::hold(now),
         }
     }
@@ -668,6 +742,100 @@ mod tests {
         assert_eq!(bench.events.last(), Some(&FlightEvent::Engaged));
         assert!(bench.controller.health(bench.now).is_healthy());
         bench.assert_forwards_the_policy();
+    }
+
+    /// The DO_SET_MODE commands sent as (param1, main mode, sub mode).
+    fn set_modes(bench: &Bench) -> Vec<(f32, f32, f32)> {
+        bench
+            .commands(MavCmd::MAV_CMD_DO_SET_MODE)
+            .iter()
+            .map(|c| (c.param1, c.param2, c.param3))
+            .collect()
+    }
+
+    #[test]
+    fn a_stop_in_offboard_asks_for_loiter_and_ends_when_px4_accepts() {
+        let mut bench = engaged_bench();
+        bench.assert_forwards_the_policy();
+        bench.controller.begin_hand_back();
+        bench.assert_holds();
+        bench.run_until(100);
+        assert_eq!(set_modes(&bench), [(1.0, 4.0, 3.0)], "AUTO.LOITER");
+        assert!(!bench.controller.handed_back(), "waits for PX4's answer");
+        bench.run_until(200);
+        assert_eq!(
+            set_modes(&bench).len(),
+            1,
+            "no retransmission before the ack timeout"
+        );
+        bench.ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_ACCEPTED);
+        assert!(bench.controller.handed_back());
+        assert_eq!(bench.events.last(), Some(&FlightEvent::HandedBack));
+        bench.assert_holds();
+    }
+
+    #[test]
+    fn a_stop_with_on_exit_land_asks_for_auto_land() {
+        let mut bench = Bench::new(FlightConfig {
+            on_exit: OnExit::Land,
+            ..FlightConfig::default()
+        });
+        bench.heartbeat(true, px4_mode::OFFBOARD);
+        bench.run_until(50);
+        bench.accept_intervals();
+        bench.controller.begin_hand_back();
+        bench.run_until(100);
+        assert_eq!(set_modes(&bench), [(1.0, 4.0, 6.0)], "AUTO.LAND");
+    }
+
+    #[test]
+    fn a_hand_back_also_ends_when_px4_leaves_offboard_or_refuses() {
+        // PX4 reports another mode before its ack arrives.
+        let mut bench = engaged_bench();
+        bench.controller.begin_hand_back();
+        bench.run_until(100);
+        bench.heartbeat(true, px4_mode::AUTO);
+        bench.run_until(150);
+        assert!(bench.controller.handed_back());
+
+        // PX4 refuses: nothing more to try, PX4's own failsafe takes over.
+        let mut bench = engaged_bench();
+        bench.controller.begin_hand_back();
+        bench.run_until(100);
+        bench.ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_DENIED);
+        assert!(bench.controller.handed_back());
+        assert_eq!(bench.controller.health(bench.now).failed_commands, 1);
+    }
+
+    #[test]
+    fn a_stop_outside_offboard_or_with_on_exit_none_asks_for_nothing() {
+        let mut bench = Bench::new(auto_config());
+        bench.heartbeat(false, px4_mode::POSCTL);
+        bench.run_until(50);
+        bench.accept_intervals();
+        bench.controller.begin_hand_back();
+        assert!(
+            bench.controller.handed_back(),
+            "PX4 is not ours to hand back"
+        );
+        bench.heartbeat(false, px4_mode::POSCTL);
+        bench.run_until(3_000);
+        assert!(
+            set_modes(&bench).is_empty(),
+            "and never asks for OFFBOARD after a stop"
+        );
+
+        let mut bench = Bench::new(FlightConfig {
+            on_exit: OnExit::LeaveToFailsafe,
+            ..FlightConfig::default()
+        });
+        bench.heartbeat(true, px4_mode::OFFBOARD);
+        bench.run_until(50);
+        bench.accept_intervals();
+        bench.controller.begin_hand_back();
+        bench.run_until(500);
+        assert!(bench.controller.handed_back());
+        assert!(set_modes(&bench).is_empty());
     }
 
     #[test]

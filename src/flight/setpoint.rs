@@ -211,6 +211,24 @@ pub fn set_mode_offboard(target: Target, confirmation: u8) -> MavMessage {
     )
 }
 
+/// MAV_CMD_DO_SET_MODE into a PX4 AUTO sub mode (`px4_mode::AUTO_LOITER`, `AUTO_LAND`).
+pub fn set_mode_auto(target: Target, sub_mode: u8, confirmation: u8) -> MavMessage {
+    command_long(
+        target,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        confirmation,
+        [
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+            f32::from(px4_mode::AUTO),
+            f32::from(sub_mode),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
+    )
+}
+
 /// MAV_CMD_COMPONENT_ARM_DISARM: param1 = 1 arms, 0 disarms (param2 = 0: no force).
 pub fn arm_disarm(target: Target, arm: bool, confirmation: u8) -> MavMessage {
     command_long(

@@ -22,6 +22,9 @@ pub mod px4_mode {
     pub const ACRO: u8 = 5;
     pub const OFFBOARD: u8 = 6;
     pub const STABILIZED: u8 = 7;
+    /// Sub modes of AUTO.
+    pub const AUTO_LOITER: u8 = 3;
+    pub const AUTO_LAND: u8 = 6;
 
     /// PX4 custom main mode from HEARTBEAT.custom_mode.
     pub fn main_mode(custom_mode: u32) -> u8 {
@@ -31,6 +34,26 @@ pub mod px4_mode {
     /// PX4 custom sub mode (meaningful in AUTO) from HEARTBEAT.custom_mode.
     pub fn sub_mode(custom_mode: u32) -> u8 {
         ((custom_mode >> 24) & 0xFF) as u8
+    }
+
+    /// PX4's name for a mode, as QGroundControl shows it (e.g. `AUTO.LOITER`).
+    pub fn name(main_mode: u8, sub_mode: u8) -> String {
+        let main = match main_mode {
+            MANUAL => "MANUAL",
+            ALTCTL => "ALTCTL",
+            POSCTL => "POSCTL",
+            AUTO => "AUTO",
+            ACRO => "ACRO",
+            OFFBOARD => "OFFBOARD",
+            STABILIZED => "STABILIZED",
+            other => return format!("mode {other}.{sub_mode}"),
+        };
+        match (main_mode, sub_mode) {
+            (AUTO, AUTO_LOITER) => "AUTO.LOITER".into(),
+            (AUTO, AUTO_LAND) => "AUTO.LAND".into(),
+            (AUTO, sub) => format!("AUTO.{sub}"),
+            _ => main.into(),
+        }
     }
 
     /// HEARTBEAT.custom_mode for a main mode (sub mode 0), as PX4 sends it.
@@ -348,6 +371,21 @@ mod tests {
         assert_eq!(px4_mode::main_mode(custom), px4_mode::AUTO);
         assert_eq!(px4_mode::sub_mode(custom), 3);
         assert_eq!(px4_mode::custom_mode(6), 0x0006_0000);
+    }
+
+    #[test]
+    fn px4_modes_are_named_as_qgroundcontrol_names_them() {
+        assert_eq!(
+            px4_mode::name(px4_mode::AUTO, px4_mode::AUTO_LOITER),
+            "AUTO.LOITER"
+        );
+        assert_eq!(
+            px4_mode::name(px4_mode::AUTO, px4_mode::AUTO_LAND),
+            "AUTO.LAND"
+        );
+        assert_eq!(px4_mode::name(px4_mode::OFFBOARD, 0), "OFFBOARD");
+        assert_eq!(px4_mode::name(px4_mode::AUTO, 9), "AUTO.9");
+        assert_eq!(px4_mode::name(42, 1), "mode 42.1");
     }
 
     #[test]

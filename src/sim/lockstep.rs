@@ -23,7 +23,7 @@ use crate::attention::GazeLnn;
 use crate::bus::Stamped;
 use crate::camera::Frame as CameraFrame;
 use crate::flight::setpoint::{velocity_setpoint, Target};
-use crate::flight::telemetry::{Applied, Source};
+use crate::flight::telemetry::{px4_mode, Applied, Source};
 use crate::flight::{FlightHealth, OffboardController, SentSetpoint, Telemetry, VelocityCommand};
 use crate::gimbal::emulator::{EmulatedServo, LoopbackPort, ServoBusEmulator};
 use crate::gimbal::{GimbalCommand, GimbalConfig, GimbalDriver, GimbalFeedback};
@@ -369,6 +369,26 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             break Ok(());
         }
     };
+    // The mission is over: hand PX4 back as the flight link does at a stop, streaming hold
+    // setpoints until PX4 has taken the vehicle or the hand-back timeout has passed.
+    if outcome.is_ok() {
+        link.controller.begin_hand_back();
+        let until = sim_time + runtime_config.flight.hand_back_timeout();
+        while !link.controller.handed_back() && sim_time < until {
+            clock.set(sim_time);
+            let now = clock.now();
+            link.exchange(sim_time, now, mission);
+            let _ = setpoint_tx.send(link.send_setpoint(None, sim_time, now));
+            mission
+                .vehicle
+                .set_setpoint(link.px4.vehicle_setpoint())
+                .context("the simulated PX4's setpoint")?;
+            mission
+                .vehicle
+                .advance(&mission.world, mission.step.as_secs_f64());
+            sim_time += mission.step;
+        }
+    }
     drop((log, setpoint_tx));
     let _ = logger.join();
     outcome?;
@@ -382,6 +402,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     figures.set_latency(&mut attention_ms, &mut policy_ms, &mut end_to_end_ms);
     Ok(Flown {
         offboard_engaged: mission_start.is_some(),
+        px4_mode_at_end: px4_mode::name(link.px4.main_mode(), link.px4.sub_mode()),
         px4,
         runtime: figures,
     })

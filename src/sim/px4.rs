@@ -31,12 +31,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::flight::setpoint::velocity_from_setpoint;
 use crate::flight::telemetry::px4_mode;
-use crate::time::{Clock, Stopwatch};
+use crate::time::Clock;
 
 use super::vehicle::{VehicleState, VelocitySetpoint};
-
-/// PX4 AUTO sub-mode LOITER (hold).
-pub const AUTO_LOITER_SUB_MODE: u8 = 3;
 
 /// Message ids of the streams the simulated PX4 sends.
 const HEARTBEAT_ID: u32 = 0;
@@ -117,7 +114,6 @@ pub struct Px4Sim {
     streams: [Stream; 5],
     stats: Px4Stats,
     events: Vec<Px4Event>,
-    last_odometry_us: Option<u64>,
     /// The instant sim time zero stands for, to stamp decoded setpoints.
     epoch: Instant,
 }
@@ -161,7 +157,6 @@ impl Px4Sim {
             ],
             stats: Px4Stats::default(),
             events: Vec::new(),
-            last_odometry_us: None,
             epoch: crate::time::MonotonicClock::new().zero(),
         }
     }
@@ -202,12 +197,6 @@ impl Px4Sim {
     /// The last setpoint received, whatever the mode (hold before any).
     pub fn last_setpoint(&self) -> VelocitySetpoint {
         self.last_setpoint
-    }
-
-    /// The `time_usec` of the last ODOMETRY sent, so a lock-step runner can wait for the
-    /// runtime to have received it.
-    pub fn last_odometry_us(&self) -> Option<u64> {
-        self.last_odometry_us
     }
 
     /// What the vehicle should track now: the last setpoint while armed in OFFBOARD, else hold.
@@ -251,7 +240,7 @@ impl Px4Sim {
         if silent_for > self.rules.offboard_loss_timeout {
             self.stats.offboard_losses += 1;
             self.events.push(Px4Event::OffboardLost);
-            self.set_mode(px4_mode::AUTO, AUTO_LOITER_SUB_MODE);
+            self.set_mode(px4_mode::AUTO, px4_mode::AUTO_LOITER);
         }
     }
 
@@ -352,7 +341,7 @@ impl Px4Sim {
                 let sub = if (0.0..=255.0).contains(&command.param3) {
                     command.param3 as u8
                 } else {
-                    AUTO_LOITER_SUB_MODE
+                    px4_mode::AUTO_LOITER
                 };
                 self.set_mode(px4_mode::AUTO, sub);
                 MavResult::MAV_RESULT_ACCEPTED
@@ -404,9 +393,6 @@ impl Px4Sim {
             let next = self.streams[i].next_due + interval;
             self.streams[i].next_due = if next <= now { now + interval } else { next };
             let message = self.message(self.streams[i].message_id, now, state, attitude);
-            if let MavMessage::ODOMETRY(odometry) = &message {
-                self.last_odometry_us = Some(odometry.time_usec);
-            }
             out.push(message);
         }
     }
@@ -501,10 +487,6 @@ pub struct Px4Endpoint {
     header: MavHeader,
     buffer: Vec<u8>,
     outgoing: Vec<MavMessage>,
-    /// Wall-clock arrival of the last setpoint (since bind) and the longest wall gap.
-    wall: Stopwatch,
-    last_setpoint_wall: Option<Duration>,
-    pub max_setpoint_gap_wall: Duration,
     pub send_errors: u64,
     pub decode_errors: u64,
 }
@@ -525,9 +507,6 @@ impl Px4Endpoint {
             },
             buffer: vec![0; 2048],
             outgoing: Vec::with_capacity(16),
-            wall: Stopwatch::start(),
-            last_setpoint_wall: None,
-            max_setpoint_gap_wall: Duration::ZERO,
             send_errors: 0,
             decode_errors: 0,
         })
@@ -563,13 +542,6 @@ impl Px4Endpoint {
             self.peer = Some(from);
             let mut reader = mavlink::MavlinkReader::new(&self.buffer[..n]);
             while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
-                if matches!(message, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)) {
-                    let wall = self.wall.elapsed();
-                    if let Some(last) = self.last_setpoint_wall {
-                        self.max_setpoint_gap_wall = self.max_setpoint_gap_wall.max(wall - last);
-                    }
-                    self.last_setpoint_wall = Some(wall);
-                }
                 if let Some(reply) = self.sim.handle(&message, now) {
                     self.outgoing.push(reply);
                 }
@@ -726,7 +698,7 @@ mod tests {
         px4.tick(ms(1560));
         assert!(!px4.in_offboard());
         assert_eq!(px4.main_mode(), px4_mode::AUTO);
-        assert_eq!(px4.sub_mode(), AUTO_LOITER_SUB_MODE);
+        assert_eq!(px4.sub_mode(), px4_mode::AUTO_LOITER);
         assert_eq!(px4.vehicle_setpoint().velocity.norm(), 0.0, "hold");
         assert_eq!(px4.stats().offboard_losses, 1);
         // The heartbeat reports AUTO.LOITER in PX4's custom-mode bits.
@@ -734,7 +706,7 @@ mod tests {
             unreachable!()
         };
         assert_eq!(px4_mode::main_mode(hb.custom_mode), px4_mode::AUTO);
-        assert_eq!(px4_mode::sub_mode(hb.custom_mode), AUTO_LOITER_SUB_MODE);
+        assert_eq!(px4_mode::sub_mode(hb.custom_mode), px4_mode::AUTO_LOITER);
         // Resuming the stream does not re-enter offboard by itself.
         stream(&mut px4, 1600, 1700, 1.0);
         assert!(!px4.in_offboard());

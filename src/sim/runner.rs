@@ -243,6 +243,8 @@ pub struct SimSummary {
     pub offboard_engaged: bool,
     pub offboard_rejected: u64,
     pub offboard_losses: u64,
+    /// PX4's mode once the runtime had stopped: the `[flight] on_exit` mode it handed back in.
+    pub px4_mode_at_end: String,
     pub setpoints_received: u64,
     /// Setpoints per wall-clock second as sent by the runtime's MAVLink thread.
     pub setpoint_rate_hz: f64,
@@ -420,6 +422,8 @@ impl RuntimeFigures {
 /// What an executor hands back besides the mission's own state.
 pub struct Flown {
     pub offboard_engaged: bool,
+    /// PX4's mode after the runtime stopped (AUTO.LOITER when it handed PX4 back).
+    pub px4_mode_at_end: String,
     pub px4: Px4Stats,
     pub runtime: RuntimeFigures,
 }
@@ -683,6 +687,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         offboard_engaged: flown.offboard_engaged,
         offboard_rejected: flown.px4.offboard_rejected,
         offboard_losses: flown.px4.offboard_losses,
+        px4_mode_at_end: flown.px4_mode_at_end.clone(),
         setpoints_received: flown.px4.setpoints,
         setpoint_rate_hz: r.setpoint_rate_hz,
         max_setpoint_gap_ms: r.max_setpoint_gap_ms,
@@ -827,7 +832,7 @@ pub fn format_summary(s: &SimSummary) -> String {
     format!(
         "world {} seed {} camera {:?} ({:?})\n\
          goal reached: {}  time {:.1} s  path {:.1} m  collisions {}  min obstacle distance {:.2} m\n\
-         offboard engaged: {} (rejected {}, losses {})  setpoints {:.1} Hz, max gap {:.0} ms wall / {:.0} ms sim\n\
+         offboard engaged: {} (rejected {}, losses {}), PX4 in {} at the end  setpoints {:.1} Hz, max gap {:.0} ms wall / {:.0} ms sim\n\
          frames {} (GazeLNN {}), dropped {}, rejected {}, held steps {}, failsafe events {}\n\
          latency: render {}; attention {}; policy {}; frame to setpoint {}\n\
          full grid:     {}\n\
@@ -845,6 +850,7 @@ pub fn format_summary(s: &SimSummary) -> String {
         s.offboard_engaged,
         s.offboard_rejected,
         s.offboard_losses,
+        s.px4_mode_at_end,
         s.setpoint_rate_hz,
         s.max_setpoint_gap_ms,
         s.max_setpoint_gap_sim_ms,

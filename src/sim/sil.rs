@@ -13,6 +13,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 
 use crate::bus::LatestWriter;
+use crate::flight::telemetry::px4_mode;
 use crate::gimbal::GimbalConfig;
 use crate::pipeline::flightlog::Stage;
 use crate::pipeline::{Runtime, RuntimeOptions};
@@ -171,8 +172,31 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             break Ok(());
         }
     };
-    // Stop the runtime (the link last), then count what the camera rendered last.
-    let summary = runtime.stop();
+    // Stop the runtime (the link last, after it has handed PX4 back), then count what the
+    // camera rendered last. The simulated PX4 keeps answering, and the vehicle keeps flying,
+    // while the runtime stops.
+    let stopping = std::thread::spawn(move || runtime.stop());
+    while !stopping.is_finished() {
+        clock.sleep_until(wall_start + sim_time);
+        px4.pump(
+            sim_time,
+            mission.vehicle.state(),
+            &mission.vehicle.attitude(),
+        );
+        if mission
+            .vehicle
+            .set_setpoint(px4.sim.vehicle_setpoint())
+            .is_ok()
+        {
+            mission
+                .vehicle
+                .advance(&mission.world, mission.step.as_secs_f64());
+        }
+        sim_time += mission.step;
+    }
+    let summary = stopping
+        .join()
+        .map_err(|_| anyhow::anyhow!("stopping the runtime panicked"))?;
     outcome?;
     if let Some(error) = summary.errors.first() {
         bail!("the runtime reported an error: {error}");
@@ -193,6 +217,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     };
     Ok(Flown {
         offboard_engaged: mission_started,
+        px4_mode_at_end: px4_mode::name(px4.sim.main_mode(), px4.sim.sub_mode()),
         px4: px4.sim.stats(),
         runtime: RuntimeFigures {
             frames: summary.frames,

@@ -5,7 +5,10 @@ It listens like PX4's onboard MAVLink instance, learns gazepilot's address from 
 then plays PX4: HEARTBEAT with PX4 custom modes (1 Hz, and at once on a mode or arming change),
 ODOMETRY and LOCAL_POSITION_NED at the rates asked for with MAV_CMD_SET_MESSAGE_INTERVAL, and
 COMMAND_ACK for every COMMAND_LONG. OFFBOARD is accepted only while setpoints are streaming, as
-PX4 does. It decodes everything gazepilot sends and writes a JSON report.
+PX4 does; AUTO.LOITER and AUTO.LAND are accepted at any time. In OFFBOARD, no setpoint for
+COM_OF_LOSS_T (1 s) is an offboard loss: it is recorded and the vehicle switches to AUTO.LOITER,
+as PX4's COM_OBL_RC_ACT does without RC. It decodes everything gazepilot sends and writes a JSON
+report.
 
 Usage: px4_peer.py --report PATH [--duration S] [--leave-offboard-at S]
 Prints "READY <port>" once bound, then "DONE" after writing the report.
@@ -29,7 +32,11 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 PX4_MAIN_MODE_POSCTL = 3
+PX4_MAIN_MODE_AUTO = 4
 PX4_MAIN_MODE_OFFBOARD = 6
+PX4_AUTO_SUB_MODES = {3: "LOITER", 6: "LAND"}
+PX4_AUTO_LOITER = 3
+OFFBOARD_LOSS_TIMEOUT_S = 1.0  # PX4's COM_OF_LOSS_T default
 # PX4 accepts OFFBOARD only with a recent setpoint stream; we ask for this many in the last second.
 SETPOINTS_NEEDED_FOR_OFFBOARD = 5
 # Where the vehicle "is": fixed values the Rust test checks it parsed.
@@ -42,14 +49,23 @@ YAW_RAD = 0.5
 class Px4State:
     armed: bool = False
     main_mode: int = PX4_MAIN_MODE_POSCTL
+    sub_mode: int = 0
     offboard_since: float | None = None
     offboard_left_at: float | None = None
     intervals_us: dict[int, float] = field(default_factory=dict)
     next_send: dict[int, float] = field(default_factory=dict)
 
 
-def custom_mode(main_mode: int) -> int:
-    return main_mode << 16
+def custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    return (sub_mode << 24) | (main_mode << 16)
+
+
+def mode_name(state: Px4State) -> str:
+    names = {3: "POSCTL", 4: "AUTO", 6: "OFFBOARD"}
+    name = names.get(state.main_mode, str(state.main_mode))
+    if state.main_mode == PX4_MAIN_MODE_AUTO:
+        name += "." + PX4_AUTO_SUB_MODES.get(state.sub_mode, str(state.sub_mode))
+    return name
 
 
 def base_mode(state: Px4State) -> int:
@@ -76,6 +92,7 @@ class Peer:
         self.heartbeats: list[dict[str, Any]] = []
         self.commands: list[dict[str, Any]] = []
         self.other: dict[str, int] = {}
+        self.offboard_losses: list[float] = []
         self.next_heartbeat = 0.0
 
     @property
@@ -94,7 +111,7 @@ class Peer:
             mavlink.MAV_TYPE_QUADROTOR,
             mavlink.MAV_AUTOPILOT_PX4,
             base_mode(self.state),
-            custom_mode(self.state.main_mode),
+            custom_mode(self.state.main_mode, self.state.sub_mode),
             mavlink.MAV_STATE_ACTIVE,
         )
         self.next_heartbeat = self.now() + 1.0
@@ -143,18 +160,23 @@ class Peer:
             self.state.intervals_us[msg_id] = float(msg.param2)
             result = mavlink.MAV_RESULT_ACCEPTED
         elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
-            wants_offboard = int(msg.param1) == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and (
-                int(msg.param2) == PX4_MAIN_MODE_OFFBOARD
+            custom = int(msg.param1) == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            wants_offboard = custom and int(msg.param2) == PX4_MAIN_MODE_OFFBOARD
+            wants_auto = (
+                custom
+                and int(msg.param2) == PX4_MAIN_MODE_AUTO
+                and int(msg.param3) in PX4_AUTO_SUB_MODES
             )
-            if not wants_offboard:
+            if wants_auto:
+                result = mavlink.MAV_RESULT_ACCEPTED
+                changed = self.set_mode(PX4_MAIN_MODE_AUTO, int(msg.param3))
+            elif not wants_offboard:
                 result = mavlink.MAV_RESULT_UNSUPPORTED
             elif self.recent_setpoints(now) < SETPOINTS_NEEDED_FOR_OFFBOARD:
                 result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             else:
                 result = mavlink.MAV_RESULT_ACCEPTED
-                if self.state.main_mode != PX4_MAIN_MODE_OFFBOARD:
-                    self.state.main_mode = PX4_MAIN_MODE_OFFBOARD
-                    changed = True
+                changed = self.set_mode(PX4_MAIN_MODE_OFFBOARD, 0)
         elif msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             arm = msg.param1 == 1.0
             result = mavlink.MAV_RESULT_ACCEPTED
@@ -174,6 +196,20 @@ class Peer:
         self.mav.command_ack_send(msg.command, result)
         if changed:
             self.mark_offboard(now)
+            self.send_heartbeat()
+
+    def set_mode(self, main_mode: int, sub_mode: int) -> bool:
+        changed = (main_mode, sub_mode) != (self.state.main_mode, self.state.sub_mode)
+        self.state.main_mode, self.state.sub_mode = main_mode, sub_mode
+        return changed
+
+    def check_offboard_loss(self, now: float) -> None:
+        if self.state.main_mode != PX4_MAIN_MODE_OFFBOARD:
+            return
+        last = self.setpoints[-1]["t"] if self.setpoints else 0.0
+        if now - last > OFFBOARD_LOSS_TIMEOUT_S:
+            self.offboard_losses.append(now)
+            self.set_mode(PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER)
             self.send_heartbeat()
 
     def mark_offboard(self, now: float) -> None:
@@ -213,7 +249,7 @@ class Peer:
 
     def leave_offboard(self, now: float) -> None:
         """The pilot flips the mode switch back to POSCTL."""
-        self.state.main_mode = PX4_MAIN_MODE_POSCTL
+        self.set_mode(PX4_MAIN_MODE_POSCTL, 0)
         self.state.offboard_left_at = now
         self.send_heartbeat()
 
@@ -236,6 +272,7 @@ class Peer:
             ):
                 left = True
                 self.leave_offboard(now)
+            self.check_offboard_loss(now)
             self.send_telemetry(now)
 
     def report(self) -> dict[str, Any]:
@@ -258,6 +295,8 @@ class Peer:
             "message_intervals_us": {str(k): v for k, v in self.state.intervals_us.items()},
             "offboard_since_s": self.state.offboard_since,
             "offboard_left_at_s": self.state.offboard_left_at,
+            "offboard_losses_s": self.offboard_losses,
+            "final_mode": mode_name(self.state),
             "other_messages": self.other,
             "setpoints": self.setpoints,
         }
