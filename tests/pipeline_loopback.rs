@@ -2,6 +2,11 @@
 //! (the mavlink crate, independent of gazepilot's flight module), the SCS servo emulator on a
 //! pseudo-terminal, and the replay fixture as the camera. Each failsafe is triggered and
 //! recovered; waits are bounded polls, never timing assertions on the pipeline's speed.
+//!
+//! Each fault's reaction times are measured and printed as `reaction` lines (fault to the first
+//! hold setpoint at PX4 and to the gimbal's centring goal at the servos, recovery to the first
+//! flying setpoint): `docs/deployment.md` tabulates them from
+//! `cargo test --release --test pipeline_loopback -- --nocapture --test-threads 1`.
 
 use std::net::UdpSocket;
 use std::path::Path;
@@ -301,10 +306,151 @@ fn triggered_and_cleared(summary: &Summary, reason: &str) -> bool {
     kinds.contains(&FailsafeEventKind::Triggered) && kinds.contains(&FailsafeEventKind::Cleared)
 }
 
+/// Every change of the servos' goal positions, stamped, sampled every millisecond.
+struct GoalRecorder {
+    changes: Arc<Mutex<Vec<(Instant, [u16; 2])>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl GoalRecorder {
+    fn start(servos: &Arc<PtyServoBus>) -> Self {
+        let changes = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (servos, changes, stop) = (servos.clone(), changes.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut last = None;
+                while !stop.load(Ordering::Relaxed) {
+                    let goals = {
+                        let bus = servos.bus();
+                        [1, 2].map(|id| bus.servo(id).map_or(0, |s| s.goal_position()))
+                    };
+                    if last != Some(goals) {
+                        last = Some(goals);
+                        changes.lock().unwrap().push((Instant::now(), goals));
+                    }
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            })
+        };
+        Self {
+            changes,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// After `t`, when the servos in `axes` (0 pan, 1 tilt) were first all at the centre;
+    /// `None` if they already were at `t` (nothing to measure) or never were.
+    fn centred_after(&self, t: Instant, axes: &[usize]) -> Option<Instant> {
+        let centre = centre_counts();
+        let centred = |goals: &[u16; 2]| axes.iter().all(|&i| goals[i] == centre[i]);
+        let changes = self.changes.lock().unwrap();
+        let before = changes.iter().rev().find(|(at, _)| *at <= t);
+        if before.is_none_or(|(_, goals)| centred(goals)) {
+            return None;
+        }
+        changes
+            .iter()
+            .find(|(at, goals)| *at >= t && centred(goals))
+            .map(|c| c.0)
+    }
+}
+
+impl Drop for GoalRecorder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// Waits until PX4 receives a flying (non-zero) setpoint after `t`; returns when it arrived.
+fn wait_moving(px4: &Px4StandIn, t: Instant, what: &str) -> Instant {
+    let deadline = Instant::now() + WAIT;
+    loop {
+        if let Some(r) = px4.since(t).iter().find(|r| !r.is_zero()) {
+            return r.at;
+        }
+        assert!(Instant::now() < deadline, "no flying setpoint after {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// One fault's reaction, printed as a `reaction` line for the docs' table.
+fn report_reaction(
+    px4: &Px4StandIn,
+    goals: Option<(&GoalRecorder, &[usize])>,
+    fault: &str,
+    detect_after: Duration,
+    injected: Instant,
+    cleared: Option<Instant>,
+) {
+    let ms = |d: Duration| format!("{:.0}", d.as_secs_f64() * 1e3);
+    // Measured only from flight: the last setpoint before the fault must have been flying.
+    let flying = px4
+        .since(injected - Duration::from_millis(500))
+        .iter()
+        .rev()
+        .find(|r| r.at < injected)
+        .is_some_and(|r| !r.is_zero());
+    let hold = px4
+        .since(injected)
+        .iter()
+        .find(|r| r.is_zero())
+        .filter(|_| flying)
+        .map(|r| r.at - injected);
+    let centring = goals
+        .and_then(|(g, axes)| g.centred_after(injected, axes))
+        .map(|t| t - injected);
+    let recovery =
+        cleared.and_then(|c| px4.since(c).iter().find(|r| !r.is_zero()).map(|r| r.at - c));
+    eprintln!(
+        "reaction | {fault} | {} | {} | {} | {} | {} |",
+        ms(detect_after),
+        hold.map_or("-".into(), ms),
+        hold.map_or("-".into(), |h| ms(h.saturating_sub(detect_after))),
+        centring.map_or("-".into(), ms),
+        recovery.map_or("-".into(), ms),
+    );
+}
+
+/// How old each input may get before its failsafe holds: a fault becomes detectable then.
+struct Ages {
+    camera: Duration,
+    attention: Duration,
+    telemetry: Duration,
+    /// The servo driver's timeout, after which the feedback says so.
+    servo: Duration,
+    heartbeat: Duration,
+}
+
+impl Ages {
+    fn of(config: &Config) -> Self {
+        let ms = Duration::from_millis;
+        Self {
+            camera: ms(config.failsafe.camera_max_age_ms),
+            attention: ms(config.failsafe.attention_max_age_ms),
+            telemetry: ms(config.failsafe.telemetry_max_age_ms),
+            servo: ms(config.gimbal.as_ref().map_or(0, |g| g.servo_timeout_ms)),
+            heartbeat: ms(config.flight.heartbeat_timeout_ms),
+        }
+    }
+}
+
+/// The servos' calibrated centre (pan, tilt) with `GimbalConfig`'s defaults: where a hold
+/// points the camera.
+fn centre_counts() -> [u16; 2] {
+    let gimbal = GimbalConfig::with_port("");
+    [gimbal.yaw.offset_counts, gimbal.pitch.offset_counts]
+}
+
 #[test]
 fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
     let px4 = Px4StandIn::start();
-    let servos = PtyServoBus::spawn(ServoBusEmulator::pan_tilt(1, 2)).unwrap();
+    let servos = Arc::new(PtyServoBus::spawn(ServoBusEmulator::pan_tilt(1, 2)).unwrap());
     let paused = Arc::new(AtomicBool::new(false));
     let blank = Arc::new(AtomicBool::new(false));
     let camera = PausableCamera {
@@ -316,6 +462,7 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
     let mut config = test_config(px4.port, true);
     config.gimbal = Some(GimbalConfig::with_port(servos.path()));
     config.log.flight_log = Some(dir.path().join("flight.jsonl"));
+    let ages = Ages::of(&config);
     let runtime = Runtime::start(config, Box::new(camera)).unwrap();
 
     // Not in offboard: setpoints stream from the start, and all of them are zero.
@@ -352,49 +499,68 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
         in_window.len()
     );
 
-    // Stale camera.
-    paused.store(true, Ordering::SeqCst);
-    let seen = wait_reason(&runtime, "camera_stale");
-    assert_holding_setpoints(&px4, seen, "a stale camera");
-    paused.store(false, Ordering::SeqCst);
-    wait_flying(&runtime, "camera_stale");
-
-    // Stale attention: frames still arrive, but GazeLNN has nothing to say about them.
-    blank.store(true, Ordering::SeqCst);
-    let seen = wait_reason(&runtime, "attention_stale");
-    assert!(
-        !runtime.status().reasons.contains(&"camera_stale"),
-        "only attention is stale"
+    // Each fault: injected while flying, seen, held, cleared, flying again.
+    let goals = GoalRecorder::start(&servos);
+    let fault_on =
+        |name: &str, reason: &str, detect_after: Duration, axes: &[usize], set: &dyn Fn(bool)| {
+            wait_moving(&px4, Instant::now(), "the previous recovery");
+            // Let the gimbal settle on a goal of the policy's (not a hold's centre) first.
+            std::thread::sleep(Duration::from_millis(200));
+            let injected = Instant::now();
+            set(true);
+            let seen = wait_reason(&runtime, reason);
+            assert_holding_setpoints(&px4, seen, name);
+            let cleared = Instant::now();
+            set(false);
+            wait_flying(&runtime, reason);
+            wait_moving(&px4, cleared, name);
+            report_reaction(
+                &px4,
+                Some((&goals, axes)),
+                name,
+                detect_after,
+                injected,
+                Some(cleared),
+            );
+        };
+    let fault = |name: &str, reason: &str, detect_after: Duration, set: &dyn Fn(bool)| {
+        fault_on(name, reason, detect_after, &[0, 1], set)
+    };
+    fault("stale camera", "camera_stale", ages.camera, &|on| {
+        paused.store(on, Ordering::SeqCst)
+    });
+    // Frames still arrive, but GazeLNN has nothing to say about them.
+    fault(
+        "stale attention",
+        "attention_stale",
+        ages.attention,
+        &|on| blank.store(on, Ordering::SeqCst),
     );
-    assert_holding_setpoints(&px4, seen, "stale attention");
-    blank.store(false, Ordering::SeqCst);
-    wait_flying(&runtime, "attention_stale");
-
-    // Stale telemetry: PX4's position and attitude stop (its heartbeat goes on).
-    px4.switches.telemetry.store(false, Ordering::SeqCst);
-    let seen = wait_reason(&runtime, "telemetry_stale");
-    assert_holding_setpoints(&px4, seen, "stale telemetry");
-    px4.switches.telemetry.store(true, Ordering::SeqCst);
-    wait_flying(&runtime, "telemetry_stale");
-
-    // Servo timeout: the pan servo stops answering.
-    servos.bus().servo_mut(1).unwrap().silent = true;
-    wait_reason(&runtime, "servo_timeout");
-    servos.bus().servo_mut(1).unwrap().silent = false;
-    wait_flying(&runtime, "servo_timeout");
-
-    // The pilot leaves offboard, then returns.
-    px4.switches.offboard.store(false, Ordering::SeqCst);
-    wait_reason(&runtime, "left_offboard");
-    px4.switches.offboard.store(true, Ordering::SeqCst);
-    wait_flying(&runtime, "left_offboard");
-
+    // PX4's position and attitude stop (its heartbeat goes on).
+    fault(
+        "stale telemetry",
+        "telemetry_stale",
+        ages.telemetry,
+        &|on| px4.switches.telemetry.store(!on, Ordering::SeqCst),
+    );
+    // The pan servo stops answering (and taking goals): the tilt servo shows the centring.
+    fault_on("servo timeout", "servo_timeout", ages.servo, &[1], &|on| {
+        servos.bus().servo_mut(1).unwrap().silent = on
+    });
+    // The pilot leaves offboard, then returns (seen at PX4's next heartbeat, 5 Hz here).
+    fault("offboard left", "left_offboard", Duration::ZERO, &|on| {
+        px4.switches.offboard.store(!on, Ordering::SeqCst)
+    });
     // PX4's heartbeat stops (the telemetry stream goes on).
-    px4.switches.heartbeat.store(false, Ordering::SeqCst);
-    let seen = wait_reason(&runtime, "heartbeat_lost");
-    assert_holding_setpoints(&px4, seen, "a lost heartbeat");
-    px4.switches.heartbeat.store(true, Ordering::SeqCst);
-    wait_flying(&runtime, "heartbeat_lost");
+    fault("heartbeat lost", "heartbeat_lost", ages.heartbeat, &|on| {
+        px4.switches.heartbeat.store(!on, Ordering::SeqCst)
+    });
+    // The link is gone: nothing arrives from PX4 at all.
+    fault("link gone", "telemetry_stale", ages.telemetry, &|on| {
+        px4.switches.heartbeat.store(!on, Ordering::SeqCst);
+        px4.switches.telemetry.store(!on, Ordering::SeqCst);
+    });
+    drop(goals);
 
     let summary = runtime.stop();
     assert!(summary.errors.is_empty(), "{:?}", summary.errors);
@@ -450,12 +616,14 @@ struct SwitchablePolicy {
     nan: Arc<AtomicBool>,
     panic_after: Option<u32>,
     calls: Arc<AtomicU32>,
+    panicked_at: Arc<Mutex<Option<Instant>>>,
 }
 
 impl Policy for SwitchablePolicy {
     fn act(&mut self, _obs: &Observation) -> Action {
         let calls = self.calls.fetch_add(1, Ordering::SeqCst) + 1;
         if self.panic_after.is_some_and(|n| calls > n) {
+            *self.panicked_at.lock().unwrap() = Some(Instant::now());
             panic!("test policy exploded on call {calls}");
         }
         let mut action = Action::HOLD;
@@ -477,6 +645,7 @@ fn a_nan_action_holds_until_the_policy_is_sane_again() {
         nan: nan.clone(),
         panic_after: None,
         calls: Arc::default(),
+        panicked_at: Arc::default(),
     };
     let runtime = Runtime::start_with(
         test_config(px4.port, false),
@@ -488,11 +657,23 @@ fn a_nan_action_holds_until_the_policy_is_sane_again() {
     )
     .unwrap();
     wait_flying(&runtime, "start-up");
+    wait_moving(&px4, Instant::now(), "start-up");
+    let injected = Instant::now();
     nan.store(true, Ordering::SeqCst);
     let seen = wait_reason(&runtime, "action_invalid");
     assert_holding_setpoints(&px4, seen, "NaN actions");
+    let cleared = Instant::now();
     nan.store(false, Ordering::SeqCst);
     wait_flying(&runtime, "action_invalid");
+    wait_moving(&px4, cleared, "NaN actions");
+    report_reaction(
+        &px4,
+        None,
+        "NaN action",
+        Duration::ZERO,
+        injected,
+        Some(cleared),
+    );
     let summary = runtime.stop();
     assert!(summary.rejected_actions > 0);
     assert!(
@@ -507,11 +688,12 @@ fn a_nan_action_holds_until_the_policy_is_sane_again() {
 fn a_panicking_policy_latches_the_failsafe_and_reports_an_error() {
     let px4 = Px4StandIn::start();
     px4.engage(true);
-    let calls = Arc::new(AtomicU32::new(0));
+    let panicked_at = Arc::new(Mutex::new(None));
     let policy = SwitchablePolicy {
         nan: Arc::default(),
         panic_after: Some(15),
-        calls: calls.clone(),
+        calls: Arc::default(),
+        panicked_at: panicked_at.clone(),
     };
     let runtime = Runtime::start_with(
         test_config(px4.port, false),
@@ -532,6 +714,15 @@ fn a_panicking_policy_latches_the_failsafe_and_reports_an_error() {
     assert!(runtime.failure().is_some());
     // Latched: the hold stays and hold setpoints keep streaming.
     assert_holding_setpoints(&px4, seen, "a panicked policy");
+    let panicked_at = panicked_at.lock().unwrap().expect("the policy panicked");
+    report_reaction(
+        &px4,
+        None,
+        "policy thread panics",
+        Duration::ZERO,
+        panicked_at,
+        None,
+    );
     let summary = runtime.stop();
     assert!(
         summary.errors.iter().any(|e| e.contains("panicked")),

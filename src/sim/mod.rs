@@ -1,6 +1,12 @@
-//! The built-in simulator's pure pieces: a world, a camera renderer, a multicopter, voxel
-//! statistics and a top-down map. The protocol peers (simulated PX4 over MAVLink, the servo
-//! bus) build on these.
+//! The built-in simulator (`gazepilot sim`).
+//!
+//! - pure pieces: a [`world`], a ray-cast camera ([`render`], [`camera`]), a multicopter
+//!   ([`vehicle`]), [`voxels`] statistics and a [`topdown`] map;
+//! - the runtime's peers: a simulated PX4 ([`px4`]: its rules, and a UDP endpoint) and the SCS
+//!   servos ([`servos`]: their motion, and a pty bus);
+//! - a mission and its outputs ([`runner`], [`sweep`]), flown by one of two executors of the
+//!   flight core: [`lockstep`] (in memory on a manual clock, deterministic) or [`sil`] (the
+//!   threaded runtime over UDP and a pty, in real time).
 //!
 //! # Frames and units
 //! - **World**: NED like PX4's LOCAL_NED, metres: x north, y east, z down. The floor is the
