@@ -306,9 +306,12 @@ fn triggered_and_cleared(summary: &Summary, reason: &str) -> bool {
     kinds.contains(&FailsafeEventKind::Triggered) && kinds.contains(&FailsafeEventKind::Cleared)
 }
 
+/// Goal positions (pan, tilt) from the moment they took effect.
+type GoalChanges = Vec<(Instant, [u16; 2])>;
+
 /// Every change of the servos' goal positions, stamped, sampled every millisecond.
 struct GoalRecorder {
-    changes: Arc<Mutex<Vec<(Instant, [u16; 2])>>>,
+    changes: Arc<Mutex<GoalChanges>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
