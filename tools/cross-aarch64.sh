@@ -3,7 +3,11 @@
 # with Debian's rustc and cross linker, runs its tests under QEMU, checks that it predicts the
 # x86-64 build's fixations, and packages it as a .deb.
 #
-#   tools/cross-aarch64.sh [build|test|agree|package|binfmt|all]   (default: all)
+#   tools/cross-aarch64.sh [build|test|agree|goal|package|binfmt|all]   (default: all)
+#
+# `goal` (not part of `all`: about 25 minutes under QEMU on 2 cores) flies the whole default
+# mission on both architectures and checks that the aarch64 flight reaches the goal as the same
+# flight.
 #
 # Installs what is missing from Debian (as root, as on the project's machines): rustc-web 1.96
 # with its arm64 standard library, gcc-aarch64-linux-gnu, qemu-user-static. rustup's toolchain
@@ -86,6 +90,23 @@ agree() {
   python3 tools/same_flight.py "$dir/x86_64-sim.json" "$dir/aarch64-sim.json"
 }
 
+goal() {
+  step "the default mission to its goal on both architectures"
+  cargo build --release --quiet
+  local dir
+  dir=$(mktemp -d)
+  target/release/gazepilot sim --json >"$dir/x86_64-sim.json"
+  qemu-aarch64-static "$BINARY" sim --json >"$dir/aarch64-sim.json"
+  python3 - "$dir/aarch64-sim.json" <<'PY'
+import json, sys
+flight = json.load(open(sys.argv[1]))
+if not flight["goal_reached"]:
+    sys.exit(f"the aarch64 flight did not reach the goal: {flight}")
+print(f"aarch64: goal reached in {flight['time_s']:.1f} s, PX4 in {flight['px4_mode_at_end']} at the end")
+PY
+  python3 tools/same_flight.py "$dir/x86_64-sim.json" "$dir/aarch64-sim.json"
+}
+
 package() {
   step "Debian packages"
   tools/package-deb.sh arm64 "$BINARY"
@@ -98,8 +119,9 @@ case $what in
   build) build ;;
   test) run_tests ;;
   agree) agree ;;
+  goal) goal ;;
   package) package ;;
   binfmt) ;;
   all) build; run_tests; agree; package ;;
-  *) echo "usage: $0 [build|test|agree|package|binfmt|all]" >&2; exit 2 ;;
+  *) echo "usage: $0 [build|test|agree|goal|package|binfmt|all]" >&2; exit 2 ;;
 esac
