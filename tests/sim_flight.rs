@@ -166,9 +166,9 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
 /// The paper's comparison: on the same world and seed the active camera, aimed at GazeLNN's
 /// fixations with inhibition of return and exploratory saccades, sees more of the world through
 /// the fixation heatmap than the fixed forward camera. Flown in the warehouse, where the margin
-/// (1.25x at seed 1) leaves room for another CPU's rounding to change a chaotic flight; the
-/// README's sweep has every world and seed (with recipe 2's GazeLNN the active camera saw more in
-/// seven of nine pairs; not in the corridor at seeds 1 and 2).
+/// (1.32x at seed 1) leaves room for another CPU's rounding to change a chaotic flight; the
+/// README's sweep has every world and seed (the active camera saw more in eight of nine pairs;
+/// not in the corridor at seed 1).
 #[test]
 fn active_camera_sees_more_fixation_voxels_than_static() {
     let active = fly(CameraMode::Active, Some("warehouse"));
