@@ -47,7 +47,6 @@ impl ServoPort for FuzzPort<'_> {
 }
 
 fuzz_target!(|data: &[u8]| {
-    // SAFETY of the lifetime dance avoided: the port borrows `data` for this call only.
     let port = FuzzPort { replies: data };
     let clock = ManualClock::new(0);
     let config = GimbalConfig::with_port("");
