@@ -6,13 +6,18 @@
 //! bounded channel. The rx thread and the tx thread lock only the connection's own reader and
 //! writer halves, which they do not share.
 //!
+//! A lost port (a USB adapter unplugged, a socket gone) shows as read errors: after
+//! [`LOST_AFTER_ERRORS`] in a row the rx thread reopens the connection with backoff
+//! ([`REOPEN_BACKOFF`] doubling to [`REOPEN_BACKOFF_MAX`]) and swaps it in for both threads, while
+//! the heartbeat failsafe holds the vehicle.
+//!
 //! Stopping hands PX4 back first: the tx thread streams hold setpoints and asks for the
 //! `[flight] on_exit` mode until PX4 has taken the vehicle or `hand_back_timeout_ms` passed, while
 //! the rx thread keeps reading PX4's answer; only then do both threads end.
 
 use std::io;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -36,6 +41,30 @@ use crate::time::ClockRef;
 const RX_POLL: Duration = Duration::from_millis(100);
 /// Our heartbeat period (MAVLink's 1 Hz convention).
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+/// Read errors in a row (not timeouts) after which the port counts as lost and is reopened.
+pub const LOST_AFTER_ERRORS: u32 = 3;
+/// The first wait between reopening attempts, doubled after each failure up to the maximum.
+pub const REOPEN_BACKOFF: Duration = Duration::from_millis(100);
+pub const REOPEN_BACKOFF_MAX: Duration = Duration::from_secs(2);
+
+/// The connection both threads use; the rx thread replaces it when the port was lost.
+struct SharedConnection {
+    current: RwLock<Arc<Connection<MavMessage>>>,
+}
+
+impl SharedConnection {
+    fn get(&self) -> Arc<Connection<MavMessage>> {
+        // A panic while swapping leaves the old connection in place: still usable.
+        self.current
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    fn replace(&self, connection: Connection<MavMessage>) {
+        *self.current.write().unwrap_or_else(|e| e.into_inner()) = Arc::new(connection);
+    }
+}
 
 /// Why the link could not start or did not stop cleanly.
 #[derive(Debug, thiserror::Error)]
@@ -94,6 +123,7 @@ struct Counters {
     rejected: AtomicU64,
     acks_dropped: AtomicU64,
     log_dropped: AtomicU64,
+    reopens: AtomicU64,
 }
 
 /// A snapshot of the link's counters.
@@ -113,6 +143,8 @@ pub struct LinkStats {
     pub rejected: u64,
     pub acks_dropped: u64,
     pub log_dropped: u64,
+    /// Times the connection was lost and opened again.
+    pub reopens: u64,
 }
 
 impl Counters {
@@ -130,6 +162,7 @@ impl Counters {
             rejected: get(&self.rejected),
             acks_dropped: get(&self.acks_dropped),
             log_dropped: get(&self.log_dropped),
+            reopens: get(&self.reopens),
         }
     }
 }
@@ -194,7 +227,9 @@ impl FlightLink {
             connection: config.connection.clone(),
             source,
         })?;
-        let connection = Arc::new(connection);
+        let connection = Arc::new(SharedConnection {
+            current: RwLock::new(Arc::new(connection)),
+        });
         let stop = Arc::new(AtomicBool::new(false));
         let rx_stop = Arc::new(AtomicBool::new(false));
         let counters = Arc::new(Counters::default());
@@ -215,6 +250,8 @@ impl FlightLink {
         let rx = RxLoop {
             clock: clock.clone(),
             connection: connection.clone(),
+            spec,
+            name: config.connection.clone(),
             polls,
             source,
             telemetry: telemetry_out,
@@ -323,7 +360,10 @@ impl Drop for FlightLink {
 
 struct RxLoop {
     clock: ClockRef,
-    connection: Arc<Connection<MavMessage>>,
+    connection: Arc<SharedConnection>,
+    spec: ConnectionSpec,
+    /// The `connection` string, for the log.
+    name: String,
     polls: bool,
     source: Source,
     telemetry: LatestWriter<Telemetry>,
@@ -333,14 +373,49 @@ struct RxLoop {
 }
 
 impl RxLoop {
+    /// Opens the connection again until it works (or the link stops), waiting longer after each
+    /// failure, and swaps it in for both threads.
+    fn reopen(&self, error: &MessageReadError) {
+        tracing::warn!(
+            connection = %self.name,
+            "MAVLink link lost ({error}): reopening; the heartbeat failsafe holds meanwhile"
+        );
+        let mut backoff = REOPEN_BACKOFF;
+        for attempt in 1u32.. {
+            // Wait in short steps, so a stop is not delayed by a long backoff.
+            let step = RX_POLL.min(backoff);
+            for _ in 0..(backoff.as_millis() / step.as_millis()).max(1) {
+                if self.stop.load(Ordering::Relaxed) {
+                    return;
+                }
+                std::thread::sleep(step);
+            }
+            match open(&self.spec) {
+                Ok((connection, _)) => {
+                    self.connection.replace(connection);
+                    bump(&self.counters.reopens);
+                    tracing::info!(connection = %self.name, attempt, "MAVLink link reopened");
+                    return;
+                }
+                Err(error) => {
+                    tracing::debug!(connection = %self.name, attempt, "reopening failed: {error}");
+                    backoff = (backoff * 2).min(REOPEN_BACKOFF_MAX);
+                }
+            }
+        }
+    }
+
     fn run(self) {
         let mut telemetry = Telemetry::default();
+        let mut errors_in_a_row = 0u32;
         while !self.stop.load(Ordering::Relaxed) {
+            let connection = self.connection.get();
             let received = if self.polls {
-                self.connection.try_recv()
+                connection.try_recv()
             } else {
-                self.connection.recv()
+                connection.recv()
             };
+            drop(connection);
             let (header, message) = match received {
                 Ok(frame) => frame,
                 Err(MessageReadError::Io(e))
@@ -357,12 +432,19 @@ impl RxLoop {
                         tracing::warn!(count, "MAVLink receive error: {error}");
                     }
                     if matches!(error, MessageReadError::Io(_)) {
-                        // A broken port would otherwise spin this thread.
-                        std::thread::sleep(RX_POLL);
+                        errors_in_a_row += 1;
+                        if errors_in_a_row >= LOST_AFTER_ERRORS {
+                            self.reopen(&error);
+                            errors_in_a_row = 0;
+                        } else {
+                            // A broken port would otherwise spin this thread.
+                            std::thread::sleep(RX_POLL);
+                        }
                     }
                     continue;
                 }
             };
+            errors_in_a_row = 0;
             let now = self.clock.now();
             bump(&self.counters.received);
             match telemetry.apply(&header, &message, self.source, now) {
@@ -386,7 +468,7 @@ impl RxLoop {
 
 struct TxLoop {
     clock: ClockRef,
-    connection: Arc<Connection<MavMessage>>,
+    connection: Arc<SharedConnection>,
     header: MavHeader,
     target: Target,
     period: Duration,
@@ -404,7 +486,7 @@ struct TxLoop {
 
 impl TxLoop {
     fn send(&self, message: &MavMessage) -> bool {
-        match self.connection.send(&self.header, message) {
+        match self.connection.get().send(&self.header, message) {
             Ok(written) => written > 0,
             Err(error) => {
                 let count = bump(&self.counters.send_errors);
