@@ -143,6 +143,8 @@ pub struct RuntimeConfig {
     pub policy_rate_hz: f64,
     /// Goal position in LOCAL_NED metres (north, east, down).
     pub goal_ned_m: [f32; 3],
+    /// `SCHED_FIFO` priority of the core thread (failsafes and policy), 1..=90; 0 = normal.
+    pub realtime_priority: u8,
 }
 
 impl Default for RuntimeConfig {
@@ -150,6 +152,7 @@ impl Default for RuntimeConfig {
         Self {
             policy_rate_hz: 10.0,
             goal_ned_m: [0.0, 0.0, 0.0],
+            realtime_priority: 0,
         }
     }
 }
@@ -311,6 +314,13 @@ impl Config {
                 "runtime.goal_ned_m",
                 format!("{:?}", r.goal_ned_m),
                 "three finite metres within +-10000",
+            );
+        }
+        if r.realtime_priority > crate::sched::MAX_PRIORITY {
+            reject(
+                "runtime.realtime_priority",
+                r.realtime_priority.to_string(),
+                "0 (off) ..= 90",
             );
         }
     }

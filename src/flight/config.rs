@@ -43,6 +43,9 @@ pub struct FlightConfig {
     /// At a stop, hold setpoints stream until PX4 answers the `on_exit` mode change or this
     /// much time has passed.
     pub hand_back_timeout_ms: u64,
+    /// `SCHED_FIFO` priority of the MAVLink threads (1..=90), so that load elsewhere cannot
+    /// starve PX4's setpoint stream; 0 = normal scheduling.
+    pub realtime_priority: u8,
     /// Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL.
     pub telemetry: TelemetryRates,
 }
@@ -113,6 +116,7 @@ impl Default for FlightConfig {
             command_retries: 4,
             on_exit: OnExit::Hold,
             hand_back_timeout_ms: 2000,
+            realtime_priority: 0,
             telemetry: TelemetryRates::default(),
         }
     }
@@ -266,6 +270,13 @@ impl FlightConfig {
             10_000,
             "ms (how long a stop waits for PX4 to take the vehicle back)",
         );
+        if self.realtime_priority > crate::sched::MAX_PRIORITY {
+            check.reject(
+                "realtime_priority",
+                self.realtime_priority,
+                format!("expected 0 (off) ..= {}", crate::sched::MAX_PRIORITY),
+            );
+        }
         if self.command_retries > 10 {
             check.reject("command_retries", self.command_retries, "expected 0..=10");
         }

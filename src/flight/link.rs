@@ -247,6 +247,7 @@ impl FlightLink {
             component_id: config.target_component,
         };
 
+        let priority = config.realtime_priority;
         let rx = RxLoop {
             clock: clock.clone(),
             connection: connection.clone(),
@@ -261,7 +262,10 @@ impl FlightLink {
         };
         let rx = std::thread::Builder::new()
             .name("mavlink-rx".into())
-            .spawn(move || rx.run())
+            .spawn(move || {
+                crate::sched::request_realtime("mavlink-rx", priority);
+                rx.run()
+            })
             .map_err(|source| LinkError::Spawn {
                 thread: "mavlink-rx",
                 source,
@@ -294,8 +298,10 @@ impl FlightLink {
         };
         let tx = match std::thread::Builder::new()
             .name("mavlink-tx".into())
-            .spawn(move || tx.run())
-        {
+            .spawn(move || {
+                crate::sched::request_realtime("mavlink-tx", priority);
+                tx.run()
+            }) {
             Ok(tx) => tx,
             Err(source) => {
                 rx_stop.store(true, Ordering::Relaxed);

@@ -409,12 +409,16 @@ impl Runtime {
             .context("cannot start the flight-log thread")?;
 
         let mut stages = Vec::new();
-        let mut spawn = |name: &'static str, pace: Pace, body: Box<dyn FnMut() -> Flow + Send>| {
+        let mut spawn = |name: &'static str,
+                         pace: Pace,
+                         priority: u8,
+                         body: Box<dyn FnMut() -> Flow + Send>| {
             let (failed, log, clock_for_panic) = (shared.clone(), log.clone(), clock.clone());
             let handle = spawn_stage(
                 name,
                 clock.clone(),
                 pace,
+                priority,
                 shared.stop.clone(),
                 move |message| failed.fail(&log, clock_for_panic.now(), message),
                 body,
@@ -425,6 +429,7 @@ impl Runtime {
         spawn(
             "camera",
             Pace::SelfPaced,
+            0,
             Box::new(CameraStage::new(camera, frames, &shared, &log, &clock).into_body()),
         )?;
         let attention_enabled = model.is_some();
@@ -441,6 +446,7 @@ impl Runtime {
             spawn(
                 "attention",
                 Pace::SelfPaced,
+                0,
                 Box::new(move || stage.cycle()),
             )?;
         }
@@ -448,6 +454,7 @@ impl Runtime {
             .failsafe
             .supervisor_rate_hz
             .max(config.runtime.policy_rate_hz);
+        let core_priority = config.runtime.realtime_priority;
         let mut core_stage = CoreStage {
             core,
             clock: clock.clone(),
@@ -470,6 +477,7 @@ impl Runtime {
         spawn(
             "core",
             Pace::Every(Duration::from_secs_f64(1.0 / rate_hz)),
+            core_priority,
             Box::new(move || core_stage.cycle()),
         )?;
         drop(log);

@@ -1,5 +1,6 @@
 //! The one stage runner of the flight executor: every thread of the pipeline is a stage body
-//! run here, which owns its pacing, its stop check and its panic capture.
+//! run here, which owns its pacing, its scheduling priority, its stop check and its panic
+//! capture.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -37,6 +38,7 @@ pub fn spawn_stage(
     name: &'static str,
     clock: ClockRef,
     pace: Pace,
+    realtime_priority: u8,
     stop: Arc<AtomicBool>,
     on_panic: impl FnOnce(String) + Send + 'static,
     mut body: impl FnMut() -> Flow + Send + 'static,
@@ -44,6 +46,7 @@ pub fn spawn_stage(
     std::thread::Builder::new()
         .name(name.into())
         .spawn(move || {
+            crate::sched::request_realtime(name, realtime_priority);
             let mut next = clock.now();
             let run = catch_unwind(AssertUnwindSafe(|| {
                 while !stop.load(Ordering::Acquire) {
@@ -103,6 +106,7 @@ mod tests {
             "counter",
             clock.clone(),
             Pace::Every(Duration::from_secs(1)),
+            0,
             stop.clone(),
             |_| {},
             move || {
@@ -123,6 +127,7 @@ mod tests {
             "exploder",
             clock,
             Pace::SelfPaced,
+            0,
             stop,
             move |message| *sink.lock().unwrap() = Some(message),
             || panic!("boom"),

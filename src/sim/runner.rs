@@ -328,6 +328,7 @@ fn runtime_config(
         runtime: RuntimeConfig {
             policy_rate_hz: s.policy_hz,
             goal_ned_m: goal.cast::<f32>().into(),
+            ..RuntimeConfig::default()
         },
         ..Config::default()
     })

@@ -1,0 +1,77 @@
+//! Thread scheduling: a real-time priority (`SCHED_FIFO`) for the threads that keep PX4's
+//! setpoint stream and the policy going while other processes load the CPU.
+//!
+//! Where the system refuses (no `CAP_SYS_NICE`, no `LimitRTPRIO` in the systemd unit), the
+//! thread logs why and runs at normal priority: a refused priority is not a reason not to fly.
+
+use std::io;
+
+/// The highest priority a config may ask for; 99 is left to the kernel's own watchdogs.
+pub const MAX_PRIORITY: u8 = 90;
+
+/// Gives the calling thread `SCHED_FIFO` at `priority` (1..=[`MAX_PRIORITY`]); 0 leaves it alone.
+pub fn set_realtime_priority(priority: u8) -> io::Result<()> {
+    if priority == 0 {
+        return Ok(());
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority.min(MAX_PRIORITY)),
+    };
+    // SAFETY: pthread_self() is the calling thread; `param` outlives the call.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::from_raw_os_error(rc))
+    }
+}
+
+/// [`set_realtime_priority`] for the thread `name`, logging the outcome instead of failing.
+pub fn request_realtime(name: &str, priority: u8) {
+    if priority == 0 {
+        return;
+    }
+    match set_realtime_priority(priority) {
+        Ok(()) => tracing::info!(thread = name, priority, "real-time priority (SCHED_FIFO)"),
+        Err(error) => tracing::warn!(
+            thread = name,
+            priority,
+            "real-time priority refused ({error}); running at normal priority (the systemd \
+             unit grants it with LimitRTPRIO)"
+        ),
+    }
+}
+
+/// The calling thread's scheduling policy and priority.
+pub fn current() -> io::Result<(i32, i32)> {
+    let mut policy = 0;
+    let mut param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: both out-pointers are valid for the call.
+    let rc = unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
+    if rc == 0 {
+        Ok((policy, param.sched_priority))
+    } else {
+        Err(io::Error::from_raw_os_error(rc))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_leaves_the_thread_alone_and_a_priority_is_applied_or_refused_with_a_reason() {
+        std::thread::spawn(|| {
+            let before = current().unwrap();
+            set_realtime_priority(0).unwrap();
+            assert_eq!(current().unwrap(), before);
+            match set_realtime_priority(5) {
+                Ok(()) => assert_eq!(current().unwrap(), (libc::SCHED_FIFO, 5)),
+                // Without the privilege (EPERM) the thread stays as it was.
+                Err(_) => assert_eq!(current().unwrap(), before),
+            }
+        })
+        .join()
+        .unwrap();
+    }
+}
