@@ -23,8 +23,11 @@ def differences(a: object, b: object, path: str = "") -> list[str]:
             out += differences(a.get(key), b.get(key), f"{path}.{key}")
         return out
     if isinstance(a, float) or isinstance(b, float):
-        numbers = isinstance(a, (int, float)) and isinstance(b, (int, float))
-        if numbers and math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-9):
+        if (
+            isinstance(a, (int, float))
+            and isinstance(b, (int, float))
+            and math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-9)
+        ):
             return []
     elif a == b:
         return []
