@@ -193,16 +193,17 @@ pub fn set_message_interval(
     )
 }
 
-/// MAV_CMD_DO_SET_MODE into PX4 OFFBOARD: param1 = custom mode enabled (1), param2 = main mode 6.
-pub fn set_mode_offboard(target: Target, confirmation: u8) -> MavMessage {
+/// MAV_CMD_DO_SET_MODE into a PX4 custom mode: param1 = custom mode enabled (1), param2 = the
+/// main mode, param3 = the sub mode (meaningful in AUTO).
+fn set_mode(target: Target, main_mode: u8, sub_mode: u8, confirmation: u8) -> MavMessage {
     command_long(
         target,
         MavCmd::MAV_CMD_DO_SET_MODE,
         confirmation,
         [
             MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
-            f32::from(px4_mode::OFFBOARD),
-            0.0,
+            f32::from(main_mode),
+            f32::from(sub_mode),
             0.0,
             0.0,
             0.0,
@@ -211,22 +212,14 @@ pub fn set_mode_offboard(target: Target, confirmation: u8) -> MavMessage {
     )
 }
 
+/// MAV_CMD_DO_SET_MODE into PX4 OFFBOARD (main mode 6).
+pub fn set_mode_offboard(target: Target, confirmation: u8) -> MavMessage {
+    set_mode(target, px4_mode::OFFBOARD, 0, confirmation)
+}
+
 /// MAV_CMD_DO_SET_MODE into a PX4 AUTO sub mode (`px4_mode::AUTO_LOITER`, `AUTO_LAND`).
 pub fn set_mode_auto(target: Target, sub_mode: u8, confirmation: u8) -> MavMessage {
-    command_long(
-        target,
-        MavCmd::MAV_CMD_DO_SET_MODE,
-        confirmation,
-        [
-            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
-            f32::from(px4_mode::AUTO),
-            f32::from(sub_mode),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ],
-    )
+    set_mode(target, px4_mode::AUTO, sub_mode, confirmation)
 }
 
 /// MAV_CMD_COMPONENT_ARM_DISARM: param1 = 1 arms, 0 disarms (param2 = 0: no force).
