@@ -357,12 +357,10 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         }
 
         // Physics.
-        if let Err(error) = mission.vehicle.set_setpoint(link.px4.vehicle_setpoint()) {
-            break Err(anyhow::Error::new(error).context("the simulated PX4's setpoint"));
+        if let Err(error) = mission.fly_vehicle(link.px4.vehicle_setpoint()) {
+            break Err(error);
         }
-        let dt = mission.step.as_secs_f64();
-        mission.vehicle.advance(&mission.world, dt);
-        servos.step(dt);
+        servos.step(mission.step.as_secs_f64());
         sim_time += mission.step;
         step_index += 1;
         if mission_start.is_some() && mission.after_step() {
@@ -379,13 +377,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             let now = clock.now();
             link.exchange(sim_time, now, mission);
             let _ = setpoint_tx.send(link.send_setpoint(None, sim_time, now));
-            mission
-                .vehicle
-                .set_setpoint(link.px4.vehicle_setpoint())
-                .context("the simulated PX4's setpoint")?;
-            mission
-                .vehicle
-                .advance(&mission.world, mission.step.as_secs_f64());
+            mission.fly_vehicle(link.px4.vehicle_setpoint())?;
             sim_time += mission.step;
         }
     }

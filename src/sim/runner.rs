@@ -33,7 +33,7 @@ use super::px4::Px4Stats;
 use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Renderer};
 use super::servos::{ServoMotion, ServoParams};
 use super::topdown::{save_topdown, TopDownLayers};
-use super::vehicle::{Vehicle, VehicleParams};
+use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
 use super::voxels::{HeatmapMask, HitSummary, VoxelStatistics};
 use super::world::World;
 
@@ -629,6 +629,15 @@ impl Mission {
                 .strip
                 .push(strip_row(frame, fixations, heatmap, self.heatmap_size));
         }
+        Ok(())
+    }
+
+    /// One step of the vehicle's physics, tracking what the simulated PX4 commands now.
+    pub fn fly_vehicle(&mut self, setpoint: VelocitySetpoint) -> Result<()> {
+        self.vehicle
+            .set_setpoint(setpoint)
+            .context("the simulated PX4's setpoint")?;
+        self.vehicle.advance(&self.world, self.step.as_secs_f64());
         Ok(())
     }
 

@@ -160,12 +160,10 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             }
         }
         // Physics.
-        if let Err(error) = mission.vehicle.set_setpoint(px4.sim.vehicle_setpoint()) {
-            break Err(anyhow::Error::new(error).context("the simulated PX4's setpoint"));
+        if let Err(error) = mission.fly_vehicle(px4.sim.vehicle_setpoint()) {
+            break Err(error);
         }
-        let dt = mission.step.as_secs_f64();
-        mission.vehicle.advance(&mission.world, dt);
-        servos.step(dt);
+        servos.step(mission.step.as_secs_f64());
         sim_time += mission.step;
         mission_steps += 1;
         if mission.after_step() {
@@ -183,15 +181,8 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             mission.vehicle.state(),
             &mission.vehicle.attitude(),
         );
-        if mission
-            .vehicle
-            .set_setpoint(px4.sim.vehicle_setpoint())
-            .is_ok()
-        {
-            mission
-                .vehicle
-                .advance(&mission.world, mission.step.as_secs_f64());
-        }
+        // The mission's outcome is already decided: a bad setpoint here only stops the vehicle.
+        let _ = mission.fly_vehicle(px4.sim.vehicle_setpoint());
         sim_time += mission.step;
     }
     let summary = stopping
