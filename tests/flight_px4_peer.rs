@@ -10,7 +10,7 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use gazepilot::bus::LatestWriter;
+use gazepilot::bus::{LatestReader, LatestWriter};
 use gazepilot::flight::{
     FlightConfig, FlightHealth, FlightLink, LinkIo, OnExit, Telemetry, TelemetryRates,
     VelocityCommand,
@@ -138,6 +138,38 @@ fn start_peer(
     (peer, port)
 }
 
+/// A started link and our ends of its hand-offs.
+struct Started {
+    link: FlightLink,
+    commands: LatestWriter<VelocityCommand>,
+    telemetry: LatestReader<Telemetry>,
+    health: LatestReader<FlightHealth>,
+}
+
+fn start_link(config: &FlightConfig) -> Started {
+    let mut commands = LatestWriter::new();
+    let mut telemetry = LatestWriter::<Telemetry>::new();
+    let mut health = LatestWriter::<FlightHealth>::new();
+    let (telemetry_out, health_out) = (telemetry.reader(), health.reader());
+    let link = FlightLink::start(
+        config,
+        LinkIo {
+            clock: gazepilot::time::MonotonicClock::shared(),
+            commands: commands.reader(),
+            telemetry,
+            health,
+            setpoint_log: None,
+        },
+    )
+    .expect("link starts");
+    Started {
+        link,
+        commands,
+        telemetry: telemetry_out,
+        health: health_out,
+    }
+}
+
 fn f32s(value: &Value) -> Vec<f32> {
     value
         .as_array()
@@ -186,22 +218,12 @@ fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
         },
         ..FlightConfig::default()
     };
-    let mut commands = LatestWriter::new();
-    let mut telemetry = LatestWriter::<Telemetry>::new();
-    let mut health = LatestWriter::<FlightHealth>::new();
-    let mut telemetry_out = telemetry.reader();
-    let mut health_out = health.reader();
-    let link = FlightLink::start(
-        &config,
-        LinkIo {
-            clock: gazepilot::time::MonotonicClock::shared(),
-            commands: commands.reader(),
-            telemetry,
-            health,
-            setpoint_log: None,
-        },
-    )
-    .expect("link starts");
+    let Started {
+        link,
+        commands,
+        telemetry: mut telemetry_out,
+        health: mut health_out,
+    } = start_link(&config);
 
     // The policy: a constant command, refreshed like a 50 Hz producer would.
     let command = |stamp| VelocityCommand {
@@ -359,20 +381,12 @@ fn fly_and_stop(on_exit: OnExit) -> (Duration, Value) {
         on_exit,
         ..FlightConfig::default()
     };
-    let mut commands = LatestWriter::new();
-    let mut health = LatestWriter::<FlightHealth>::new();
-    let mut health_out = health.reader();
-    let link = FlightLink::start(
-        &config,
-        LinkIo {
-            clock: gazepilot::time::MonotonicClock::shared(),
-            commands: commands.reader(),
-            telemetry: LatestWriter::new(),
-            health,
-            setpoint_log: None,
-        },
-    )
-    .expect("link starts");
+    let Started {
+        link,
+        commands,
+        health: mut health_out,
+        ..
+    } = start_link(&config);
     let started = Instant::now();
     let mut engaged = false;
     while started.elapsed() < stop_at {
