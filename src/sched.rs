@@ -42,22 +42,23 @@ pub fn request_realtime(name: &str, priority: u8) {
     }
 }
 
-/// The calling thread's scheduling policy and priority.
-pub fn current() -> io::Result<(i32, i32)> {
-    let mut policy = 0;
-    let mut param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: both out-pointers are valid for the call.
-    let rc = unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
-    if rc == 0 {
-        Ok((policy, param.sched_priority))
-    } else {
-        Err(io::Error::from_raw_os_error(rc))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The calling thread's scheduling policy and priority.
+    fn current() -> io::Result<(i32, i32)> {
+        let mut policy = 0;
+        let mut param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: both out-pointers are valid for the call.
+        let rc =
+            unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
+        if rc == 0 {
+            Ok((policy, param.sched_priority))
+        } else {
+            Err(io::Error::from_raw_os_error(rc))
+        }
+    }
 
     #[test]
     fn zero_leaves_the_thread_alone_and_a_priority_is_applied_or_refused_with_a_reason() {
