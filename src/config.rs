@@ -17,7 +17,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::attention::{AttentionConfig, ModelSource};
 
@@ -31,9 +31,10 @@ use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::PerceptionConfig;
 use crate::policy::PolicyConfig;
+use crate::recording::{FoxgloveConfig, RecordingConfig, TopicRates};
 
 /// The whole config file.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub camera: CameraConfig,
@@ -49,7 +50,7 @@ pub struct Config {
 }
 
 /// The `[attention]` table.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AttentionSection {
     /// Run GazeLNN (off: the policy sees an empty heatmap and the camera stays forward-aimed).
@@ -96,7 +97,7 @@ impl AttentionSection {
 }
 
 /// The `[failsafe]` table: how old each input may be before the supervisor holds.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FailsafeConfig {
     pub camera_max_age_ms: u64,
@@ -128,15 +129,33 @@ impl Default for FailsafeConfig {
 }
 
 /// The `[log]` table.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LogConfig {
     /// JSON-lines flight log; absent = no file (the summary is still printed).
     pub flight_log: Option<PathBuf>,
+    /// MCAP recording for Foxglove and `gazepilot replay`; absent = none. Never overwritten.
+    pub recording: Option<PathBuf>,
+    /// Messages per second on each recorded topic.
+    pub rates: TopicRates,
+    /// The live view over the Foxglove WebSocket protocol.
+    pub foxglove: FoxgloveConfig,
+}
+
+impl LogConfig {
+    /// What the recorder writes and serves.
+    pub fn recording(&self) -> RecordingConfig {
+        RecordingConfig {
+            path: self.recording.clone(),
+            overwrite: false,
+            rates: self.rates,
+            foxglove: self.foxglove.clone(),
+        }
+    }
 }
 
 /// The `[runtime]` table.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// Policy thread rate (the policy was trained at 10 Hz).
@@ -222,12 +241,14 @@ impl Config {
     /// the runtime's tables).
     pub fn validate(&self) -> Result<(), Vec<ConfigIssue>> {
         let mut issues = Vec::new();
-        let tables: [(&str, Option<&dyn Validate>); 5] = [
+        let tables: [(&str, Option<&dyn Validate>); 7] = [
             ("camera", Some(&self.camera)),
             ("perception", Some(&self.perception)),
             ("policy", Some(&self.policy)),
             ("flight", Some(&self.flight)),
             ("gimbal", self.gimbal.as_ref().map(|g| g as &dyn Validate)),
+            ("log.rates", Some(&self.log.rates)),
+            ("log.foxglove", Some(&self.log.foxglove)),
         ];
         for (at, table) in tables {
             if let Some(table) = table {

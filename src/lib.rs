@@ -14,6 +14,7 @@ pub mod gimbal;
 pub mod perception;
 pub mod pipeline;
 pub mod policy;
+pub mod recording;
 pub mod sched;
 pub mod sim;
 pub mod stats;

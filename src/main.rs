@@ -32,6 +32,8 @@ enum Command {
     CheckConfig(cli::check_config::CheckConfigArgs),
     /// Record the configured camera's frames for replay.
     Record(cli::record::RecordArgs),
+    /// Run a recorded flight (MCAP) through the flight core again and compare its commands.
+    Replay(cli::replay::ReplayArgs),
     /// Fly the runtime against the built-in simulator (simulated PX4, servos, camera).
     Sim(cli::sim::SimArgs),
 }
@@ -54,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::CheckConfig(args) => cli::check_config::run(args),
         Command::Record(args) => cli::record::run(args),
         Command::Sim(args) => cli::sim::run(args),
+        Command::Replay(args) => cli::replay::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

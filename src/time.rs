@@ -157,6 +157,66 @@ impl Stopwatch {
     }
 }
 
+/// Instants in recordings: written as nanoseconds since a clock's zero, read back onto another.
+///
+/// An `Instant` has no meaning outside its process, so a recorded stamp is an offset from the
+/// recording clock's [`Clock::zero`], and replay maps it onto its own clock's zero. Offsets are
+/// integers, so every difference between two stamps survives the trip exactly. The zero is
+/// set for the duration of one (de)serialisation with [`with_zero`]; use the module in
+/// `#[serde(with = "crate::time::stamp")]` (and [`stamp::option`] for `Option<Instant>`).
+pub mod stamp {
+    use std::cell::Cell;
+    use std::time::{Duration, Instant};
+
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    thread_local! {
+        static ZERO: Cell<Option<Instant>> = const { Cell::new(None) };
+    }
+
+    /// Runs `f` with `zero` as the origin of the stamps it writes or reads.
+    pub fn with_zero<T>(zero: Instant, f: impl FnOnce() -> T) -> T {
+        let previous = ZERO.with(|z| z.replace(Some(zero)));
+        let result = f();
+        ZERO.with(|z| z.set(previous));
+        result
+    }
+
+    fn zero<E: std::fmt::Display>(make: impl FnOnce(&'static str) -> E) -> Result<Instant, E> {
+        ZERO.with(Cell::get)
+            .ok_or_else(|| make("a recorded stamp needs time::stamp::with_zero around it"))
+    }
+
+    pub fn serialize<S: Serializer>(at: &Instant, s: S) -> Result<S::Ok, S::Error> {
+        let zero = zero(serde::ser::Error::custom)?;
+        let ns = u64::try_from(at.saturating_duration_since(zero).as_nanos()).unwrap_or(u64::MAX);
+        ns.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Instant, D::Error> {
+        let zero = zero(serde::de::Error::custom)?;
+        Ok(zero + Duration::from_nanos(u64::deserialize(d)?))
+    }
+
+    pub mod option {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(at: &Option<Instant>, s: S) -> Result<S::Ok, S::Error> {
+            match at {
+                Some(at) => s.serialize_some(&Wrapped(*at)),
+                None => s.serialize_none(),
+            }
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Instant>, D::Error> {
+            Ok(Option::<Wrapped>::deserialize(d)?.map(|w| w.0))
+        }
+
+        #[derive(Serialize, Deserialize)]
+        struct Wrapped(#[serde(with = "super")] Instant);
+    }
+}
+
 /// An arbitrary instant for unit tests that need an origin and no clock.
 #[cfg(test)]
 pub fn test_instant() -> Instant {
@@ -166,6 +226,36 @@ pub fn test_instant() -> Instant {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn recorded_stamps_keep_their_differences_on_another_zero() {
+        #[derive(serde::Serialize, serde::Deserialize)]
+        struct Stamps {
+            #[serde(with = "stamp")]
+            at: Instant,
+            #[serde(with = "stamp::option")]
+            seen: Option<Instant>,
+        }
+        let zero = test_instant();
+        let stamps = Stamps {
+            at: zero + Duration::from_nanos(1_234_567_891),
+            seen: Some(zero + Duration::from_nanos(7)),
+        };
+        let text = stamp::with_zero(zero, || serde_json::to_string(&stamps)).unwrap();
+        assert_eq!(text, r#"{"at":1234567891,"seen":7}"#);
+        let other = zero + Duration::from_secs(100);
+        let back: Stamps = stamp::with_zero(other, || serde_json::from_str(&text)).unwrap();
+        assert_eq!(back.at - other, Duration::from_nanos(1_234_567_891));
+        assert_eq!(
+            back.at - back.seen.unwrap(),
+            stamps.at - stamps.seen.unwrap()
+        );
+        let none: Stamps =
+            stamp::with_zero(other, || serde_json::from_str(r#"{"at":0,"seen":null}"#)).unwrap();
+        assert_eq!(none.seen, None);
+        let unset = serde_json::to_string(&stamps).unwrap_err().to_string();
+        assert!(unset.contains("with_zero"), "{unset}");
+    }
 
     #[test]
     fn manual_clock_moves_only_when_told_and_clones_share_it() {

@@ -33,7 +33,7 @@ pub enum AttentionError {
 }
 
 /// Inference settings; the defaults are the flight settings.
-#[derive(Debug, Clone, serde::Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AttentionConfig {
     /// CfC time step between fixations, in units of the training set's mean fixation duration

@@ -11,9 +11,10 @@ use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 use std::time::{Duration, Instant};
 
 /// A value with the monotonic time it was produced.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Stamped<T> {
     pub value: T,
+    #[serde(with = "crate::time::stamp")]
     pub at: Instant,
 }
 

@@ -5,5 +5,6 @@ pub mod latency;
 pub mod metrics;
 pub mod predict;
 pub mod record;
+pub mod replay;
 pub mod run;
 pub mod sim;

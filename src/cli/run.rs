@@ -32,6 +32,9 @@ pub struct RunArgs {
     /// Write the JSON-lines flight log here (overrides `[log] flight_log`).
     #[arg(long, value_name = "FILE")]
     pub flight_log: Option<PathBuf>,
+    /// Record the flight as MCAP here (overrides `[log] recording`; never overwrites a file).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
     /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S")]
     pub seconds: Option<f64>,
@@ -78,6 +81,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             Some(gimbal) => gimbal.port = port,
             None => config.gimbal = Some(GimbalConfig::with_port(port)),
         }
+    }
+    if let Some(path) = args.record {
+        config.log.recording = Some(path);
     }
     if let Some(path) = args.flight_log {
         config.log.flight_log = Some(path);

@@ -45,6 +45,13 @@ pub struct SimArgs {
     /// Print the summary as one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Write an MCAP recording (Foxglove, `gazepilot replay`) of the runtime's side to FILE.
+    #[arg(long, value_name = "FILE", conflicts_with = "compare")]
+    pub record: Option<PathBuf>,
+    /// Serve the recording's channels live over the Foxglove WebSocket protocol, e.g.
+    /// 127.0.0.1:8765.
+    #[arg(long, value_name = "HOST:PORT", conflicts_with = "compare")]
+    pub live: Option<String>,
     /// Fly the static and then the active camera on the same world and seed, side by side.
     #[arg(long)]
     pub compare: bool,
@@ -96,6 +103,8 @@ pub fn run(args: SimArgs) -> Result<()> {
         }),
         out_dir: args.out.clone(),
         progress: !args.json,
+        record: args.record.clone(),
+        live: args.live.clone(),
     };
     if args.compare && (args.seeds.is_some() || args.worlds.is_some()) {
         return sweep(&config, options, &args);

@@ -88,9 +88,10 @@ pub enum LinkError {
 }
 
 /// A setpoint as it went out, for the flight log.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SentSetpoint {
     pub command: VelocityCommand,
+    #[serde(with = "crate::time::stamp")]
     pub sent_at: Instant,
     pub engaged: bool,
 }

@@ -118,8 +118,9 @@ enum HandBack {
 }
 
 /// The flight link's health, for the supervisor. `Copy`, stamped, published every tx cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct FlightHealth {
+    #[serde(with = "crate::time::stamp")]
     pub stamp: Instant,
     /// A PX4 heartbeat arrived within the configured timeout.
     pub heartbeat_ok: bool,

@@ -12,7 +12,7 @@ use mavlink::dialects::common::{
 use super::telemetry::px4_mode;
 
 /// A velocity and yaw-rate command in PX4's LOCAL_NED frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VelocityCommand {
     /// North velocity, m/s.
     pub vn: f32,
@@ -23,6 +23,7 @@ pub struct VelocityCommand {
     /// Yaw rate, rad/s (positive turns clockwise seen from above).
     pub yaw_rate: f32,
     /// When the producer made it (monotonic).
+    #[serde(with = "crate::time::stamp")]
     pub stamp: Instant,
 }
 

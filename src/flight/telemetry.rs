@@ -63,7 +63,7 @@ pub mod px4_mode {
 }
 
 /// Where the vehicle is with respect to the ground (EXTENDED_SYS_STATE.landed_state).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum LandedState {
     #[default]
     Unknown,
@@ -86,13 +86,19 @@ impl From<MavLandedState> for LandedState {
 }
 
 /// Arrival time (monotonic, our clock) of the last accepted message of each kind.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct LastSeen {
+    #[serde(with = "crate::time::stamp::option")]
     pub heartbeat: Option<Instant>,
+    #[serde(with = "crate::time::stamp::option")]
     pub odometry: Option<Instant>,
+    #[serde(with = "crate::time::stamp::option")]
     pub local_position: Option<Instant>,
+    #[serde(with = "crate::time::stamp::option")]
     pub attitude: Option<Instant>,
+    #[serde(with = "crate::time::stamp::option")]
     pub extended_sys_state: Option<Instant>,
+    #[serde(with = "crate::time::stamp::option")]
     pub command_ack: Option<Instant>,
 }
 
@@ -100,7 +106,7 @@ pub struct LastSeen {
 ///
 /// Position and velocity are in PX4's LOCAL_NED frame (metres, m/s); the attitude rotates the
 /// body FRD frame into LOCAL_NED.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Telemetry {
     pub position_ned: Vector3<f32>,
     pub velocity_ned: Vector3<f32>,

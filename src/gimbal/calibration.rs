@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::scs::{MAX_SERVO_ID, POSITION_MAX};
 use crate::bus::ConfigIssue;
@@ -64,7 +64,7 @@ impl AxisCalibration {
 }
 
 /// One axis as written in the config: its servo and its calibration.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AxisConfig {
     pub servo_id: u8,
     pub offset_counts: u16,
@@ -143,7 +143,8 @@ impl AxisConfig {
 }
 
 /// The `[gimbal]` section: the servo bus and both axes.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+// Written out whole, it reads back through the same optional-field form.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(from = "RawGimbalConfig")]
 pub struct GimbalConfig {
     /// Serial device of the servo bus, e.g. a USB adapter at /dev/ttyUSB0.

@@ -84,23 +84,24 @@ pub fn open_port(config: &GimbalConfig) -> Result<serialport::TTYPort, GimbalErr
 }
 
 /// Commanded camera angles in degrees (clamped to the soft limits by the driver).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct GimbalCommand {
     pub yaw_deg: f64,
     pub pitch_deg: f64,
 }
 
 /// One valid potentiometer reading.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AxisReading {
     pub raw: u16,
     pub angle_deg: f64,
     /// When the reply arrived.
+    #[serde(with = "crate::time::stamp")]
     pub at: Instant,
 }
 
 /// Per-axis state in the feedback.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AxisFeedback {
     /// The goal sent this cycle (raw counts, after clamping).
     pub goal_raw: u16,
@@ -111,7 +112,7 @@ pub struct AxisFeedback {
 }
 
 /// Cumulative bus counters since the thread started.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct BusCounters {
     pub cycles: u64,
     /// Cycles that took longer than one period.
@@ -133,7 +134,7 @@ pub struct BusCounters {
 }
 
 /// What the serial thread publishes every cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GimbalFeedback {
     pub yaw: AxisFeedback,
     pub pitch: AxisFeedback,

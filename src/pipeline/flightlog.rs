@@ -102,6 +102,8 @@ pub struct FlightLog {
     out: Option<BufWriter<File>>,
     latencies: [Vec<f32>; 6],
     totals: LogTotals,
+    /// The recorder, which gets every setpoint too.
+    recorder: Option<crate::recording::Recorder>,
 }
 
 impl FlightLog {
@@ -121,7 +123,14 @@ impl FlightLog {
             out,
             latencies: Default::default(),
             totals: LogTotals::default(),
+            recorder: None,
         })
+    }
+
+    /// Hands every setpoint on to `recorder` as well.
+    pub fn with_recorder(mut self, recorder: Option<crate::recording::Recorder>) -> Self {
+        self.recorder = recorder;
+        self
     }
 
     fn t_ms(&self, at: Instant) -> f64 {
@@ -141,6 +150,9 @@ impl FlightLog {
     }
 
     pub fn setpoint(&mut self, sent: &SentSetpoint) {
+        if let Some(recorder) = &self.recorder {
+            recorder.send(crate::recording::writer::Entry::Setpoint(*sent));
+        }
         let c = &sent.command;
         let line = json!({"t_ms": self.t_ms(sent.sent_at), "type": "setpoint",
             "vn": c.vn, "ve": c.ve, "vd": c.vd, "yaw_rate": c.yaw_rate, "engaged": sent.engaged});

@@ -34,6 +34,7 @@ use crate::camera::{CameraSource, Frame, FrameStatus};
 use crate::config::Config;
 use crate::flight::{FlightHealth, FlightLink, LinkIo, LinkStats, Telemetry, VelocityCommand};
 use crate::gimbal::{GimbalCommand, GimbalFeedback, GimbalThread};
+use crate::recording::{RecorderThread, Recording, RecordingSummary, TickRecorder};
 use crate::tick::failsafe::{reason, FailsafeEvent};
 use crate::tick::{AttentionInput, Core, FrameInput, TickInputs};
 use crate::time::{ClockRef, MonotonicClock, Stopwatch};
@@ -54,6 +55,8 @@ pub struct RuntimeOptions {
     pub waypoints: Option<LatestReader<nalgebra::Vector3<f32>>>,
     /// Makes [`Runtime::take_observers`] return readers of the pipeline's slots.
     pub observe: bool,
+    /// Replace an existing `[log] recording` file (the simulator's) instead of refusing.
+    pub overwrite_recording: bool,
 }
 
 /// Readers of the pipeline's own hand-off slots, for whoever watches the flight (the
@@ -230,6 +233,8 @@ pub struct Summary {
     pub errors: Vec<String>,
     pub log_lines: u64,
     pub log_records_dropped: u64,
+    /// The MCAP recording, when `[log] recording` or the live view was on.
+    pub recording: Option<RecordingSummary>,
 }
 
 impl Summary {
@@ -259,6 +264,19 @@ impl Summary {
                 stage.p99_ms
             );
         }
+        if let Some(r) = &self.recording {
+            let messages: u64 = r.messages.values().sum();
+            let path = r
+                .path
+                .as_ref()
+                .map_or("(live view only)".into(), |p| p.display().to_string());
+            text += &format!(
+                "  recording {path}: {messages} messages, {:.1} MB ({:.1} MB a minute), {} dropped\n",
+                r.bytes as f64 / 1e6,
+                r.mb_per_minute,
+                r.dropped
+            );
+        }
         for error in &self.errors {
             text += &format!("  error: {error}\n");
         }
@@ -274,6 +292,7 @@ pub struct Runtime {
     link: Option<Arc<FlightLink>>,
     gimbal: Option<Arc<GimbalThread>>,
     logger: Option<JoinHandle<flightlog::LogTotals>>,
+    recorder: Option<RecorderThread>,
     observers: Option<Observers>,
 }
 
@@ -298,6 +317,13 @@ impl Runtime {
         let started = clock.now();
         // A recording (or the simulator) knows its own intrinsics better than the config.
         let core = Core::new(&config, camera.info().model, options.policy, started)?;
+        let recording = Recording::start(
+            &config,
+            options.overwrite_recording,
+            camera.info().model,
+            clock.zero(),
+            started,
+        )?;
         let model = if config.attention.enabled {
             Some(
                 GazeLnn::load(
@@ -330,7 +356,12 @@ impl Runtime {
         // Until the Runtime exists, an early return must stop the threads already started.
         let abort = StopOnDrop(Some(shared.clone()));
         let flight_log = FlightLog::create(config.log.flight_log.as_deref(), started)
-            .with_context(|| format!("cannot create the flight log {:?}", config.log.flight_log))?;
+            .with_context(|| format!("cannot create the flight log {:?}", config.log.flight_log))?
+            .with_recorder(recording.as_ref().map(Recording::recorder));
+        let (tick_recorder, recorder_thread) = match recording {
+            Some(Recording { ticks, thread }) => (Some(ticks), Some(thread)),
+            None => (None, None),
+        };
         let (record_tx, record_rx) = crossbeam_channel::bounded(4096);
         let (setpoint_tx, setpoint_rx) = crossbeam_channel::bounded(1024);
         let log = LogSender {
@@ -473,6 +504,7 @@ impl Runtime {
             rejections: Throttle::default(),
             shared: shared.clone(),
             log: log.clone(),
+            recording: tick_recorder,
         };
         spawn(
             "core",
@@ -494,6 +526,7 @@ impl Runtime {
             link: Some(link),
             gimbal,
             logger: Some(logger),
+            recorder: recorder_thread,
             observers,
         })
     }
@@ -553,6 +586,13 @@ impl Runtime {
             .take()
             .and_then(|h| h.join().ok())
             .unwrap_or_default();
+        // Every handle of the recorder went with the stages and the logger.
+        let recording = self.recorder.take().and_then(|thread| {
+            thread
+                .finish()
+                .inspect_err(|error| lock(&self.shared.errors).push(format!("{error:#}")))
+                .ok()
+        });
         let duration_s = self
             .clock
             .now()
@@ -575,6 +615,7 @@ impl Runtime {
             errors: lock(&s.errors).clone(),
             log_lines: totals.lines,
             log_records_dropped: s.log_dropped.load(Ordering::Relaxed),
+            recording,
         }
     }
 }
@@ -792,6 +833,7 @@ struct CoreStage {
     rejections: Throttle,
     shared: Arc<Shared>,
     log: LogSender,
+    recording: Option<TickRecorder>,
 }
 
 impl CoreStage {
@@ -818,6 +860,7 @@ impl CoreStage {
             attention: attention.as_ref().map(|a| AttentionInput {
                 frame: a.frame.input(),
                 heatmap: &a.maps.heatmap,
+                fixations: &a.maps.fixations,
                 at: a.at,
             }),
             telemetry: telemetry.as_ref(),
@@ -827,6 +870,9 @@ impl CoreStage {
             thread_failed: self.shared.thread_failed.load(Ordering::Acquire),
         };
         let out = self.core.tick(&inputs, now);
+        if let Some(recording) = &mut self.recording {
+            recording.record(&self.core, &inputs, &out, now);
+        }
         let word = out.reasons | if out.holding { HOLD_BIT } else { 0 };
         self.shared.failsafe.store(word, Ordering::Release);
         for event in self.core.events() {

@@ -28,6 +28,7 @@ use crate::flight::{FlightHealth, OffboardController, SentSetpoint, Telemetry, V
 use crate::gimbal::emulator::{EmulatedServo, LoopbackPort, ServoBusEmulator};
 use crate::gimbal::{GimbalCommand, GimbalConfig, GimbalDriver, GimbalFeedback};
 use crate::pipeline::flightlog::{FlightLog, LogSender, Record, Stage};
+use crate::recording::Recording;
 use crate::tick::{AttentionInput, Core, FrameInput, TickInputs};
 use crate::time::{Clock, ManualClock, Stopwatch};
 
@@ -192,6 +193,15 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
                 runtime_config.log.flight_log
             )
         })?;
+    let recording = Recording::start(
+        &runtime_config,
+        true,
+        Some(mission.camera_model()),
+        clock.zero(),
+        started,
+    )?;
+    let flight_log = flight_log.with_recorder(recording.as_ref().map(Recording::recorder));
+    let mut recording = recording;
     let (record_tx, record_rx) = crossbeam_channel::unbounded();
     let (setpoint_tx, setpoint_rx) = crossbeam_channel::unbounded();
     let logger = std::thread::Builder::new()
@@ -272,6 +282,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
                 (Some(frame), Some(at)) => Some(AttentionInput {
                     frame,
                     heatmap: &heatmap,
+                    fixations: &fixations,
                     at,
                 }),
                 _ => None,
@@ -283,6 +294,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             thread_failed: false,
         };
         let out = core.tick(&inputs, now);
+        if let Some(recording) = &mut recording {
+            recording.ticks.record(&core, &inputs, &out, now);
+        }
         log.send(Record::Telemetry(now, link.telemetry));
         if let Some(servo) = &feedback {
             log.send(Record::Servo(servo.at, servo.value));
@@ -383,7 +397,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     }
     drop((log, setpoint_tx));
     let _ = logger.join();
+    let recording = recording.map(Recording::finish).transpose();
     outcome?;
+    let recording = recording.context("the recording")?;
     for rendered in truth.try_iter() {
         mission.feed.rendered(rendered);
     }
@@ -397,5 +413,6 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         px4_mode_at_end: px4_mode::name(link.px4.main_mode(), link.px4.sub_mode()),
         px4,
         runtime: figures,
+        recording,
     })
 }

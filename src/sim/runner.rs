@@ -26,6 +26,7 @@ use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{CameraModelConfig, MountConfig, PerceptionConfig};
 use crate::policy::{CameraMode, PolicyConfig};
+use crate::recording::{FoxgloveConfig, RecordingSummary};
 use crate::time::Stopwatch;
 
 use super::camera::TruthFrame;
@@ -192,6 +193,10 @@ pub struct RunOptions {
     pub executor: Option<Executor>,
     pub out_dir: Option<PathBuf>,
     pub progress: bool,
+    /// Write an MCAP recording of the runtime's side here (replaced if it exists).
+    pub record: Option<PathBuf>,
+    /// Serve the recording's channels live on this `host:port` (Foxglove WebSocket).
+    pub live: Option<String>,
 }
 
 /// p50 and p99 of one stage, milliseconds (wall clock).
@@ -267,6 +272,8 @@ pub struct SimSummary {
     pub fixation_voxels: usize,
     pub voxels: HitSummary,
     pub fixation: HitSummary,
+    /// The MCAP recording, when `--record` asked for one.
+    pub recording: Option<RecordingSummary>,
     pub wall_s: f64,
 }
 
@@ -287,7 +294,7 @@ fn runtime_config(
     servo_port: &Path,
     mount: &GimbalMount,
     goal: Vector3<f64>,
-    flight_log: Option<PathBuf>,
+    log: LogConfig,
 ) -> Result<Config> {
     let s = &config.sim;
     let stream_hz = 1000.0 / s.step_ms as f64;
@@ -324,7 +331,7 @@ fn runtime_config(
         flight,
         gimbal: Some(gimbal),
         failsafe: config.failsafe,
-        log: LogConfig { flight_log },
+        log,
         runtime: RuntimeConfig {
             policy_rate_hz: s.policy_hz,
             goal_ned_m: goal.cast::<f32>().into(),
@@ -427,6 +434,7 @@ pub struct Flown {
     pub px4_mode_at_end: String,
     pub px4: Px4Stats,
     pub runtime: RuntimeFigures,
+    pub recording: Option<RecordingSummary>,
 }
 
 /// One flight's world, vehicle, route and what is collected along it; the executors move it.
@@ -451,6 +459,8 @@ pub struct Mission {
     recording: Recording,
     strip_every: u64,
     out_dir: Option<PathBuf>,
+    record: Option<PathBuf>,
+    live: Option<String>,
     progress: Option<indicatif::ProgressBar>,
     mission_steps: u64,
     goal_reached: bool,
@@ -530,6 +540,8 @@ impl Mission {
             strip_every: (max_mission_steps / steps_per_tick / u64::from(s.strip_frames.max(1)))
                 .max(1),
             out_dir: options.out_dir.clone(),
+            record: options.record.clone(),
+            live: options.live.clone(),
             progress,
             mission_steps: 0,
             goal_reached: false,
@@ -597,9 +609,17 @@ impl Mission {
             servo_port.unwrap_or(Path::new("/dev/null")),
             &self.mount,
             self.world.goal,
-            self.out_dir
-                .as_ref()
-                .map(|dir| dir.join(format!("flightlog-{tag}.jsonl"))),
+            LogConfig {
+                flight_log: self
+                    .out_dir
+                    .as_ref()
+                    .map(|dir| dir.join(format!("flightlog-{tag}.jsonl"))),
+                recording: self.record.clone(),
+                foxglove: FoxgloveConfig {
+                    listen: self.live.clone(),
+                },
+                ..LogConfig::default()
+            },
         )
     }
 
@@ -718,6 +738,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         fixation_voxels: summary.fixation.voxels,
         voxels: summary.all,
         fixation: summary.fixation,
+        recording: flown.recording.clone(),
         wall_s: wall.elapsed().as_secs_f64(),
     };
     if let Some(dir) = &mission.out_dir {

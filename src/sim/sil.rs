@@ -81,6 +81,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             clock: Some(clock.clone()),
             waypoints: Some(waypoint_reader),
             observe: true,
+            overwrite_recording: true,
         },
     )
     .context("starting the runtime against the simulator")?;
@@ -224,5 +225,6 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             policy: stage(Stage::Policy),
             end_to_end: stage(Stage::EndToEnd),
         },
+        recording: summary.recording.clone(),
     })
 }

@@ -47,6 +47,8 @@ pub struct AttentionInput<'a> {
     pub frame: FrameInput<'a>,
     /// `[attention] heatmap_width x heatmap_height`, row-major.
     pub heatmap: &'a [f32],
+    /// The scanpath in the frame's colour pixels (for recordings; the core reads the heatmap).
+    pub fixations: &'a [[f32; 2]],
     pub at: Instant,
 }
 
@@ -66,7 +68,7 @@ pub struct TickInputs<'a> {
 }
 
 /// A setpoint and a gimbal goal, to be sent together.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Command {
     pub velocity: VelocityCommand,
     pub gimbal: GimbalCommand,
@@ -186,6 +188,11 @@ impl Core {
     /// How often the policy steps.
     pub fn policy_period(&self) -> Duration {
         self.policy_period
+    }
+
+    /// What the last flown policy step observed.
+    pub fn observation(&self) -> &crate::policy::Observation {
+        self.builder.observation()
     }
 
     /// The failsafe transitions of the last tick.
