@@ -5,9 +5,8 @@
 //! the test fails and says how to install it.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, ChildStdout, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gazepilot::bus::{LatestReader, LatestWriter};
@@ -17,75 +16,15 @@ use gazepilot::flight::{
 };
 use serde_json::Value;
 
+mod common;
+use common::{python, repo, require_module};
+
 const PEER_SECONDS: f64 = 2.5;
 const PILOT_LEAVES_OFFBOARD_AT: f64 = 1.6;
 /// What the peer's vehicle reports (see POSITION_NED etc. in the script).
 const PEER_POSITION_NED: [f32; 3] = [1.5, -2.0, -3.25];
 const PEER_VELOCITY_NED: [f32; 3] = [0.25, 0.5, -0.125];
 const PEER_YAW: f32 = 0.5;
-
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The peer's Python, found (or its venv made) once for all the tests, which run in parallel.
-fn python() -> PathBuf {
-    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
-    PYTHON.get_or_init(find_python).clone()
-}
-
-fn find_python() -> PathBuf {
-    if let Some(python) = std::env::var_os("GAZEPILOT_PYTHON") {
-        return python.into();
-    }
-    let venv = repo().join(".venv-peers/bin/python");
-    if !venv.exists() {
-        bootstrap_peer_venv();
-    }
-    if venv.exists() {
-        venv
-    } else {
-        "python3".into()
-    }
-}
-
-/// A fresh clone has no `.venv-peers`: make it from the pinned requirements, so that
-/// `cargo test --release` works on a machine with only Rust, Python and pip.
-fn bootstrap_peer_venv() {
-    let run = |program: &str, args: &[&str]| {
-        Command::new(program)
-            .args(args)
-            .current_dir(repo())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    let made = run("python3", &["-m", "venv", ".venv-peers"])
-        && run(
-            ".venv-peers/bin/pip",
-            &["install", "--quiet", "-r", "tests/peers/requirements.txt"],
-        );
-    if !made {
-        // Leave no half-made venv behind: the next run tries again from scratch.
-        let _ = std::fs::remove_dir_all(repo().join(".venv-peers"));
-    }
-}
-
-fn require_pymavlink(python: &Path) {
-    let probe = Command::new(python)
-        .args(["-c", "import pymavlink"])
-        .output();
-    let ok = probe.as_ref().is_ok_and(|out| out.status.success());
-    assert!(
-        ok,
-        "pymavlink is not importable by {python:?} ({}).\nInstall the test peer's dependencies \
-         with:\n  python3 -m venv .venv-peers && .venv-peers/bin/pip install -r \
-         tests/peers/requirements.txt\nor set GAZEPILOT_PYTHON to a Python that has pymavlink.",
-        match &probe {
-            Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
-            Err(e) => e.to_string(),
-        }
-    );
-}
 
 /// The running peer; killed if the test fails half-way.
 struct PeerProcess {
@@ -114,7 +53,7 @@ fn start_peer(
     pilot_leaves_offboard_at: Option<f64>,
 ) -> (PeerProcess, u16) {
     let python = python();
-    require_pymavlink(&python);
+    require_module(&python, "pymavlink");
     let mut command = Command::new(&python);
     command
         .arg(repo().join("tests/peers/px4_peer.py"))

@@ -127,3 +127,49 @@ pub mod topic {
         TICKS,
     ];
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recorded_config_reads_back_as_the_same_config() {
+        for name in ["flight.toml", "replay.toml"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("firmware-config")
+                .join(name);
+            let config = Config::load(&path).unwrap();
+            let json = serde_json::to_string(&config).unwrap();
+            let back: Config = serde_json::from_str(&json).unwrap();
+            assert_eq!(serde_json::to_string(&back).unwrap(), json, "{name}");
+            assert_eq!(back.gimbal, config.gimbal, "{name}");
+            assert_eq!(back.flight, config.flight, "{name}");
+        }
+    }
+
+    #[test]
+    fn recording_keys_parse_and_bad_ones_are_named() {
+        let text = "[log]\nrecording = \"flight.mcap\"\n[log.rates]\noccupancy_hz = 5.0\n\
+                    [log.foxglove]\nlisten = \"nowhere\"\n";
+        let config = Config::parse(text, std::path::Path::new("test.toml")).unwrap();
+        assert_eq!(
+            config.log.recording(),
+            RecordingConfig {
+                path: Some("flight.mcap".into()),
+                overwrite: false,
+                rates: TopicRates {
+                    occupancy_hz: 5.0,
+                    ..TopicRates::default()
+                },
+                foxglove: FoxgloveConfig {
+                    listen: Some("nowhere".into())
+                },
+            }
+        );
+        let issues = config.validate().unwrap_err();
+        assert!(
+            issues.iter().any(|i| i.key == "log.foxglove.listen"),
+            "{issues:?}"
+        );
+    }
+}

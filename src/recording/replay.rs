@@ -301,8 +301,13 @@ pub fn replay(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
             report.missing_frames += usize::from(tick.outputs.policy_step && !recorded);
         }
         let attention_ns = inputs.attention.map(|a| ns(a.frame.at));
-        // GazeLNN again, once per attention output, on the frame it ran on.
         if let Some(attention) = inputs.attention {
+            frames.load(&recording, attention.frame, ns(attention.frame.at))?;
+        }
+        // GazeLNN again, once per attention output, on the frame it ran on: where a policy
+        // step can read its heatmap (an output replaced between two steps was never used, and
+        // its frame was not recorded).
+        if let Some(attention) = inputs.attention.filter(|_| tick.outputs.policy_step) {
             let recorded = frames.load(&recording, attention.frame, ns(attention.frame.at))?;
             if last_attention != Some(attention.at) {
                 last_attention = Some(attention.at);

@@ -712,3 +712,92 @@ fn transforms(t: u64, telemetry: &Telemetry, servo: Option<&GimbalFeedback>) -> 
         ],
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_queue_drops_and_counts_instead_of_blocking() {
+        let (frames, _frames_rx) = crossbeam_channel::bounded(1);
+        let (others, _others_rx) = crossbeam_channel::bounded(2);
+        let recorder = Recorder {
+            frames,
+            others,
+            dropped: Arc::new(AtomicU64::new(0)),
+        };
+        let at = crate::time::test_instant();
+        for _ in 0..3 {
+            recorder.send(Entry::Frame(Box::new(Frame::new(2, 2, 2, 2)), at));
+        }
+        for _ in 0..3 {
+            recorder.send(Entry::Failsafe(at, failsafe_event()));
+        }
+        assert_eq!(recorder.dropped.load(Ordering::Relaxed), 2 + 1);
+    }
+
+    fn failsafe_event() -> FailsafeEvent {
+        FailsafeEvent {
+            at_ms: 0,
+            kind: crate::tick::failsafe::FailsafeEventKind::Released,
+            reason: "hold",
+        }
+    }
+
+    #[test]
+    fn a_gate_keeps_its_rate_on_a_coarser_message_grid() {
+        // 20 Hz of messages that arrive every 20 ms: one in every 2.5, not every 3.
+        let mut gate = Gate::new(20.0);
+        let admitted = (0..500u64).filter(|i| gate.admit(i * 20_000_000)).count();
+        assert_eq!(admitted, 200);
+        let mut every = Gate::new(0.0);
+        assert!((0..10u64).all(|i| every.admit(i)));
+    }
+
+    #[test]
+    fn transforms_put_the_camera_where_the_servos_point_it() {
+        use crate::gimbal::{AxisFeedback, AxisReading, BusCounters};
+        let telemetry = Telemetry::default();
+        let axis = |angle_deg| AxisFeedback {
+            goal_raw: 0,
+            reading: Some(AxisReading {
+                raw: 0,
+                angle_deg,
+                at: crate::time::test_instant(),
+            }),
+            timed_out: false,
+        };
+        let feedback = GimbalFeedback {
+            yaw: axis(90.0),
+            pitch: axis(0.0),
+            counters: BusCounters::default(),
+        };
+        let message = transforms(0, &telemetry, Some(&feedback));
+        let gimbal = message
+            .transforms
+            .iter()
+            .find(|t| t.child_frame_id == "gimbal")
+            .unwrap();
+        let q = gimbal.rotation.unwrap();
+        let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q.w as f32, q.x as f32, q.y as f32, q.z as f32,
+        ));
+        // Panned 90 degrees right: the gimbal's forward axis is the body's right.
+        let forward = rotation * nalgebra::Vector3::x();
+        assert!(
+            (forward - nalgebra::Vector3::y()).norm() < 1e-6,
+            "{forward}"
+        );
+        let camera = message
+            .transforms
+            .iter()
+            .find(|t| t.child_frame_id == CAMERA_FRAME)
+            .unwrap();
+        let q = camera.rotation.unwrap();
+        let optical = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q.w as f32, q.x as f32, q.y as f32, q.z as f32,
+        ));
+        // The optical z (into the image) is the gimbal's forward.
+        assert!((optical * nalgebra::Vector3::z() - nalgebra::Vector3::x()).norm() < 1e-6);
+    }
+}
