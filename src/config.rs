@@ -134,7 +134,8 @@ impl Default for FailsafeConfig {
 pub struct LogConfig {
     /// JSON-lines flight log; absent = no file (the summary is still printed).
     pub flight_log: Option<PathBuf>,
-    /// MCAP recording for Foxglove and `gazepilot replay`; absent = none. Never overwritten.
+    /// MCAP recording for Foxglove and `gazepilot replay`; absent = none. An existing file is
+    /// kept: the new recording is numbered beside it (`flight-1.mcap`, ...).
     pub recording: Option<PathBuf>,
     /// Messages per second on each recorded topic.
     pub rates: TopicRates,

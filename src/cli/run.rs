@@ -32,7 +32,7 @@ pub struct RunArgs {
     /// Write the JSON-lines flight log here (overrides `[log] flight_log`).
     #[arg(long, value_name = "FILE")]
     pub flight_log: Option<PathBuf>,
-    /// Record the flight as MCAP here (overrides `[log] recording`; never overwrites a file).
+    /// Record the flight as MCAP here (overrides `[log] recording`; an existing file is kept).
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
     /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).

@@ -55,7 +55,7 @@ pub struct RuntimeOptions {
     pub waypoints: Option<LatestReader<nalgebra::Vector3<f32>>>,
     /// Makes [`Runtime::take_observers`] return readers of the pipeline's slots.
     pub observe: bool,
-    /// Replace an existing `[log] recording` file (the simulator's) instead of refusing.
+    /// Replace an existing `[log] recording` file (the simulator's) instead of numbering anew.
     pub overwrite_recording: bool,
 }
 

@@ -2,7 +2,8 @@
 //!
 //! ```toml
 //! [log]
-//! recording = "/var/log/gazepilot/flight.mcap"  # absent = no recording
+//! recording = "/var/log/gazepilot/flight.mcap"  # absent = no recording; an existing file is
+//!                                                # kept and the next is flight-1.mcap, ...
 //!
 //! [log.rates]        # messages per second on each viewing topic; 0 = every one
 //! occupancy_hz = 2.0
@@ -80,7 +81,7 @@ impl FoxgloveConfig {
 pub struct RecordingConfig {
     /// The MCAP file; `None`: live view only.
     pub path: Option<PathBuf>,
-    /// Replace an existing file (the simulator's outputs) instead of refusing (a flight's).
+    /// Replace an existing file (the simulator's outputs) instead of numbering the new one.
     pub overwrite: bool,
     pub rates: TopicRates,
     pub foxglove: FoxgloveConfig,

@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -117,7 +117,12 @@ impl RecorderThread {
     /// Opens the file and the live view and starts the thread.
     pub fn start(config: &RecordingConfig, meta: RecordingMeta) -> Result<(Recorder, Self)> {
         let context = Context::new();
-        let mcap = match &config.path {
+        let path = match &config.path {
+            Some(path) if config.overwrite => Some(path.clone()),
+            Some(path) => Some(free_path(path)),
+            None => None,
+        };
+        let mcap = match &path {
             Some(path) => {
                 if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
                     std::fs::create_dir_all(dir)
@@ -128,13 +133,7 @@ impl RecorderThread {
                 } else {
                     File::create_new(path)
                 }
-                .with_context(|| {
-                    format!(
-                        "cannot create the recording {} (an existing recording is never \
-                         overwritten: move it or name another [log] recording)",
-                        path.display()
-                    )
-                })?;
+                .with_context(|| format!("cannot create the recording {}", path.display()))?;
                 Some(context.mcap_writer().create(BufWriter::new(file))?)
             }
             None => None,
@@ -174,7 +173,6 @@ impl RecorderThread {
             last_ns: 0,
             png: Vec::new(),
         };
-        let path = config.path.clone();
         let dropped_total = dropped.clone();
         let handle = std::thread::Builder::new()
             .name("recorder".into())
@@ -204,6 +202,23 @@ impl RecorderThread {
         summary.live_port = self.live_port;
         Ok(summary)
     }
+}
+
+/// `path`, or the first free `STEM-N.EXT` beside it: a flight never overwrites an earlier one.
+fn free_path(path: &Path) -> PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map_or("recording".into(), |s| s.to_string_lossy());
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()));
+    (1u32..)
+        .map(|n| path.with_file_name(format!("{stem}-{n}{}", ext.as_deref().unwrap_or(""))))
+        .find(|candidate| !candidate.exists())
+        .expect("a free name")
 }
 
 /// Frames are large: a short queue bounds the memory a stalled disk can take.
@@ -745,6 +760,17 @@ mod tests {
     }
 
     #[test]
+    fn an_existing_recording_is_kept_and_the_next_one_numbered() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("flight.mcap");
+        assert_eq!(free_path(&path), path);
+        std::fs::write(&path, b"first").unwrap();
+        assert_eq!(free_path(&path), dir.path().join("flight-1.mcap"));
+        std::fs::write(dir.path().join("flight-1.mcap"), b"second").unwrap();
+        assert_eq!(free_path(&path), dir.path().join("flight-2.mcap"));
+    }
+
+    #[test]
     fn a_gate_keeps_its_rate_on_a_coarser_message_grid() {
         // 20 Hz of messages that arrive every 20 ms: one in every 2.5, not every 3.
         let mut gate = Gate::new(20.0);
@@ -799,5 +825,94 @@ mod tests {
         ));
         // The optical z (into the image) is the gimbal's forward.
         assert!((optical * nalgebra::Vector3::z() - nalgebra::Vector3::x()).norm() < 1e-6);
+    }
+
+    #[test]
+    fn the_foxglove_layout_shows_recorded_topics_and_fields() {
+        use crate::gimbal::{AxisFeedback, AxisReading, BusCounters};
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/firmware-config/foxglove-layout.json"
+        );
+        let layout: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let zero = crate::time::test_instant();
+        let axis = AxisFeedback {
+            goal_raw: 0,
+            reading: Some(AxisReading {
+                raw: 0,
+                angle_deg: 1.0,
+                at: zero,
+            }),
+            timed_out: false,
+        };
+        let feedback = crate::bus::Stamped {
+            value: GimbalFeedback {
+                yaw: axis,
+                pitch: axis,
+                counters: BusCounters::default(),
+            },
+            at: zero,
+        };
+        let setpoint = SetpointMessage {
+            vn: 0.0,
+            ve: 0.0,
+            vd: 0.0,
+            yaw_rate: 0.0,
+            engaged: true,
+        };
+        let goal = GimbalGoalMessage {
+            yaw_deg: 0.0,
+            pitch_deg: 0.0,
+        };
+        let json = |v: &dyn erased::Json| stamp::with_zero(zero, || v.to_value());
+        let samples = [
+            (topic::SETPOINTS, json(&setpoint)),
+            (topic::GIMBAL_GOAL, json(&goal)),
+            (topic::GIMBAL_FEEDBACK, json(&feedback)),
+        ];
+        let mut checked = 0;
+        let mut strings = Vec::new();
+        collect_strings(&layout, &mut strings);
+        for text in strings.iter().filter(|s| s.starts_with('/')) {
+            let (name, field) = text.split_once('.').unwrap_or((text, ""));
+            assert!(
+                topic::ALL.contains(&name),
+                "the layout shows {name}, which is not recorded"
+            );
+            if let Some((_, sample)) = samples.iter().find(|(t, _)| *t == name) {
+                let pointer = format!("/{}", field.replace('.', "/"));
+                assert!(
+                    sample.pointer(&pointer).is_some(),
+                    "{text}: no such field in {sample}"
+                );
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 8, "every plotted path was checked");
+    }
+
+    fn collect_strings<'a>(value: &'a serde_json::Value, out: &mut Vec<&'a str>) {
+        match value {
+            serde_json::Value::String(s) => out.push(s),
+            serde_json::Value::Array(items) => items.iter().for_each(|v| collect_strings(v, out)),
+            serde_json::Value::Object(map) => map.iter().for_each(|(key, v)| {
+                out.push(key);
+                collect_strings(v, out)
+            }),
+            _ => {}
+        }
+    }
+
+    /// Serialisable values of different types in one array.
+    mod erased {
+        pub trait Json {
+            fn to_value(&self) -> serde_json::Value;
+        }
+        impl<T: serde::Serialize> Json for T {
+            fn to_value(&self) -> serde_json::Value {
+                serde_json::to_value(self).unwrap()
+            }
+        }
     }
 }
