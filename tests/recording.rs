@@ -230,7 +230,7 @@ fn a_foxglove_client_watches_the_live_view() {
         let at = zero + Duration::from_millis(50 * n);
         frame.seq = n;
         frame.rgb_mut().fill((n % 255) as u8);
-        recorder.send(Entry::Frame(Box::new(frame.clone()), at));
+        recorder.send(Entry::Frame(std::sync::Arc::new(frame.clone()), at));
         recorder.send(Entry::Tick(Box::new(tick_at(at))));
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -10,6 +10,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -189,8 +190,8 @@ impl<'a> Recording<'a> {
 
 /// The frames lately used, decoded, by arrival (ns); `None`: not in the recording.
 struct Frames {
-    cache: VecDeque<(u64, Option<Frame>)>,
-    empty: Frame,
+    cache: VecDeque<(u64, Option<Arc<Frame>>)>,
+    empty: Arc<Frame>,
 }
 
 impl Frames {
@@ -200,14 +201,14 @@ impl Frames {
             if self.cache.len() == 8 {
                 self.cache.pop_front();
             }
-            self.cache
-                .push_back((at_ns, recording.frame(reference, at_ns)?));
+            let frame = recording.frame(reference, at_ns)?.map(Arc::new);
+            self.cache.push_back((at_ns, frame));
         }
         Ok(self.cache.iter().any(|(at, f)| *at == at_ns && f.is_some()))
     }
 
     /// A loaded frame; a 1x1 black one where the recording has none.
-    fn get(&self, at_ns: u64) -> &Frame {
+    fn get(&self, at_ns: u64) -> &Arc<Frame> {
         self.cache
             .iter()
             .find(|(at, _)| *at == at_ns)
@@ -268,7 +269,7 @@ pub fn replay(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
     let mut last_attention: Option<Instant> = None;
     let mut frames = Frames {
         cache: VecDeque::new(),
-        empty: Frame::new(1, 1, 1, 1),
+        empty: Arc::new(Frame::new(1, 1, 1, 1)),
     };
     let mut commands_out = match &options.commands_out {
         Some(path) => Some(std::io::BufWriter::new(

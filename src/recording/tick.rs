@@ -5,6 +5,7 @@
 //! written as nanoseconds on the recording clock ([`crate::time::stamp`]).
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Vector3;
@@ -160,14 +161,13 @@ impl TickRecorder {
         })));
     }
 
-    fn frame(&mut self, frame: &Frame, at: Instant) {
+    fn frame(&mut self, frame: &Arc<Frame>, at: Instant) {
         if !self.sent_frames.contains(&at) {
             if self.sent_frames.len() == SENT_FRAMES {
                 self.sent_frames.pop_front();
             }
             self.sent_frames.push_back(at);
-            self.recorder
-                .send(Entry::Frame(Box::new(frame.clone()), at));
+            self.recorder.send(Entry::Frame(Arc::clone(frame), at));
         }
     }
 }

@@ -38,7 +38,7 @@ use super::topic;
 pub enum Entry {
     Tick(Box<TickRecord>),
     /// A frame the core stepped on, with its arrival time.
-    Frame(Box<Frame>, Instant),
+    Frame(Arc<Frame>, Instant),
     /// A GazeLNN output: when it was published, the arrival of its frame, its scanpath
     /// (colour pixels) and its heatmap.
     Attention {
@@ -743,7 +743,7 @@ mod tests {
         };
         let at = crate::time::test_instant();
         for _ in 0..3 {
-            recorder.send(Entry::Frame(Box::new(Frame::new(2, 2, 2, 2)), at));
+            recorder.send(Entry::Frame(Arc::new(Frame::new(2, 2, 2, 2)), at));
         }
         for _ in 0..3 {
             recorder.send(Entry::Failsafe(at, failsafe_event()));

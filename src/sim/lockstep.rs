@@ -13,6 +13,7 @@
 //! Nothing waits and nothing reads the wall clock except to measure how long work took, so a
 //! flight is a function of (config, world, seed): the same bit for bit on any machine load.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -179,7 +180,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let mut camera = SimCamera::direct(mission.world.clone(), mission.renderer(), Some(truth_tx));
     let (heatmap_w, heatmap_h) = mission.heatmap_size;
     let sigma = runtime_config.attention.heatmap_sigma;
-    let mut frame = CameraFrame::new(1, 1, 1, 1);
+    let mut frame = Arc::new(CameraFrame::new(1, 1, 1, 1));
     let mut heatmap = vec![0.0f32; heatmap_w as usize * heatmap_h as usize];
     let mut fixations: Vec<[f32; 2]> = Vec::with_capacity(8);
     let mut image = image::RgbImage::new(1, 1);
@@ -240,7 +241,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
                     pose,
                     stamp_ns: clock.now_ns(),
                 },
-                &mut frame,
+                writable(&mut frame),
             ) {
                 break Err(anyhow::anyhow!("the simulated camera: {error}"));
             }
@@ -415,4 +416,13 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         runtime: figures,
         recording,
     })
+}
+
+/// The frame to capture into: this one, or a new one while a recorder still holds it (the
+/// capture overwrites every pixel, so nothing is copied).
+fn writable(frame: &mut Arc<CameraFrame>) -> &mut CameraFrame {
+    if Arc::get_mut(frame).is_none() {
+        *frame = Arc::new(CameraFrame::new(1, 1, 1, 1));
+    }
+    Arc::get_mut(frame).expect("a frame no one else holds")
 }

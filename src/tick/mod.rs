@@ -16,6 +16,7 @@
 pub mod failsafe;
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
@@ -34,10 +35,10 @@ use failsafe::{Failsafe, FailsafeEvent, Inputs as FailsafeInputs};
 /// A policy the core can own (and a flight executor can move to its thread).
 pub type BoxedPolicy = Box<dyn Policy + Send>;
 
-/// A camera frame and when it arrived.
+/// A camera frame and when it arrived. Shared, so a recorder keeps it without a copy.
 #[derive(Clone, Copy)]
 pub struct FrameInput<'a> {
-    pub frame: &'a Frame,
+    pub frame: &'a Arc<Frame>,
     pub at: Instant,
 }
 
