@@ -48,6 +48,9 @@ pub struct SimArgs {
     /// Write an MCAP recording (Foxglove, `gazepilot replay`) of the runtime's side to FILE.
     #[arg(long, value_name = "FILE", conflicts_with = "compare")]
     pub record: Option<PathBuf>,
+    /// Fly back and forth between the start and the goal until `--seconds` are up (a soak).
+    #[arg(long, conflicts_with = "compare")]
+    pub patrol: bool,
     /// Serve the recording's channels live over the Foxglove WebSocket protocol, e.g.
     /// 127.0.0.1:8765.
     #[arg(long, value_name = "HOST:PORT", conflicts_with = "compare")]
@@ -105,6 +108,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         progress: !args.json,
         record: args.record.clone(),
         live: args.live.clone(),
+        patrol: args.patrol,
     };
     if args.compare && (args.seeds.is_some() || args.worlds.is_some()) {
         return sweep(&config, options, &args);
@@ -127,6 +131,9 @@ pub fn run(args: SimArgs) -> Result<()> {
             println!("{}", serde_json::to_string(&summary)?);
         } else {
             println!("{}", runner::format_summary(&summary));
+        }
+        if let Some(soak) = summary.soak.as_ref().filter(|s| !s.passed()) {
+            anyhow::bail!("the soak failed: {}", soak.failures.join("; "));
         }
     }
     Ok(())

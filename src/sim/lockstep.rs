@@ -223,6 +223,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let mut sim_time = Duration::ZERO;
     let mut step_index = 0u64;
     let mut mission_start: Option<Duration> = None;
+    let mut was_holding = true;
     let mut first_mission_step = 0u64;
     let outcome: Result<()> = loop {
         clock.set(sim_time);
@@ -306,6 +307,10 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             log.send(Record::Failsafe(event.clone()));
         }
         figures.failsafe_events += core.events().len();
+        if out.holding && !was_holding && mission_start.is_some() {
+            figures.holds_in_flight += 1;
+        }
+        was_holding = out.holding;
         if out.policy_step {
             figures.policy_steps += 1;
         }

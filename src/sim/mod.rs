@@ -30,6 +30,7 @@ pub mod rng;
 pub mod runner;
 pub mod servos;
 pub mod sil;
+pub mod soak;
 pub mod sweep;
 pub mod texture;
 pub mod topdown;

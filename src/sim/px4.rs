@@ -82,8 +82,9 @@ pub struct Px4Stats {
     pub offboard_accepted: u64,
     pub offboard_rejected: u64,
     pub offboard_losses: u64,
-    /// Longest gap between two setpoints in the injected time.
+    /// Longest gap between two setpoints in the injected time, and when it ended.
     pub max_setpoint_gap: Duration,
+    pub max_setpoint_gap_at: Duration,
 }
 
 /// Something the rules did that a log or a test wants to see.
@@ -278,7 +279,10 @@ impl Px4Sim {
         match self.last_setpoint_at {
             Some(last) => {
                 let gap = now.saturating_sub(last);
-                self.stats.max_setpoint_gap = self.stats.max_setpoint_gap.max(gap);
+                if gap > self.stats.max_setpoint_gap {
+                    self.stats.max_setpoint_gap = gap;
+                    self.stats.max_setpoint_gap_at = now;
+                }
                 if gap > self.rules.stream_timeout {
                     self.stream_started = Some(now);
                 }

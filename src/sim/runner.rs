@@ -33,6 +33,7 @@ use super::camera::TruthFrame;
 use super::px4::Px4Stats;
 use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Renderer};
 use super::servos::{ServoMotion, ServoParams};
+use super::soak::{RssSampler, SoakFigures, SoakReport};
 use super::topdown::{save_topdown, TopDownLayers};
 use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
 use super::voxels::{HeatmapMask, HitSummary, VoxelStatistics};
@@ -197,6 +198,8 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     /// Serve the recording's channels live on this `host:port` (Foxglove WebSocket).
     pub live: Option<String>,
+    /// Fly back and forth between the start and the goal until the time is up (soak tests).
+    pub patrol: bool,
 }
 
 /// p50 and p99 of one stage, milliseconds (wall clock).
@@ -267,6 +270,12 @@ pub struct SimSummary {
     pub held_steps: u64,
     /// Failsafe transitions the runtime's supervisor logged.
     pub failsafe_events: usize,
+    /// Holds that began after the mission had started (the start's own hold not counted).
+    pub holds_in_flight: u64,
+    /// `--patrol`: legs flown between the start and the goal.
+    pub laps: u32,
+    /// `--patrol`: the soak's memory samples and verdict.
+    pub soak: Option<SoakReport>,
     pub latency: StageLatency,
     pub voxels_total: usize,
     pub fixation_voxels: usize,
@@ -406,6 +415,8 @@ pub struct RuntimeFigures {
     pub rejected_actions: u64,
     pub held_steps: u64,
     pub failsafe_events: usize,
+    /// Holds that began after the mission had started: failsafes in flight.
+    pub holds_in_flight: u64,
     pub setpoint_rate_hz: f64,
     pub max_setpoint_gap_ms: f64,
     pub attention: Latency,
@@ -456,6 +467,11 @@ pub struct Mission {
     mount: GimbalMount,
     route: Vec<[f64; 2]>,
     route_index: usize,
+    /// Patrol: laps flown, and whether the vehicle is on its way back to the start.
+    patrol: bool,
+    laps: u32,
+    returning: bool,
+    rss: RssSampler,
     recording: Recording,
     strip_every: u64,
     out_dir: Option<PathBuf>,
@@ -532,6 +548,10 @@ impl Mission {
             mount: GimbalMount::default(),
             route,
             route_index: 0,
+            patrol: options.patrol,
+            laps: 0,
+            returning: false,
+            rss: RssSampler::default(),
             recording: Recording {
                 trajectory: Vec::new(),
                 headings: Vec::new(),
@@ -586,12 +606,22 @@ impl Mission {
 
     /// The route point to fly at now (see [`next_waypoint`]).
     pub fn next_waypoint(&mut self) -> Vector3<f32> {
-        next_waypoint(
-            &self.route,
-            &mut self.route_index,
-            &self.vehicle,
-            self.world.goal,
-        )
+        let target = self.target();
+        next_waypoint(&self.route, &mut self.route_index, &self.vehicle, target)
+    }
+
+    /// Where the vehicle is flying: the goal, or on a patrol's way back, the start (at the
+    /// goal's height).
+    fn target(&self) -> Vector3<f64> {
+        match self.returning {
+            true => Vector3::new(self.world.start.x, self.world.start.y, self.world.goal.z),
+            false => self.world.goal,
+        }
+    }
+
+    /// Laps a patrol has flown (start to goal or back).
+    pub fn laps(&self) -> u32 {
+        self.laps
     }
 
     /// The runtime's config for this flight (see [`runtime_config`]).
@@ -665,9 +695,10 @@ impl Mission {
     /// reached or the time up).
     pub fn after_step(&mut self) -> bool {
         self.mission_steps += 1;
-        let to_goal = (self.vehicle.state().position - self.world.goal)
-            .xy()
-            .norm();
+        if self.patrol {
+            self.rss.at(self.step * self.mission_steps as u32);
+        }
+        let to_goal = (self.vehicle.state().position - self.target()).xy().norm();
         if let Some(bar) = &self.progress {
             bar.set_position(self.mission_steps);
             bar.set_message(format!(
@@ -679,8 +710,16 @@ impl Mission {
         }
         if to_goal < self.settings.goal_radius_m {
             self.goal_reached = true;
+            if self.patrol {
+                // Turn round: the same route the other way.
+                self.laps += 1;
+                self.returning = !self.returning;
+                self.route.reverse();
+                self.route_index = 0;
+            }
         }
-        self.goal_reached || self.mission_steps >= self.max_mission_steps
+        let time_up = self.mission_steps >= self.max_mission_steps;
+        (self.goal_reached && !self.patrol) || time_up
     }
 }
 
@@ -728,6 +767,20 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         rejected_actions: r.rejected_actions,
         held_steps: r.held_steps,
         failsafe_events: r.failsafe_events,
+        holds_in_flight: r.holds_in_flight,
+        laps: mission.laps(),
+        soak: mission.patrol.then(|| {
+            SoakReport::judge(
+                mission.rss.samples(),
+                SoakFigures {
+                    duration: mission.step * mission.mission_steps as u32,
+                    max_setpoint_gap_ms: r.max_setpoint_gap_ms,
+                    max_setpoint_gap_px4_ms: flown.px4.max_setpoint_gap.as_secs_f64() * 1e3,
+                    holds_in_flight: r.holds_in_flight,
+                    offboard_losses: flown.px4.offboard_losses,
+                },
+            )
+        }),
         latency: StageLatency {
             render: Latency::of(&mut mission.feed.render_ms),
             attention: r.attention,
@@ -898,7 +951,27 @@ pub fn format_summary(s: &SimSummary) -> String {
         hits(&s.voxels),
         hits(&s.fixation),
         s.wall_s,
-    )
+    ) + &s.soak.as_ref().map_or(String::new(), |soak| format_soak(s.laps, soak))
+}
+
+fn format_soak(laps: u32, soak: &SoakReport) -> String {
+    let (first, last) = match (soak.rss.first(), soak.rss.last()) {
+        (Some(a), Some(b)) => (a.rss_mb, b.rss_mb),
+        _ => (0.0, 0.0),
+    };
+    let mut text = format!(
+        "\nsoak: {laps} laps; resident memory {first:.1} MB at the start, {last:.1} MB at the end, \
+         {:.1} % spread after the {:.0} s warm-up; holds in flight {}, offboard losses {}: {}",
+        soak.rss_spread * 100.0,
+        soak.warm_up_s,
+        soak.holds_in_flight,
+        soak.offboard_losses,
+        if soak.passed() { "passed" } else { "FAILED" }
+    );
+    for failure in &soak.failures {
+        text += &format!("\n  {failure}");
+    }
+    text
 }
 
 /// Static and active side by side with active/static ratios.

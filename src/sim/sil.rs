@@ -28,7 +28,6 @@ use super::servos::{ServoParams, SimServos};
 pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let s = &config.sim;
     let clock = MonotonicClock::shared();
-    let wall_start = clock.now();
     let defaults = GimbalConfig::with_port("");
     let centre = defaults.yaw.offset_counts;
     let pose_at = |mission: &Mission, positions: [f64; 2]| {
@@ -91,13 +90,23 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         .take()
         .context("the sim config turns GazeLNN off ([attention] enabled = false)")?;
 
+    // Sim time 0 is now, with the runtime up: counted from before its start (GazeLNN loads in
+    // about half a second), the first steps would catch up without waiting, and the simulated
+    // PX4 would see a gap in the setpoint stream that only the simulator made.
+    let wall_start = clock.now();
     let mut sim_time = Duration::ZERO;
     let mut preroll_steps = 0u64;
     let mut mission_steps = 0u64;
     let mut mission_started = false;
+    let (mut was_holding, mut holds_in_flight) = (false, 0u64);
     let mut last_attended: Option<u64> = None;
+    let mut max_lag = (Duration::ZERO, Duration::ZERO);
     let outcome: Result<()> = loop {
         clock.sleep_until(wall_start + sim_time);
+        let lag = clock.now().saturating_duration_since(wall_start + sim_time);
+        if lag > max_lag.0 {
+            max_lag = (lag, sim_time);
+        }
         px4.pump(
             sim_time,
             mission.vehicle.state(),
@@ -128,6 +137,11 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
                 continue;
             }
         }
+        let holding = runtime.status().holding;
+        if holding && !was_holding {
+            holds_in_flight += 1;
+        }
+        was_holding = holding;
         let tick = mission_steps / mission.steps_per_tick;
         if mission_steps.is_multiple_of(mission.steps_per_tick) {
             waypoints.publish(mission.next_waypoint());
@@ -174,6 +188,14 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     // Stop the runtime (the link last, after it has handed PX4 back), then count what the
     // camera rendered last. The simulated PX4 keeps answering, and the vehicle keeps flying,
     // while the runtime stops.
+    // The simulator's own lateness: where it is large, the PX4-side gaps are the simulator's.
+    tracing::debug!(
+        lag = ?max_lag.0,
+        at = ?max_lag.1,
+        px4_gap = ?px4.sim.stats().max_setpoint_gap,
+        px4_gap_ended_at = ?px4.sim.stats().max_setpoint_gap_at,
+        "SIL: the sim loop's largest lag behind real time"
+    );
     let stopping = std::thread::spawn(move || runtime.stop());
     while !stopping.is_finished() {
         clock.sleep_until(wall_start + sim_time);
@@ -219,6 +241,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             rejected_actions: summary.rejected_actions,
             held_steps: summary.held_steps,
             failsafe_events: summary.failsafe_events.len(),
+            holds_in_flight,
             setpoint_rate_hz: summary.setpoint_rate_hz,
             max_setpoint_gap_ms: summary.max_setpoint_gap_ms,
             attention: stage(Stage::Attention),
