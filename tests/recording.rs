@@ -254,3 +254,25 @@ fn a_foxglove_client_watches_the_live_view() {
     assert_eq!(summary.path, None);
     assert_eq!(summary.live_port, Some(port));
 }
+
+#[test]
+fn a_recording_cut_off_mid_write_replays_up_to_the_cut() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = recorded_flight(dir.path(), Executor::LockStep);
+    let bytes = std::fs::read(&path).unwrap();
+    // Power lost in flight: the file ends somewhere in its last records.
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let full = recording::replay(&path, &ReplayOptions::default()).unwrap();
+    let report = recording::replay(&cut, &ReplayOptions::default()).unwrap();
+    assert!(report.cut_off.is_some(), "{report:?}");
+    // The last ticks before the cut may name frames that were written after it.
+    assert_eq!(report.differing_ticks, 0, "{report:#?}");
+    assert_eq!(report.attention_differences, 0, "{report:#?}");
+    assert!(
+        report.ticks > 0 && report.ticks < full.ticks,
+        "{} of {}",
+        report.ticks,
+        full.ticks
+    );
+}

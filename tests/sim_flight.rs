@@ -333,3 +333,29 @@ fn the_sweep_flies_every_world_and_seed_and_refuses_a_bad_list_up_front() {
     );
     assert!(!stderr.contains("Engaged"), "nothing flew: {stderr}");
 }
+
+#[test]
+fn a_patrol_turns_round_at_the_goal_and_flies_until_the_time_is_up() {
+    let config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    let options = RunOptions {
+        seconds: Some(45.0),
+        seed: Some(1),
+        patrol: true,
+        ..RunOptions::default()
+    };
+    let summary = runner::fly(&config, &options).expect("the flight runs");
+    assert!(summary.goal_reached);
+    assert_eq!(
+        summary.laps, 1,
+        "one leg to the goal in 45 s, then on the way back"
+    );
+    assert_eq!(
+        summary.time_s, 45.0,
+        "a patrol ends when the time is up, not at the goal"
+    );
+    assert_eq!(summary.collisions, 0);
+    let soak = summary.soak.expect("a patrol is judged as a soak");
+    assert_eq!(soak.holds_in_flight, 0);
+    assert!(soak.rss.len() >= 4, "{:?}", soak.rss);
+    assert!(soak.passed(), "{:?}", soak.failures);
+}

@@ -69,6 +69,9 @@ fn describe(report: &ReplayReport) -> String {
         "{} ticks, {} commands, {} GazeLNN runs: ",
         report.ticks, report.commands, report.attention_runs
     );
+    if let Some(why) = &report.cut_off {
+        text += &format!("(the recording is cut off: {why}; what came before it) ");
+    }
     if report.identical() {
         text += "identical to the recording, bit for bit";
         return text;

@@ -70,6 +70,9 @@ pub struct ReplayReport {
     /// Frames a policy step named that the recording does not hold (a lowered
     /// `[log.rates] frames_hz`, or entries the recorder dropped).
     pub missing_frames: usize,
+    /// The recording ends in a damaged record (cut off mid-write): what the reader said. The
+    /// ticks before it were replayed.
+    pub cut_off: Option<String>,
 }
 
 impl ReplayReport {
@@ -88,6 +91,9 @@ struct Recording<'a> {
     depth: HashMap<u64, std::borrow::Cow<'a, [u8]>>,
     /// By log time (the attention output's publication, ns).
     scanpaths: HashMap<u64, std::borrow::Cow<'a, [u8]>>,
+    /// Why reading stopped early: a recording cut off mid-write (power lost in flight) keeps
+    /// its complete records, and replay runs those.
+    cut_off: Option<String>,
 }
 
 impl<'a> Recording<'a> {
@@ -98,9 +104,16 @@ impl<'a> Recording<'a> {
             colour: HashMap::new(),
             depth: HashMap::new(),
             scanpaths: HashMap::new(),
+            cut_off: None,
         };
         for message in mcap::MessageStream::new(bytes).context("not an MCAP file")? {
-            let message = message.context("a damaged MCAP record")?;
+            let message = match message {
+                Ok(message) => message,
+                Err(error) => {
+                    recording.cut_off = Some(error.to_string());
+                    break;
+                }
+            };
             let at = message.log_time;
             match message.channel.topic.as_str() {
                 topic::TICKS => {
@@ -282,7 +295,17 @@ pub fn replay(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
         indicatif::ProgressStyle::with_template("replay {bar:40} {pos}/{len} ticks {eta}")
             .expect("a valid template"),
     );
-    let mut report = ReplayReport::default();
+    let mut report = ReplayReport {
+        cut_off: recording.cut_off.clone(),
+        ..ReplayReport::default()
+    };
+    if let Some(why) = &report.cut_off {
+        tracing::warn!(
+            "{} ends in a damaged record ({why}): replaying the {} ticks before it",
+            path.display(),
+            recording.ticks.len()
+        );
+    }
     let mut image = image::RgbImage::new(1, 1);
     for (index, data) in recording.ticks.iter().enumerate() {
         let tick: TickRecord = stamp::with_zero(zero, || serde_json::from_slice(data))
