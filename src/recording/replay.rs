@@ -106,9 +106,13 @@ impl<'a> Recording<'a> {
             scanpaths: HashMap::new(),
             cut_off: None,
         };
-        for message in mcap::MessageStream::new(bytes).context("not an MCAP file")? {
+        let stream = mcap::MessageStream::new(bytes).context("not an MCAP file")?;
+        for (seen, message) in stream.enumerate() {
             let message = match message {
                 Ok(message) => message,
+                Err(error) if seen == 0 => {
+                    return Err(anyhow::Error::new(error).context("not an MCAP recording"))
+                }
                 Err(error) => {
                     recording.cut_off = Some(error.to_string());
                     break;

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
@@ -71,21 +71,30 @@ pub struct RecordingMeta {
 }
 
 /// A handle the executors send through; cloning it is cheap. Never blocks.
+///
+/// One queue, so the file holds the entries in the order they were sent (a tick after the
+/// frames it names, even in a file cut off mid-write); frames are large, so at most
+/// [`FRAME_BACKLOG`] of them wait in it at once.
 #[derive(Clone)]
 pub struct Recorder {
-    frames: Sender<Entry>,
-    others: Sender<Entry>,
+    queue: Sender<Entry>,
+    frames_queued: Arc<AtomicUsize>,
     dropped: Arc<AtomicU64>,
 }
 
 impl Recorder {
     /// Queues `entry`; when the recorder is behind, drops it and counts it.
     pub fn send(&self, entry: Entry) {
-        let channel = match entry {
-            Entry::Frame(..) => &self.frames,
-            _ => &self.others,
-        };
-        if let Err(TrySendError::Full(_)) = channel.try_send(entry) {
+        let frame = matches!(entry, Entry::Frame(..));
+        if frame && self.frames_queued.fetch_add(1, Ordering::AcqRel) >= FRAME_BACKLOG {
+            self.frames_queued.fetch_sub(1, Ordering::AcqRel);
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        if let Err(TrySendError::Full(_)) = self.queue.try_send(entry) {
+            if frame {
+                self.frames_queued.fetch_sub(1, Ordering::AcqRel);
+            }
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -160,10 +169,11 @@ impl RecorderThread {
             info.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
             mcap.write_metadata("gazepilot", info)?;
         }
-        let (frames_tx, frames_rx) = crossbeam_channel::bounded(FRAME_BACKLOG);
-        let (others_tx, others_rx) = crossbeam_channel::bounded(BACKLOG);
+        let (queue, entries) = crossbeam_channel::bounded(BACKLOG);
+        let frames_queued = Arc::new(AtomicUsize::new(0));
         let dropped = Arc::new(AtomicU64::new(0));
         let mut writer = Writer {
+            frames_queued: frames_queued.clone(),
             _context: context,
             channels,
             gates: Gates::new(&config.rates),
@@ -177,13 +187,13 @@ impl RecorderThread {
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                writer.run(&frames_rx, &others_rx);
+                writer.run(&entries);
                 writer.close(mcap, live, path, dropped_total.load(Ordering::Relaxed))
             })
             .context("cannot start the recorder thread")?;
         let recorder = Recorder {
-            frames: frames_tx,
-            others: others_tx,
+            queue,
+            frames_queued,
             dropped,
         };
         Ok((recorder, Self { handle, live_port }))
@@ -333,6 +343,7 @@ impl Channels {
 }
 
 struct Writer {
+    frames_queued: Arc<AtomicUsize>,
     /// The sinks hold it weakly: it lives as long as the writer.
     _context: Arc<Context>,
     channels: Channels,
@@ -361,22 +372,12 @@ struct GimbalGoalMessage {
 }
 
 impl Writer {
-    fn run(&mut self, frames: &Receiver<Entry>, others: &Receiver<Entry>) {
-        let (mut frames_open, mut others_open) = (true, true);
-        while frames_open || others_open {
-            let mut select = crossbeam_channel::Select::new();
-            let frames_index = frames_open.then(|| select.recv(frames));
-            let others_index = others_open.then(|| select.recv(others));
-            let operation = select.select();
-            let index = operation.index();
-            let received = if Some(index) == frames_index {
-                operation.recv(frames).inspect_err(|_| frames_open = false)
-            } else {
-                debug_assert_eq!(Some(index), others_index);
-                operation.recv(others).inspect_err(|_| others_open = false)
-            };
-            if let Ok(entry) = received {
-                self.write(entry);
+    fn run(&mut self, entries: &Receiver<Entry>) {
+        for entry in entries {
+            let frame = matches!(entry, Entry::Frame(..));
+            self.write(entry);
+            if frame {
+                self.frames_queued.fetch_sub(1, Ordering::AcqRel);
             }
         }
     }
@@ -734,21 +735,27 @@ mod tests {
 
     #[test]
     fn a_full_queue_drops_and_counts_instead_of_blocking() {
-        let (frames, _frames_rx) = crossbeam_channel::bounded(1);
-        let (others, _others_rx) = crossbeam_channel::bounded(2);
+        let (queue, _entries) = crossbeam_channel::bounded(FRAME_BACKLOG + 2);
         let recorder = Recorder {
-            frames,
-            others,
+            queue,
+            frames_queued: Arc::new(AtomicUsize::new(0)),
             dropped: Arc::new(AtomicU64::new(0)),
         };
         let at = crate::time::test_instant();
-        for _ in 0..3 {
+        // Frames beyond their own backlog are dropped while the queue has room...
+        for _ in 0..FRAME_BACKLOG + 3 {
             recorder.send(Entry::Frame(Arc::new(Frame::new(2, 2, 2, 2)), at));
         }
-        for _ in 0..3 {
+        assert_eq!(recorder.dropped.load(Ordering::Relaxed), 3);
+        // ...and anything once the queue is full.
+        for _ in 0..4 {
             recorder.send(Entry::Failsafe(at, failsafe_event()));
         }
-        assert_eq!(recorder.dropped.load(Ordering::Relaxed), 2 + 1);
+        assert_eq!(recorder.dropped.load(Ordering::Relaxed), 3 + 2);
+        assert_eq!(
+            recorder.frames_queued.load(Ordering::Relaxed),
+            FRAME_BACKLOG
+        );
     }
 
     fn failsafe_event() -> FailsafeEvent {
