@@ -86,8 +86,13 @@ agree() {
   # qemu-user-static 7.2 lacks, so it stays on the real target).
   step "a lock-step sim flight on both architectures"
   target/release/gazepilot sim --seconds 4 --json >"$dir/x86_64-sim.json"
-  qemu-aarch64-static "$BINARY" sim --seconds 4 --json >"$dir/aarch64-sim.json"
+  qemu-aarch64-static "$BINARY" sim --seconds 4 --json --record "$dir/aarch64.mcap" \
+    >"$dir/aarch64-sim.json"
   python3 tools/same_flight.py "$dir/x86_64-sim.json" "$dir/aarch64-sim.json"
+  # The aarch64 flight's recording, replayed by the x86-64 build: every tick's outputs and
+  # every GazeLNN scanpath the same, bit for bit (docs/recording.md).
+  step "the aarch64 recording replayed on x86-64"
+  target/release/gazepilot replay "$dir/aarch64.mcap"
 }
 
 goal() {

@@ -1,6 +1,7 @@
 """Did two `gazepilot sim --json` flights of one seed fly the same mission? Everything but what
-measures the machine (latencies, wall time) must be equal; floats within 1e-6 relative, since
-another CPU's kernels may round GazeLNN's last bits differently.
+measures the machine (latencies, wall time) and what was written about the flight (an MCAP
+recording's summary) must be equal; floats within 1e-6 relative, since another CPU's kernels
+may round GazeLNN's last bits differently.
 
     python3 tools/same_flight.py x86_64-sim.json aarch64-sim.json
 """
@@ -11,14 +12,14 @@ import json
 import math
 import sys
 
-MACHINE_FIELDS = {"latency", "wall_s"}
+NOT_THE_FLIGHT = {"latency", "wall_s", "recording"}
 
 
 def differences(a: object, b: object, path: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out: list[str] = []
         for key in sorted(set(a) | set(b)):
-            if key in MACHINE_FIELDS and not path:
+            if key in NOT_THE_FLIGHT and not path:
                 continue
             out += differences(a.get(key), b.get(key), f"{path}.{key}")
         return out
