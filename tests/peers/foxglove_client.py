@@ -22,7 +22,9 @@ async def watch(port: int, topics: list[str], want: int, timeout_s: float) -> di
     seen: dict[str, dict[str, Any]] = {}
     by_subscription: dict[int, str] = {}
     uri = f"ws://127.0.0.1:{port}"
-    async with websockets.connect(uri, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+    async with websockets.connect(
+        uri, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]
+    ) as ws:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while len(seen) < len(topics) or any(s["messages"] < want for s in seen.values()):
