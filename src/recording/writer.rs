@@ -233,7 +233,7 @@ fn free_path(path: &Path) -> PathBuf {
 
 /// Frames are large: at most this many wait, which bounds the memory a stalled disk can take.
 const FRAME_BACKLOG: usize = 16;
-/// Entries of every kind waiting: about 80 s of ticks at 50 Hz.
+/// Entries of every kind waiting: most of a minute of flight at the default rates.
 const BACKLOG: usize = 4096;
 
 /// Admits a topic's messages at most `hz` times a second of runtime time (0: all).
