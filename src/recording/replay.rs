@@ -329,17 +329,17 @@ pub fn replay(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
             report.missing_frames += usize::from(tick.outputs.policy_step && !recorded);
         }
         let attention_ns = inputs.attention.map(|a| ns(a.frame.at));
-        if let Some(attention) = inputs.attention {
-            frames.load(&recording, attention.frame, ns(attention.frame.at))?;
-        }
+        let attention_recorded = match inputs.attention {
+            Some(attention) => frames.load(&recording, attention.frame, ns(attention.frame.at))?,
+            None => false,
+        };
         // GazeLNN again, once per attention output, on the frame it ran on: where a policy
         // step can read its heatmap (an output replaced between two steps was never used, and
         // its frame was not recorded).
         if let Some(attention) = inputs.attention.filter(|_| tick.outputs.policy_step) {
-            let recorded = frames.load(&recording, attention.frame, ns(attention.frame.at))?;
             if last_attention != Some(attention.at) {
                 last_attention = Some(attention.at);
-                if !recorded {
+                if !attention_recorded {
                     report.missing_frames += 1;
                 } else if let Some(model) = model.as_mut() {
                     let frame = frames.get(ns(attention.frame.at));

@@ -393,24 +393,18 @@ impl Writer {
         self.last_ns = self.last_ns.max(t_ns);
     }
 
-    fn json(&mut self, channel: &str, t_ns: u64, value: &impl Serialize) {
+    /// Logs `value` as JSON on one of the JSON channels (which names its topic).
+    fn json(&mut self, raw: &Arc<RawChannel>, t_ns: u64, value: &impl Serialize) {
         let zero = self.meta.zero;
         let bytes = match stamp::with_zero(zero, || serde_json::to_vec(value)) {
             Ok(bytes) => bytes,
             Err(error) => {
-                tracing::warn!("recorder: cannot encode a {channel} message: {error}");
+                tracing::warn!("recorder: cannot encode a {} message: {error}", raw.topic());
                 return;
             }
         };
-        let raw = match channel {
-            topic::SETPOINTS => &self.channels.setpoints,
-            topic::TELEMETRY => &self.channels.telemetry,
-            topic::GIMBAL_GOAL => &self.channels.gimbal_goal,
-            topic::GIMBAL_FEEDBACK => &self.channels.gimbal_feedback,
-            _ => &self.channels.ticks,
-        };
         raw.log_with_meta(&bytes, foxglove::PartialMetadata::with_log_time(t_ns));
-        self.count(channel, t_ns);
+        self.count(raw.topic(), t_ns);
     }
 
     fn write(&mut self, entry: Entry) {
@@ -434,7 +428,7 @@ impl Writer {
                     engaged: sent.engaged,
                 };
                 let t = self.ns(sent.sent_at);
-                self.json(topic::SETPOINTS, t, &message);
+                self.json(&self.channels.setpoints.clone(), t, &message);
             }
             Entry::Failsafe(at, event) => {
                 let t = self.ns(at);
@@ -453,22 +447,22 @@ impl Writer {
 
     fn tick(&mut self, tick: &TickRecord) {
         let t = self.ns(tick.now);
-        self.json(topic::TICKS, t, tick);
+        self.json(&self.channels.ticks.clone(), t, tick);
         if let Some(command) = &tick.outputs.command {
             let goal = GimbalGoalMessage {
                 yaw_deg: command.gimbal.yaw_deg,
                 pitch_deg: command.gimbal.pitch_deg,
             };
-            self.json(topic::GIMBAL_GOAL, t, &goal);
+            self.json(&self.channels.gimbal_goal.clone(), t, &goal);
         }
         if let Some(telemetry) = &tick.inputs.telemetry {
             if self.gates.telemetry.admit(t) {
-                self.json(topic::TELEMETRY, t, telemetry);
+                self.json(&self.channels.telemetry.clone(), t, telemetry);
             }
         }
         if let Some(servo) = &tick.inputs.servo {
             if self.gates.gimbal_feedback.admit(t) {
-                self.json(topic::GIMBAL_FEEDBACK, t, servo);
+                self.json(&self.channels.gimbal_feedback.clone(), t, servo);
             }
         }
         if self.gates.transforms.admit(t) {
