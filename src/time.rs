@@ -12,7 +12,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 /// A source of "now" for stamps, ages and timeouts.
 pub trait Clock: Send + Sync {
@@ -35,6 +35,15 @@ pub trait Clock: Send + Sync {
     /// Waits until `deadline` on this clock. A manual clock never waits (its executor moves
     /// time), so a thread paced by it runs as fast as its inputs come.
     fn sleep_until(&self, deadline: Instant);
+
+    /// Calendar time (since the Unix epoch) at [`zero`](Self::zero).
+    fn unix_at_zero(&self) -> Duration;
+
+    /// Calendar time now, moving with this clock: it never steps back when the system clock
+    /// is set, which is what MAVLink signing timestamps need.
+    fn unix_now(&self) -> Duration {
+        self.unix_at_zero() + self.now().saturating_duration_since(self.zero())
+    }
 }
 
 /// A clock shared between threads.
@@ -44,6 +53,7 @@ pub type ClockRef = Arc<dyn Clock>;
 #[derive(Debug, Clone, Copy)]
 pub struct MonotonicClock {
     zero: Instant,
+    unix_at_zero: Duration,
 }
 
 impl Default for MonotonicClock {
@@ -56,6 +66,10 @@ impl MonotonicClock {
     pub fn new() -> Self {
         Self {
             zero: Instant::now(),
+            // A system clock before 1970 is a broken one: start the calendar at the epoch.
+            unix_at_zero: SystemTime::now()
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .unwrap_or_default(),
         }
     }
 
@@ -78,6 +92,10 @@ impl Clock for MonotonicClock {
         if deadline > now {
             std::thread::sleep(deadline - now);
         }
+    }
+
+    fn unix_at_zero(&self) -> Duration {
+        self.unix_at_zero
     }
 }
 
@@ -137,7 +155,14 @@ impl Clock for ManualClock {
     }
 
     fn sleep_until(&self, _deadline: Instant) {}
+
+    fn unix_at_zero(&self) -> Duration {
+        MANUAL_UNIX_AT_ZERO
+    }
 }
+
+/// A manual clock's calendar starts at 2026-01-01T00:00:00Z, so its runs repeat exactly.
+pub const MANUAL_UNIX_AT_ZERO: Duration = Duration::from_secs(1_767_225_600);
 
 /// Wall-clock time spent on a piece of work, for latency figures only.
 #[derive(Debug, Clone, Copy)]
@@ -274,6 +299,25 @@ mod tests {
         );
         // Sleeping on a manual clock returns at once: the executor moves time.
         other.sleep_until(t0 + Duration::from_secs(3600));
+        // Its calendar moves with it, from a fixed start.
+        assert_eq!(
+            other.unix_now(),
+            MANUAL_UNIX_AT_ZERO + Duration::from_nanos(5)
+        );
+    }
+
+    #[test]
+    fn monotonic_clock_calendar_starts_at_the_system_time_and_moves_with_it() {
+        let before = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap();
+        let clock = MonotonicClock::new();
+        let (first, second) = (clock.unix_now(), clock.unix_now());
+        assert!(
+            second >= first && first >= before,
+            "{before:?} {first:?} {second:?}"
+        );
+        assert!(first - before < Duration::from_secs(5));
     }
 
     #[test]

@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use gazepilot::bus::{LatestReader, LatestWriter};
 use gazepilot::flight::{
-    FlightConfig, FlightHealth, FlightLink, LinkIo, OnExit, Telemetry, TelemetryRates,
-    VelocityCommand,
+    FlightConfig, FlightHealth, FlightLink, LinkIo, LinkStats, OnExit, SigningConfig, Telemetry,
+    TelemetryRates, VelocityCommand,
 };
 use serde_json::Value;
 
@@ -47,11 +47,8 @@ impl Drop for PeerProcess {
     }
 }
 
-fn start_peer(
-    report: &Path,
-    seconds: f64,
-    pilot_leaves_offboard_at: Option<f64>,
-) -> (PeerProcess, u16) {
+/// Starts the peer for `seconds`, with `extra` arguments (see the script's usage).
+fn start_peer(report: &Path, seconds: f64, extra: &[String]) -> (PeerProcess, u16) {
     let python = python();
     require_module(&python, "pymavlink");
     let mut command = Command::new(&python);
@@ -60,9 +57,7 @@ fn start_peer(
         .arg("--report")
         .arg(report)
         .args(["--duration", &seconds.to_string()]);
-    if let Some(at) = pilot_leaves_offboard_at {
-        command.args(["--leave-offboard-at", &at.to_string()]);
-    }
+    command.args(extra);
     let mut child = command
         .stdout(Stdio::piped())
         .spawn()
@@ -144,7 +139,11 @@ fn runs<T: PartialEq + Copy>(items: impl IntoIterator<Item = T>) -> Vec<T> {
 fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
     let dir = tempfile::tempdir().unwrap();
     let report_path = dir.path().join("report.json");
-    let (mut peer, port) = start_peer(&report_path, PEER_SECONDS, Some(PILOT_LEAVES_OFFBOARD_AT));
+    let leave = [
+        "--leave-offboard-at".into(),
+        PILOT_LEAVES_OFFBOARD_AT.to_string(),
+    ];
+    let (mut peer, port) = start_peer(&report_path, PEER_SECONDS, &leave);
 
     let config = FlightConfig {
         connection: format!("udpout:127.0.0.1:{port}"),
@@ -311,7 +310,7 @@ fn fly_and_stop(on_exit: OnExit) -> (Duration, Value) {
     let stop_at = Duration::from_millis(2500);
     let dir = tempfile::tempdir().unwrap();
     let report_path = dir.path().join("report.json");
-    let (mut peer, port) = start_peer(&report_path, SECONDS, None);
+    let (mut peer, port) = start_peer(&report_path, SECONDS, &[]);
     let config = FlightConfig {
         connection: format!("udpout:127.0.0.1:{port}"),
         allow_offboard: true,
@@ -401,4 +400,147 @@ fn with_on_exit_none_the_stream_just_stops_and_px4_sees_an_offboard_loss() {
     let losses = report["offboard_losses_s"].as_array().unwrap();
     assert_eq!(losses.len(), 1, "the peer detects the loss: {report}");
     assert!(stop_took < Duration::from_millis(500), "{stop_took:?}");
+}
+
+/// The peer's key, as PX4 would hold it.
+const KEY_HEX: &str = "00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff";
+
+/// Flies against a signing peer for `seconds` with our key read from a file holding `our_key`;
+/// returns the link's counters, whether we ever engaged, and the peer's report.
+fn fly_signed(our_key: &str, seconds: f64, extra: &[&str]) -> (LinkStats, bool, Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let report_path = dir.path().join("report.json");
+    let key_file = dir.path().join("mavlink.key");
+    std::fs::write(&key_file, format!("{our_key}\n")).unwrap();
+    let mut args = vec!["--signing-key".to_string(), KEY_HEX.to_string()];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let (mut peer, port) = start_peer(&report_path, seconds, &args);
+    let config = FlightConfig {
+        connection: format!("udpout:127.0.0.1:{port}"),
+        allow_offboard: true,
+        allow_arm: true,
+        engage_after_ms: 500,
+        signing: Some(SigningConfig {
+            key_file,
+            link_id: 7,
+        }),
+        ..FlightConfig::default()
+    };
+    let Started {
+        link,
+        commands,
+        health: mut health_out,
+        ..
+    } = start_link(&config);
+    let mut engaged = false;
+    let deadline = Instant::now() + Duration::from_secs_f64(seconds + 5.0);
+    while peer.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "the peer did not finish");
+        commands.publish(VelocityCommand {
+            vn: 0.5,
+            ve: 0.0,
+            vd: 0.0,
+            yaw_rate: 0.0,
+            stamp: Instant::now(),
+        });
+        engaged |= health_out.get().is_some_and(|h| h.engaged);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(peer.read_line().trim(), "DONE");
+    let stats = link.stop().expect("clean stop");
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+    eprintln!(
+        "ours: {stats:?}; peer: signatures {}, forged {}",
+        report["signatures"], report["forged"]
+    );
+    (stats, engaged, report)
+}
+
+#[test]
+fn a_signed_link_flies_and_drops_every_forged_unsigned_or_replayed_frame() {
+    let (stats, engaged, report) = fly_signed(KEY_HEX, 3.0, &["--forge-from", "1.5"]);
+
+    // pymavlink checked every frame we sent against the key: all signed, none bad.
+    let signatures = &report["signatures"];
+    assert_eq!(signatures["bad"], 0, "{report}");
+    assert!(signatures["good"].as_u64().unwrap() > 40, "{signatures}");
+    assert_eq!(signatures["signed"], signatures["good"]);
+    assert!(report["setpoint_count"].as_u64().unwrap() > 40);
+
+    // Every forgery was dropped, and counted by kind.
+    let forged = &report["forged"];
+    assert!(forged["unsigned"].as_u64().unwrap() >= 10, "{forged}");
+    let drops = stats.signature_drops;
+    assert_eq!(
+        drops.unsigned,
+        forged["unsigned"].as_u64().unwrap(),
+        "{stats:?}"
+    );
+    assert_eq!(
+        drops.bad_signature,
+        forged["bad_signature"].as_u64().unwrap()
+    );
+    assert_eq!(drops.replayed, forged["replayed"].as_u64().unwrap());
+
+    // None of the forged "pilot took over" heartbeats reached the offboard state machine:
+    // OFFBOARD was asked for and granted once, and PX4 stayed in it to the end.
+    assert!(engaged);
+    let modes = set_modes(&report);
+    assert_eq!(modes.len(), 1, "{modes:?}");
+    assert_eq!(modes[0], (vec![1.0, 6.0, 0.0, 0.0], 0));
+    assert_eq!(report["final_mode"], "OFFBOARD");
+    assert_eq!(report["offboard_losses_s"], serde_json::json!([]));
+}
+
+#[test]
+fn with_the_wrong_key_neither_side_accepts_the_other() {
+    let wrong = "ff".repeat(32);
+    let (stats, engaged, report) = fly_signed(&wrong, 2.0, &[]);
+    assert!(!engaged);
+    assert!(stats.signature_drops.bad_signature > 0, "{stats:?}");
+    assert_eq!(stats.signature_drops.unsigned, 0);
+    // pymavlink rejected all of ours: not one setpoint or heartbeat got through.
+    assert_eq!(report["setpoint_count"], 0, "{report}");
+    assert_eq!(report["heartbeat_count"], 0);
+    assert!(report["signatures"]["bad"].as_u64().unwrap() > 10);
+    assert_eq!(report["signatures"]["good"], 0);
+}
+
+#[test]
+fn a_missing_or_malformed_key_file_stops_the_start_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let short = dir.path().join("short.key");
+    std::fs::write(&short, [1u8; 16]).unwrap();
+    for (path, expected) in [
+        (dir.path().join("absent.key"), "cannot read"),
+        (
+            short,
+            "holds 16 bytes; expected 32 raw bytes or 64 hex digits",
+        ),
+    ] {
+        let config = FlightConfig {
+            connection: "udpout:127.0.0.1:9".into(),
+            signing: Some(SigningConfig {
+                key_file: path.clone(),
+                link_id: 1,
+            }),
+            ..FlightConfig::default()
+        };
+        let error = FlightLink::start(
+            &config,
+            LinkIo {
+                clock: gazepilot::time::MonotonicClock::shared(),
+                commands: LatestWriter::<VelocityCommand>::new().reader(),
+                telemetry: LatestWriter::new(),
+                health: LatestWriter::new(),
+                setpoint_log: None,
+            },
+        )
+        .err()
+        .expect("the link must not start");
+        let text = error.to_string();
+        assert!(text.contains(path.to_str().unwrap()), "{text}");
+        assert!(text.contains(expected), "{text}");
+    }
 }

@@ -2,6 +2,7 @@
 //! the companion is allowed to do on its own (by default nothing: the pilot switches).
 
 use std::fmt;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use super::telemetry::px4_mode;
@@ -48,6 +49,27 @@ pub struct FlightConfig {
     pub realtime_priority: u8,
     /// Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL.
     pub telemetry: TelemetryRates,
+    /// MAVLink 2 message signing; absent = off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub signing: Option<SigningConfig>,
+}
+
+/// `[flight.signing]`: sign every frame we send with the key PX4 holds, and drop (and count)
+/// every frame from PX4 that is unsigned, signed with another key or replayed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SigningConfig {
+    /// The shared secret: 32 raw bytes or 64 hex digits. Readable by the runtime's user only.
+    pub key_file: PathBuf,
+    /// Our link id in the signature (tells our streams apart from the GCS's on the same key).
+    #[serde(default = "SigningConfig::default_link_id")]
+    pub link_id: u8,
+}
+
+impl SigningConfig {
+    fn default_link_id() -> u8 {
+        1
+    }
 }
 
 /// The mode PX4 is handed back in at a stop (Ctrl-C, SIGTERM, `--seconds`, a fatal error), so
@@ -118,6 +140,7 @@ impl Default for FlightConfig {
             hand_back_timeout_ms: 2000,
             realtime_priority: 0,
             telemetry: TelemetryRates::default(),
+            signing: None,
         }
     }
 }
@@ -277,6 +300,15 @@ impl FlightConfig {
                 format!("expected 0 (off) ..= {}", crate::sched::MAX_PRIORITY),
             );
         }
+        if let Some(signing) = &self.signing {
+            if signing.key_file.as_os_str().is_empty() {
+                check.reject(
+                    "signing.key_file",
+                    "\"\"",
+                    "expected the path of a 32-byte key (remove [flight.signing] to sign nothing)",
+                );
+            }
+        }
         if self.command_retries > 10 {
             check.reject("command_retries", self.command_retries, "expected 0..=10");
         }
@@ -369,6 +401,26 @@ mod tests {
                 address: "0.0.0.0:14540".into()
             }
         );
+    }
+
+    #[test]
+    fn signing_is_off_unless_its_section_names_a_key_file() {
+        let off: FlightConfig = toml::from_str("").unwrap();
+        assert_eq!(off.signing, None);
+        let on: FlightConfig =
+            toml::from_str("[signing]\nkey_file = \"/etc/gazepilot/mavlink.key\"").unwrap();
+        let signing = on.signing.as_ref().unwrap();
+        assert_eq!(
+            signing.key_file,
+            PathBuf::from("/etc/gazepilot/mavlink.key")
+        );
+        assert_eq!(signing.link_id, 1);
+        assert!(on.validate().is_ok());
+        let error = toml::from_str::<FlightConfig>("[signing]\nlink_id = 2").unwrap_err();
+        assert!(error.to_string().contains("key_file"), "{error}");
+        let empty: FlightConfig = toml::from_str("[signing]\nkey_file = \"\"").unwrap();
+        let issues = empty.validate().unwrap_err().0;
+        assert_eq!(issues[0].key, "flight.signing.key_file");
     }
 
     #[test]

@@ -11,28 +11,30 @@
 //! ([`REOPEN_BACKOFF`] doubling to [`REOPEN_BACKOFF_MAX`]) and swaps it in for both threads, while
 //! the heartbeat failsafe holds the vehicle.
 //!
+//! With `[flight.signing]`, every frame out is signed and every frame in that is unsigned,
+//! signed with another key or replayed is dropped and counted ([`SignatureDrops`]).
+//!
 //! Stopping hands PX4 back first: the tx thread streams hold setpoints and asks for the
 //! `[flight] on_exit` mode until PX4 has taken the vehicle or `hand_back_timeout_ms` passed, while
 //! the rx thread keeps reading PX4's answer; only then do both threads end.
 
 use std::io;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
-use mavlink::{
-    Connectable, Connection, MavConnection, MavHeader, MavlinkVersion, SerialConfig, UdpConfig,
-    UdpMode,
-};
 
 use super::config::{ConnectionSpec, FlightConfig};
 use super::offboard::{FlightEvent, FlightHealth, OffboardController};
+use super::port::{self, PortReader, PortWriter};
 use super::setpoint::{self, Target, VelocityCommand};
+use super::signing::{KeyError, Rejection, Signer, SigningKey, Verifier};
 use super::telemetry::{Applied, CommandAck, Source, Telemetry};
+use super::wire::{Decoder, Encoder, Received};
 use crate::bus::ConfigIssues;
 use crate::bus::{LatestReader, LatestWriter};
 use crate::time::ClockRef;
@@ -47,22 +49,23 @@ pub const LOST_AFTER_ERRORS: u32 = 3;
 pub const REOPEN_BACKOFF: Duration = Duration::from_millis(100);
 pub const REOPEN_BACKOFF_MAX: Duration = Duration::from_secs(2);
 
-/// The connection both threads use; the rx thread replaces it when the port was lost.
-struct SharedConnection {
-    current: RwLock<Arc<Connection<MavMessage>>>,
+/// The write half the tx thread sends on; the rx thread swaps in a new one when the port was
+/// lost and reopened.
+struct SharedWriter {
+    current: Mutex<PortWriter>,
 }
 
-impl SharedConnection {
-    fn get(&self) -> Arc<Connection<MavMessage>> {
-        // A panic while swapping leaves the old connection in place: still usable.
+impl SharedWriter {
+    fn write_frame(&self, frame: &[u8]) -> io::Result<bool> {
+        // A panic mid-write leaves the port as it was: still usable.
         self.current
-            .read()
+            .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .clone()
+            .write_frame(frame)
     }
 
-    fn replace(&self, connection: Connection<MavMessage>) {
-        *self.current.write().unwrap_or_else(|e| e.into_inner()) = Arc::new(connection);
+    fn replace(&self, writer: PortWriter) {
+        *self.current.lock().unwrap_or_else(|e| e.into_inner()) = writer;
     }
 }
 
@@ -71,6 +74,8 @@ impl SharedConnection {
 pub enum LinkError {
     #[error("invalid flight config:\n{0}")]
     Config(#[from] ConfigIssues),
+    #[error(transparent)]
+    SigningKey(#[from] KeyError),
     #[error("cannot open MAVLink connection {connection:?}: {source}")]
     Open {
         connection: String,
@@ -125,6 +130,26 @@ struct Counters {
     acks_dropped: AtomicU64,
     log_dropped: AtomicU64,
     reopens: AtomicU64,
+    unsigned: AtomicU64,
+    bad_signature: AtomicU64,
+    replayed: AtomicU64,
+}
+
+/// Frames from PX4 dropped by the signature check (all zero with signing off).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct SignatureDrops {
+    /// MAVLink 1, or MAVLink 2 without a signature.
+    pub unsigned: u64,
+    /// Signed with another key, or altered on the way.
+    pub bad_signature: u64,
+    /// A timestamp already seen on its stream, or a new stream over a minute old.
+    pub replayed: u64,
+}
+
+impl SignatureDrops {
+    pub fn total(&self) -> u64 {
+        self.unsigned + self.bad_signature + self.replayed
+    }
 }
 
 /// A snapshot of the link's counters.
@@ -146,6 +171,7 @@ pub struct LinkStats {
     pub log_dropped: u64,
     /// Times the connection was lost and opened again.
     pub reopens: u64,
+    pub signature_drops: SignatureDrops,
 }
 
 impl Counters {
@@ -164,6 +190,11 @@ impl Counters {
             acks_dropped: get(&self.acks_dropped),
             log_dropped: get(&self.log_dropped),
             reopens: get(&self.reopens),
+            signature_drops: SignatureDrops {
+                unsigned: get(&self.unsigned),
+                bad_signature: get(&self.bad_signature),
+                replayed: get(&self.replayed),
+            },
         }
     }
 }
@@ -188,35 +219,6 @@ pub struct FlightLink {
     tx: Option<JoinHandle<()>>,
 }
 
-/// Opens the connection in `spec` with a read timeout, so the rx thread can be stopped.
-fn open(spec: &ConnectionSpec) -> io::Result<(Connection<MavMessage>, bool)> {
-    let (mut connection, polls) = match spec {
-        ConnectionSpec::UdpIn { address } => (
-            UdpConfig::new(address.clone(), UdpMode::Udpin)
-                .read_timeout(RX_POLL)
-                .connect::<MavMessage>()?,
-            false,
-        ),
-        ConnectionSpec::UdpOut { address } => (
-            UdpConfig::new(address.clone(), UdpMode::Udpout)
-                .read_timeout(RX_POLL)
-                .connect::<MavMessage>()?,
-            false,
-        ),
-        // The serial transport retries timeouts inside recv(); try_recv returns them instead.
-        ConnectionSpec::Serial { path, baud } => (
-            SerialConfig::new(path.clone(), *baud)
-                .timeout(RX_POLL)
-                .connect::<MavMessage>()?,
-            true,
-        ),
-    };
-    connection.set_protocol_version(MavlinkVersion::V2);
-    // PX4 talks MAVLink 1 until it hears MAVLink 2 (MAV_PROTO_VER = 0): accept both.
-    connection.set_allow_recv_any_version(true);
-    Ok((connection, polls))
-}
-
 impl FlightLink {
     /// Validates `config`, opens the connection and starts the rx and tx threads.
     pub fn start(config: &FlightConfig, io: LinkIo) -> Result<Self, LinkError> {
@@ -224,12 +226,17 @@ impl FlightLink {
         let spec = config
             .connection_spec()
             .map_err(|e| ConfigIssues(vec![e]))?;
-        let (connection, polls) = open(&spec).map_err(|source| LinkError::Open {
+        // Read the key before opening the port, so a missing key fails with nothing open.
+        let key = match &config.signing {
+            Some(signing) => Some(SigningKey::from_file(&signing.key_file)?),
+            None => None,
+        };
+        let (reader, writer) = port::open(&spec, RX_POLL).map_err(|source| LinkError::Open {
             connection: config.connection.clone(),
             source,
         })?;
-        let connection = Arc::new(SharedConnection {
-            current: RwLock::new(Arc::new(connection)),
+        let writer = Arc::new(SharedWriter {
+            current: Mutex::new(writer),
         });
         let stop = Arc::new(AtomicBool::new(false));
         let rx_stop = Arc::new(AtomicBool::new(false));
@@ -251,10 +258,10 @@ impl FlightLink {
         let priority = config.realtime_priority;
         let rx = RxLoop {
             clock: clock.clone(),
-            connection: connection.clone(),
+            decoder: Decoder::new(reader, key.clone().map(Verifier::new)),
+            writer: writer.clone(),
             spec,
             name: config.connection.clone(),
-            polls,
             source,
             telemetry: telemetry_out,
             acks: ack_tx,
@@ -273,14 +280,15 @@ impl FlightLink {
             })?;
 
         let started = clock.now();
+        let link_id = config.signing.as_ref().map_or(0, |s| s.link_id);
         let tx = TxLoop {
             clock,
-            connection,
-            header: MavHeader {
-                system_id: u32::from(config.system_id),
-                component_id: config.component_id,
-                sequence: 0,
-            },
+            writer,
+            encoder: Encoder::new(
+                config.system_id,
+                config.component_id,
+                key.map(|key| Signer::new(key, link_id)),
+            ),
             target: Target {
                 system_id: config.target_system,
                 component_id: config.target_component,
@@ -313,7 +321,12 @@ impl FlightLink {
                 });
             }
         };
-        tracing::info!(connection = %config.connection, rate_hz = config.setpoint_rate_hz, "MAVLink link started");
+        tracing::info!(
+            connection = %config.connection,
+            rate_hz = config.setpoint_rate_hz,
+            signed = config.signing.is_some(),
+            "MAVLink link started"
+        );
         Ok(Self {
             stop,
             rx_stop,
@@ -367,11 +380,11 @@ impl Drop for FlightLink {
 
 struct RxLoop {
     clock: ClockRef,
-    connection: Arc<SharedConnection>,
+    decoder: Decoder<PortReader>,
+    writer: Arc<SharedWriter>,
     spec: ConnectionSpec,
     /// The `connection` string, for the log.
     name: String,
-    polls: bool,
     source: Source,
     telemetry: LatestWriter<Telemetry>,
     acks: Sender<CommandAck>,
@@ -382,7 +395,7 @@ struct RxLoop {
 impl RxLoop {
     /// Opens the connection again until it works (or the link stops), waiting longer after each
     /// failure, and swaps it in for both threads.
-    fn reopen(&self, error: &MessageReadError) {
+    fn reopen(&mut self, error: &MessageReadError) {
         tracing::warn!(
             connection = %self.name,
             "MAVLink link lost ({error}): reopening; the heartbeat failsafe holds meanwhile"
@@ -397,9 +410,10 @@ impl RxLoop {
                 }
                 std::thread::sleep(step);
             }
-            match open(&self.spec) {
-                Ok((connection, _)) => {
-                    self.connection.replace(connection);
+            match port::open(&self.spec, RX_POLL) {
+                Ok((reader, writer)) => {
+                    self.decoder.replace_source(reader);
+                    self.writer.replace(writer);
                     bump(&self.counters.reopens);
                     tracing::info!(connection = %self.name, attempt, "MAVLink link reopened");
                     return;
@@ -412,19 +426,35 @@ impl RxLoop {
         }
     }
 
-    fn run(self) {
+    /// Counts a frame the signature check dropped, logging the first few of each kind.
+    fn count_rejection(&self, rejection: Rejection) {
+        let counter = match rejection {
+            Rejection::Unsigned => &self.counters.unsigned,
+            Rejection::BadSignature => &self.counters.bad_signature,
+            Rejection::Replayed => &self.counters.replayed,
+        };
+        let count = bump(counter);
+        if worth_logging(count) {
+            tracing::warn!(
+                count,
+                ?rejection,
+                "MAVLink frame dropped by the signature check"
+            );
+        }
+    }
+
+    fn run(mut self) {
         let mut telemetry = Telemetry::default();
         let mut errors_in_a_row = 0u32;
         while !self.stop.load(Ordering::Relaxed) {
-            let connection = self.connection.get();
-            let received = if self.polls {
-                connection.try_recv()
-            } else {
-                connection.recv()
-            };
-            drop(connection);
+            let received = self.decoder.next(self.clock.unix_now());
             let (header, message) = match received {
-                Ok(frame) => frame,
+                Ok(Received::Message(header, message)) => (header, message),
+                Ok(Received::Rejected(rejection)) => {
+                    errors_in_a_row = 0;
+                    self.count_rejection(rejection);
+                    continue;
+                }
                 Err(MessageReadError::Io(e))
                     if matches!(
                         e.kind(),
@@ -475,8 +505,8 @@ impl RxLoop {
 
 struct TxLoop {
     clock: ClockRef,
-    connection: Arc<SharedConnection>,
-    header: MavHeader,
+    writer: Arc<SharedWriter>,
+    encoder: Encoder,
     target: Target,
     period: Duration,
     hand_back_timeout: Duration,
@@ -492,9 +522,10 @@ struct TxLoop {
 }
 
 impl TxLoop {
-    fn send(&self, message: &MavMessage) -> bool {
-        match self.connection.get().send(&self.header, message) {
-            Ok(written) => written > 0,
+    fn send(&mut self, message: &MavMessage) -> bool {
+        let frame = self.encoder.encode(message, self.clock.unix_now());
+        match self.writer.write_frame(frame.raw_bytes()) {
+            Ok(sent) => sent,
             Err(error) => {
                 let count = bump(&self.counters.send_errors);
                 if worth_logging(count) {

@@ -32,7 +32,9 @@ use crate::attention::GazeLnn;
 use crate::bus::{latest, LatestReader, LatestWriter, Stamped};
 use crate::camera::{CameraSource, Frame, FrameStatus};
 use crate::config::Config;
-use crate::flight::{FlightHealth, FlightLink, LinkIo, LinkStats, Telemetry, VelocityCommand};
+use crate::flight::{
+    FlightHealth, FlightLink, LinkIo, LinkStats, SignatureDrops, Telemetry, VelocityCommand,
+};
 use crate::gimbal::{GimbalCommand, GimbalFeedback, GimbalThread};
 use crate::recording::{RecorderThread, Recording, RecordingSummary, TickRecorder};
 use crate::tick::failsafe::{reason, FailsafeEvent};
@@ -228,6 +230,8 @@ pub struct Summary {
     pub setpoints_sent: u64,
     pub setpoint_rate_hz: f64,
     pub max_setpoint_gap_ms: f64,
+    /// Frames from PX4 dropped by `[flight.signing]`.
+    pub signature_drops: SignatureDrops,
     pub latency: Vec<StageLatency>,
     pub failsafe_events: Vec<FailsafeEvent>,
     pub errors: Vec<String>,
@@ -262,6 +266,14 @@ impl Summary {
                 stage.count,
                 stage.p50_ms,
                 stage.p99_ms
+            );
+        }
+        let drops = &self.signature_drops;
+        if drops.total() > 0 {
+            text += &format!(
+                "  MAVLink frames dropped by the signature check: {} unsigned, {} badly signed, \
+                 {} replayed\n",
+                drops.unsigned, drops.bad_signature, drops.replayed
             );
         }
         if let Some(r) = &self.recording {
@@ -610,6 +622,7 @@ impl Runtime {
             setpoints_sent: link.setpoints_sent,
             setpoint_rate_hz: link.setpoints_sent as f64 / duration_s.max(1e-9),
             max_setpoint_gap_ms: link.max_setpoint_gap.as_secs_f64() * 1e3,
+            signature_drops: link.signature_drops,
             latency: totals.stages,
             failsafe_events: lock(&s.events).clone(),
             errors: lock(&s.errors).clone(),

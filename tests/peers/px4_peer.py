@@ -10,7 +10,14 @@ COM_OF_LOSS_T (1 s) is an offboard loss: it is recorded and the vehicle switches
 as PX4's COM_OBL_RC_ACT does without RC. It decodes everything gazepilot sends and writes a JSON
 report.
 
-Usage: px4_peer.py --report PATH [--duration S] [--leave-offboard-at S]
+With --signing-key it signs everything it sends (MAVLink 2 signing, pymavlink's own
+implementation) and drops what is not signed with that key, as PX4 with MAV_SIGN_CFG does. With
+--forge-from/--forge-until it also plays an attacker on the same link: every 50 ms it sends a
+HEARTBEAT claiming that the pilot took the vehicle back (POSCTL), once unsigned, once signed with
+another key and once as a replay of its own first, genuinely signed heartbeat, and counts each.
+
+Usage: px4_peer.py --report PATH [--duration S] [--leave-offboard-at S] [--signing-key HEX]
+                   [--forge-from S --forge-until S]
 Prints "READY <port>" once bound, then "DONE" after writing the report.
 """
 
@@ -43,6 +50,8 @@ SETPOINTS_NEEDED_FOR_OFFBOARD = 5
 POSITION_NED = (1.5, -2.0, -3.25)
 VELOCITY_NED = (0.25, 0.5, -0.125)
 YAW_RAD = 0.5
+FORGE_PERIOD_S = 0.05
+FORGED_KEY = bytes(range(32))
 
 
 @dataclass
@@ -94,6 +103,11 @@ class Peer:
         self.other: dict[str, int] = {}
         self.offboard_losses: list[float] = []
         self.next_heartbeat = 0.0
+        self.first_heartbeat: bytes | None = None
+        self.forged = {"unsigned": 0, "bad_signature": 0, "replayed": 0}
+        self.next_forgery = args.forge_from if args.forge_from is not None else math.inf
+        if args.signing_key is not None:
+            self.conn.setup_signing(bytes.fromhex(args.signing_key), sign_outgoing=True)
 
     @property
     def port(self) -> int:
@@ -106,15 +120,39 @@ class Peer:
         # pymavlink's udpin keeps every address it heard from; it replies to all of them.
         return bool(self.conn.clients)
 
-    def send_heartbeat(self) -> None:
-        self.mav.heartbeat_send(
+    def heartbeat(self, main_mode: int, sub_mode: int) -> Any:
+        return self.mav.heartbeat_encode(
             mavlink.MAV_TYPE_QUADROTOR,
             mavlink.MAV_AUTOPILOT_PX4,
             base_mode(self.state),
-            custom_mode(self.state.main_mode, self.state.sub_mode),
+            custom_mode(main_mode, sub_mode),
             mavlink.MAV_STATE_ACTIVE,
         )
+
+    def send_heartbeat(self) -> None:
+        message = self.heartbeat(self.state.main_mode, self.state.sub_mode)
+        self.mav.send(message)
+        if self.first_heartbeat is None:
+            self.first_heartbeat = bytes(message.get_msgbuf())
         self.next_heartbeat = self.now() + 1.0
+
+    def forge(self, now: float) -> None:
+        """An attacker's "the pilot switched to POSCTL": unsigned, wrongly signed, replayed."""
+        if now < self.next_forgery or now >= self.args.forge_until:
+            return
+        self.next_forgery = now + FORGE_PERIOD_S
+        signing = self.mav.signing
+        key, sign = signing.secret_key, signing.sign_outgoing
+        signing.sign_outgoing = False
+        self.mav.send(self.heartbeat(PX4_MAIN_MODE_POSCTL, 0))
+        self.forged["unsigned"] += 1
+        signing.secret_key, signing.sign_outgoing = FORGED_KEY, True
+        self.mav.send(self.heartbeat(PX4_MAIN_MODE_POSCTL, 0))
+        self.forged["bad_signature"] += 1
+        signing.secret_key, signing.sign_outgoing = key, sign
+        if self.first_heartbeat is not None:
+            self.conn.write(self.first_heartbeat)
+            self.forged["replayed"] += 1
 
     def send_telemetry(self, now: float) -> None:
         boot_ms = int(now * 1000)
@@ -274,6 +312,7 @@ class Peer:
                 self.leave_offboard(now)
             self.check_offboard_loss(now)
             self.send_telemetry(now)
+            self.forge(now)
 
     def report(self) -> dict[str, Any]:
         times = [s["t"] for s in self.setpoints]
@@ -299,6 +338,12 @@ class Peer:
             "final_mode": mode_name(self.state),
             "other_messages": self.other,
             "setpoints": self.setpoints,
+            "forged": self.forged,
+            "signatures": {
+                "signed": self.mav.signing.sig_count,
+                "good": self.mav.signing.goodsig_count,
+                "bad": self.mav.signing.badsig_count,
+            },
         }
 
 
@@ -309,6 +354,11 @@ def main() -> int:
     parser.add_argument(
         "--leave-offboard-at", type=float, default=None, help="switch to POSCTL at this second"
     )
+    parser.add_argument(
+        "--signing-key", default=None, help="MAVLink 2 signing key, 64 hex digits; off if absent"
+    )
+    parser.add_argument("--forge-from", type=float, default=None, help="start forging at S")
+    parser.add_argument("--forge-until", type=float, default=math.inf, help="stop forging at S")
     args = parser.parse_args()
     peer = Peer(args)
     peer.run()
