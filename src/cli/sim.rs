@@ -30,7 +30,8 @@ pub struct SimArgs {
     /// Sim config (TOML); default: the embedded firmware-config/sim.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// World layout: corridor, office or warehouse (default: the config's).
+    /// World layout: corridor, office or warehouse, or random (a procedural room of the kind the
+    /// learned policy trains in; the seed draws it) (default: the config's).
     #[arg(long)]
     pub world: Option<String>,
     /// Camera mode (default: the config's policy.camera_mode).

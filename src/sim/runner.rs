@@ -137,12 +137,8 @@ impl SimConfig {
 
     pub fn validate(&self) -> Result<()> {
         let s = &self.sim;
-        if !super::world::LAYOUTS.contains(&s.world.as_str()) {
-            bail!(
-                "sim.world = {:?}; expected one of {:?}",
-                s.world,
-                super::world::LAYOUTS
-            );
+        if let Err(error) = super::World::check_layout(&s.world) {
+            bail!("sim.world = {:?}: {error}", s.world);
         }
         check("sim.seconds", s.seconds, 1.0, 3600.0)?;
         check("sim.step_ms", s.step_ms as f64, 5.0, 100.0)?;

@@ -15,8 +15,12 @@ use super::rng::SplitMix64;
 use super::texture::{Pattern, Rgb};
 use super::SimError;
 
-/// Names accepted by [`World::generate`].
+/// The named layouts: fixed floor plans with seeded furniture, the test worlds.
 pub const LAYOUTS: &[&str] = &["corridor", "office", "warehouse"];
+
+/// Layouts for training the learned policy, never the named test worlds: "random" draws the
+/// floor plan itself from the seed ([`build_random`]).
+pub const TRAINING_LAYOUTS: &[&str] = &["random"];
 
 /// The vehicle radius layouts are generated for (a ~0.5 m quadrotor with guards).
 pub const DEFAULT_VEHICLE_RADIUS: f64 = 0.5;
@@ -813,15 +817,89 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
     b
 }
 
+/// A procedural room, for training (domain randomisation): its size and height, an optional
+/// dividing wall with one or two doors, 4 to 24 obstacles (grey or bright crates and poles of
+/// random size and place, some textured), posters on the outer walls, the wall grey, and the
+/// start and goal near opposite ends with a random heading. Every draw comes from the seed.
+fn build_random(rng: &mut SplitMix64) -> WorldBuilder {
+    let (w, d, height) = (
+        rng.range(12.0, 24.0),
+        rng.range(5.0, 14.0),
+        rng.range(2.6, 3.6),
+    );
+    let mut b = WorldBuilder::room(0.0, 0.0, w, d, height);
+    let grey = 110 + rng.below(80) as u8;
+    b.wall_color = [grey, grey, grey];
+    let (mut start, mut goal) = (
+        Vector3::new(rng.range(0.9, 2.0), rng.range(1.0, d - 1.0), FLIGHT_Z),
+        Vector3::new(w - rng.range(0.9, 2.0), rng.range(1.0, d - 1.0), FLIGHT_Z),
+    );
+    if rng.chance(0.5) {
+        std::mem::swap(&mut start, &mut goal);
+    }
+    (b.start, b.goal) = (start, goal);
+    b.start_yaw = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
+    if rng.chance(0.5) {
+        let x = rng.range(0.35 * w, 0.65 * w);
+        let mut doors = vec![(rng.range(1.2, d - 1.2), rng.range(1.3, 2.2))];
+        if d > 8.0 && rng.chance(0.5) {
+            doors = vec![(rng.range(1.2, d / 2.0 - 1.2), rng.range(1.3, 2.0))];
+            doors.push((rng.range(d / 2.0 + 1.2, d - 1.2), rng.range(1.3, 2.0)));
+        }
+        b.wall_y(x, 0.0, d, &doors);
+    }
+    // Keep the start and goal themselves free, so a blocked room is redrawn for its doors and
+    // gaps, not for an obstacle on the start.
+    let clear = |x: f64, y: f64| [start, goal].iter().all(|p| (p.x - x).hypot(p.y - y) > 1.4);
+    for _ in 0..4 + rng.below(21) {
+        let (x, y) = (rng.range(0.4, w - 0.4), rng.range(0.4, d - 0.4));
+        let bright = rng.chance(0.35);
+        if rng.chance(0.3) {
+            let color = if bright {
+                random_bright(rng)
+            } else {
+                [130, 130, 130]
+            };
+            let radius = rng.range(0.08, 0.25);
+            if clear(x, y) {
+                b.pole(x, y, radius, color);
+            }
+        } else {
+            let (lx, ly, tall) = (
+                rng.range(0.3, 1.6),
+                rng.range(0.3, 1.6),
+                rng.range(0.5, 2.6),
+            );
+            let material = match (bright, rng.chance(0.3)) {
+                (true, true) => random_poster_material(rng),
+                (true, false) => Material::Flat(random_bright(rng)),
+                _ => Material::Flat([140, 140, 140]),
+            };
+            let (x1, y1) = ((x + lx).min(w), (y + ly).min(d));
+            if clear(x, y) && clear(x1, y1) && clear((x + x1) / 2.0, (y + y1) / 2.0) {
+                b.crate_box(x, y, x1, y1, tall, material);
+            }
+        }
+    }
+    outer_wall_posters(&mut b, rng, w, d, true);
+    b
+}
+
 /// The generator of layout `name`.
 fn builder(name: &str) -> Result<fn(&mut SplitMix64) -> WorldBuilder, SimError> {
     match name {
         "corridor" => Ok(build_corridor),
         "office" => Ok(build_office),
         "warehouse" => Ok(build_warehouse),
+        "random" => Ok(build_random),
         other => Err(SimError::UnknownWorld {
             name: other.to_string(),
-            expected: LAYOUTS.join(", "),
+            expected: LAYOUTS
+                .iter()
+                .chain(TRAINING_LAYOUTS)
+                .copied()
+                .collect::<Vec<_>>()
+                .join(", "),
         }),
     }
 }
@@ -1043,6 +1121,36 @@ mod tests {
                 assert!(world.objects.iter().any(|o| o.kind == SurfaceKind::Salient));
             }
         }
+    }
+
+    #[test]
+    fn random_rooms_differ_by_seed_and_each_has_a_free_path() {
+        let worlds: Vec<World> = (0..8)
+            .map(|seed| World::generate("random", seed).expect("generates"))
+            .collect();
+        for world in &worlds {
+            assert!(world
+                .free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, 0.1)
+                .is_some());
+            assert!(!world.collides(&world.start, DEFAULT_VEHICLE_RADIUS));
+            assert!(!world.collides(&world.goal, DEFAULT_VEHICLE_RADIUS));
+            assert!((world.goal - world.start).xy().norm() > 8.0);
+            assert!(world.objects.iter().any(|o| o.kind == SurfaceKind::Poster));
+        }
+        // The floor plan itself varies: sizes, object counts and headings all differ.
+        let sizes: std::collections::BTreeSet<u64> = worlds
+            .iter()
+            .map(|w| (w.bounds.max.x * 100.0) as u64)
+            .collect();
+        assert_eq!(sizes.len(), worlds.len());
+        let counts: std::collections::BTreeSet<usize> =
+            worlds.iter().map(|w| w.objects.len()).collect();
+        assert!(counts.len() >= 4, "{counts:?}");
+        assert!(
+            worlds.iter().any(|w| w.start_yaw < 0.0) && worlds.iter().any(|w| w.start_yaw > 0.0)
+        );
+        let again = World::generate("random", 3).unwrap();
+        assert_eq!(again.objects, worlds[3].objects);
     }
 
     #[test]
