@@ -6,7 +6,9 @@
 //!   servos ([`servos`]: their motion, and a pty bus);
 //! - a mission and its outputs ([`runner`], [`sweep`]), flown by one of two executors of the
 //!   flight core: [`lockstep`] (in memory on a manual clock, deterministic) or [`sil`] (the
-//!   threaded runtime over UDP and a pty, in real time).
+//!   threaded runtime over UDP and a pty, in real time);
+//! - the learned policy's [`training`] environment: the same vehicle, servos, camera,
+//!   observation builder and action shaper, stepped at the policy rate without the runtime.
 //!
 //! # Frames and units
 //! - **World**: NED like PX4's LOCAL_NED, metres: x north, y east, z down. The floor is the
@@ -34,6 +36,7 @@ pub mod soak;
 pub mod sweep;
 pub mod texture;
 pub mod topdown;
+pub mod training;
 pub mod vehicle;
 pub mod voxels;
 pub mod world;

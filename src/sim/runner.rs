@@ -292,7 +292,7 @@ struct Recording {
 /// The runtime's own config for a flight against the simulator: the sim file's runtime
 /// tables, plus what only the simulator knows (its PX4's address, its servo bus, its camera
 /// mount) and permission to arm and engage, which a simulated PX4 can safely give.
-fn runtime_config(
+pub(super) fn runtime_config(
     config: &SimConfig,
     policy: PolicyConfig,
     px4_connection: String,
@@ -826,7 +826,7 @@ fn next_waypoint(
 }
 
 /// The calibration's raw-to-angle for a fractional (true) servo position.
-fn raw_to_angle(cal: &crate::gimbal::AxisCalibration, raw: f64) -> f64 {
+pub(super) fn raw_to_angle(cal: &crate::gimbal::AxisCalibration, raw: f64) -> f64 {
     f64::from(cal.direction.signum()) * (raw - f64::from(cal.offset_counts)) / cal.counts_per_degree
 }
 

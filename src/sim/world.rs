@@ -822,9 +822,10 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
 /// random size and place, some textured), posters on the outer walls, the wall grey, and the
 /// start and goal near opposite ends with a random heading. Every draw comes from the seed.
 fn build_random(rng: &mut SplitMix64) -> WorldBuilder {
+    // Sized for the paper's 15 s episodes: start and goal 5 to 14 m apart.
     let (w, d, height) = (
-        rng.range(12.0, 24.0),
-        rng.range(5.0, 14.0),
+        rng.range(9.0, 16.0),
+        rng.range(5.0, 12.0),
         rng.range(2.6, 3.6),
     );
     let mut b = WorldBuilder::room(0.0, 0.0, w, d, height);
@@ -1134,7 +1135,7 @@ mod tests {
                 .is_some());
             assert!(!world.collides(&world.start, DEFAULT_VEHICLE_RADIUS));
             assert!(!world.collides(&world.goal, DEFAULT_VEHICLE_RADIUS));
-            assert!((world.goal - world.start).xy().norm() > 8.0);
+            assert!((world.goal - world.start).xy().norm() > 4.5);
             assert!(world.objects.iter().any(|o| o.kind == SurfaceKind::Poster));
         }
         // The floor plan itself varies: sizes, object counts and headings all differ.
