@@ -27,7 +27,8 @@ use crate::config::LogConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef};
 use crate::policy::{
-    Action, ActionShaper, Observation, ObservationBuilder, ObservationInputs, RobotState,
+    Action, ActionLimits, ActionShaper, Observation, ObservationBuilder, ObservationInputs,
+    RobotState,
 };
 
 use super::camera::camera_model;
@@ -467,6 +468,346 @@ impl TrainEnv {
     }
 }
 
+/// Values in an action as a learner writes it, each in [-1, 1]: velocity forward, right and
+/// down, yaw rate, camera pitch and camera yaw, scaled by the policy's limits.
+pub const ACTION_DIM: usize = 6;
+
+/// Values in the flat state vector (see [`ObservationShape`]).
+pub const STATE_DIM: usize = 10;
+
+/// An action in [-1, 1] per value, scaled to the limits: velocity by `max_speed_m_s` (the
+/// shaper caps its norm), yaw rate by `max_yaw_rate_deg_s`, the camera angles by their limits.
+pub fn scaled_action(a: &[f32; ACTION_DIM], limits: &ActionLimits) -> Action {
+    let speed = limits.max_speed_m_s;
+    Action {
+        velocity_m_s: Vector3::new(a[0], a[1], a[2]) * speed,
+        yaw_rate_rad_s: a[3] * limits.max_yaw_rate_deg_s.to_radians(),
+        camera: CameraAngles {
+            pitch_rad: a[4] * limits.camera_pitch_limit_deg.to_radians(),
+            yaw_rad: a[5] * limits.camera_yaw_limit_deg.to_radians(),
+        },
+    }
+}
+
+/// The flat arrays one observation fills (row-major f32):
+/// - `heatmap`: rows x columns of the registered heatmap, peak 1;
+/// - `depth`: the same size, normalised depth in [0, 1];
+/// - `occupancy`: cells forward x cells right of the ego-centric grid, 1 where occupied;
+/// - `state` ([`STATE_DIM`]): the goal (m) and the velocity (m/s) in the yaw-only vehicle
+///   frame (x forward, y right, z down), roll and pitch (rad), camera pitch and yaw (rad).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ObservationShape {
+    pub image: (usize, usize),
+    pub occupancy: (usize, usize),
+}
+
+impl ObservationShape {
+    pub fn of(obs: &Observation) -> Self {
+        Self {
+            image: (obs.depth.height() as usize, obs.depth.width() as usize),
+            occupancy: (
+                obs.occupancy.cells_forward() as usize,
+                obs.occupancy.cells_lateral() as usize,
+            ),
+        }
+    }
+
+    pub fn image_len(&self) -> usize {
+        self.image.0 * self.image.1
+    }
+
+    pub fn occupancy_len(&self) -> usize {
+        self.occupancy.0 * self.occupancy.1
+    }
+}
+
+/// Observations, rewards and episode ends of every environment of a [`VecEnv`], each array
+/// environment-major; allocated once and filled in place (see [`BatchMut`] for buffers that
+/// live elsewhere, such as numpy arrays).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Batch {
+    pub heatmap: Vec<f32>,
+    pub depth: Vec<f32>,
+    pub occupancy: Vec<f32>,
+    pub state: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    pub success: Vec<bool>,
+}
+
+impl Batch {
+    pub fn new(envs: usize, shape: ObservationShape) -> Self {
+        Self {
+            heatmap: vec![0.0; envs * shape.image_len()],
+            depth: vec![0.0; envs * shape.image_len()],
+            occupancy: vec![0.0; envs * shape.occupancy_len()],
+            state: vec![0.0; envs * STATE_DIM],
+            reward: vec![0.0; envs],
+            terminated: vec![false; envs],
+            truncated: vec![false; envs],
+            success: vec![false; envs],
+        }
+    }
+
+    pub fn as_mut(&mut self) -> BatchMut<'_> {
+        BatchMut {
+            heatmap: &mut self.heatmap,
+            depth: &mut self.depth,
+            occupancy: &mut self.occupancy,
+            state: &mut self.state,
+            reward: &mut self.reward,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            success: &mut self.success,
+        }
+    }
+}
+
+/// The buffers a [`VecEnv`] fills, wherever they live; sizes as in [`Batch::new`].
+pub struct BatchMut<'a> {
+    pub heatmap: &'a mut [f32],
+    pub depth: &'a mut [f32],
+    pub occupancy: &'a mut [f32],
+    pub state: &'a mut [f32],
+    pub reward: &'a mut [f32],
+    pub terminated: &'a mut [bool],
+    pub truncated: &'a mut [bool],
+    pub success: &'a mut [bool],
+}
+
+/// One environment's share of a [`Batch`].
+struct Slot<'a> {
+    heatmap: &'a mut [f32],
+    depth: &'a mut [f32],
+    occupancy: &'a mut [f32],
+    state: &'a mut [f32],
+    reward: &'a mut f32,
+    terminated: &'a mut bool,
+    truncated: &'a mut bool,
+    success: &'a mut bool,
+}
+
+impl Slot<'_> {
+    fn write_observation(&mut self, obs: &Observation) {
+        self.heatmap.copy_from_slice(&obs.heatmap);
+        self.depth.copy_from_slice(&obs.depth.normalised);
+        let grid = &obs.occupancy;
+        let columns = grid.cells_lateral();
+        for (i, cell) in self.occupancy.iter_mut().enumerate() {
+            let (row, column) = (i as u32 / columns, i as u32 % columns);
+            *cell = f32::from(u8::from(grid.is_occupied(row, column)));
+        }
+        let to_vehicle =
+            crate::perception::frames::vehicle_to_local_ned(obs.state.yaw_rad).inverse();
+        let goal = obs.goal_in_vehicle_frame();
+        let velocity = to_vehicle * obs.state.velocity_ned_m_s;
+        self.state.copy_from_slice(&[
+            goal.x,
+            goal.y,
+            goal.z,
+            velocity.x,
+            velocity.y,
+            velocity.z,
+            obs.state.tilt.roll_rad,
+            obs.state.tilt.pitch_rad,
+            obs.camera.pitch_rad,
+            obs.camera.yaw_rad,
+        ]);
+    }
+}
+
+/// Many [`TrainEnv`]s stepped together, on up to `threads` threads. With autoreset (the
+/// default) an episode that ends is reset in the same step: its slot then holds the next
+/// episode's first observation, and its `terminated`, `truncated` and `success` say how the last
+/// one ended. Without it the slot keeps the final observation until [`reset`](Self::reset).
+pub struct VecEnv {
+    envs: Vec<TrainEnv>,
+    limits: ActionLimits,
+    shape: ObservationShape,
+    threads: usize,
+    autoreset: bool,
+}
+
+impl VecEnv {
+    /// `count` environments, the i-th seeded `seed + i`.
+    pub fn new(
+        sim: &SimConfig,
+        env: &EnvConfig,
+        count: usize,
+        seed: u64,
+        threads: usize,
+    ) -> Result<Self> {
+        anyhow::ensure!(
+            count > 0,
+            "a vector env needs at least one environment, got 0"
+        );
+        let mut envs = (0..count as u64)
+            .map(|i| TrainEnv::new(sim, env.clone(), seed.wrapping_add(i)))
+            .collect::<Result<Vec<_>>>()?;
+        let shape = ObservationShape::of(envs[0].reset()?);
+        Ok(Self {
+            envs,
+            limits: sim.policy.limits,
+            shape,
+            threads: threads.clamp(1, count),
+            autoreset: true,
+        })
+    }
+
+    pub fn with_autoreset(mut self, autoreset: bool) -> Self {
+        self.autoreset = autoreset;
+        self
+    }
+
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    pub fn shape(&self) -> ObservationShape {
+        self.shape
+    }
+
+    pub fn envs(&self) -> &[TrainEnv] {
+        &self.envs
+    }
+
+    /// A batch sized for these environments.
+    pub fn batch(&self) -> Batch {
+        Batch::new(self.len(), self.shape)
+    }
+
+    /// Starts a new episode in every environment.
+    pub fn reset(&mut self, out: BatchMut<'_>) -> Result<()> {
+        self.run(out, |_, env, mut slot| {
+            slot.write_observation(env.reset()?);
+            *slot.reward = 0.0;
+            (*slot.terminated, *slot.truncated, *slot.success) = (false, false, false);
+            Ok(())
+        })
+    }
+
+    /// One step of every environment with its action (values in [-1, 1], see [`ACTION_DIM`]).
+    pub fn step(&mut self, actions: &[[f32; ACTION_DIM]], out: BatchMut<'_>) -> Result<()> {
+        anyhow::ensure!(
+            actions.len() == self.len(),
+            "{} actions for {} environments",
+            actions.len(),
+            self.len()
+        );
+        let limits = self.limits;
+        let actions: Vec<Action> = actions.iter().map(|a| scaled_action(a, &limits)).collect();
+        let (actions, autoreset) = (&actions, self.autoreset);
+        self.run(out, |index, env, mut slot| {
+            let t = env.step(&actions[index])?;
+            *slot.reward = t.reward;
+            (*slot.terminated, *slot.truncated, *slot.success) =
+                (t.terminated, t.truncated, t.success);
+            if autoreset && (t.terminated || t.truncated) {
+                slot.write_observation(env.reset()?);
+            } else {
+                slot.write_observation(env.observation());
+            }
+            Ok(())
+        })
+    }
+
+    /// Calls `work` with every environment, its index and its share of `out`, the environments
+    /// split into `threads` runs of neighbours.
+    fn run<F>(&mut self, out: BatchMut<'_>, work: F) -> Result<()>
+    where
+        F: Fn(usize, &mut TrainEnv, Slot<'_>) -> Result<()> + Sync,
+    {
+        let (n, image, grid) = (
+            self.len(),
+            self.shape.image_len(),
+            self.shape.occupancy_len(),
+        );
+        let sizes = [
+            ("heatmap", out.heatmap.len(), n * image),
+            ("depth", out.depth.len(), n * image),
+            ("occupancy", out.occupancy.len(), n * grid),
+            ("state", out.state.len(), n * STATE_DIM),
+            ("reward", out.reward.len(), n),
+            ("terminated", out.terminated.len(), n),
+            ("truncated", out.truncated.len(), n),
+            ("success", out.success.len(), n),
+        ];
+        for (name, got, expected) in sizes {
+            anyhow::ensure!(
+                got == expected,
+                "the {name} buffer holds {got} values; {n} environments need {expected}"
+            );
+        }
+        let mut heatmap = out.heatmap.chunks_mut(image);
+        let mut depth = out.depth.chunks_mut(image);
+        let mut occupancy = out.occupancy.chunks_mut(grid);
+        let mut state = out.state.chunks_mut(STATE_DIM);
+        let mut ends = out
+            .reward
+            .iter_mut()
+            .zip(out.terminated.iter_mut())
+            .zip(out.truncated.iter_mut())
+            .zip(out.success.iter_mut());
+        let mut items = Vec::with_capacity(self.envs.len());
+        for (index, env) in self.envs.iter_mut().enumerate() {
+            let (((reward, terminated), truncated), success) =
+                ends.next().expect("a batch sized for these environments");
+            let slot = Slot {
+                heatmap: heatmap
+                    .next()
+                    .expect("a batch sized for these environments"),
+                depth: depth.next().expect("a batch sized for these environments"),
+                occupancy: occupancy
+                    .next()
+                    .expect("a batch sized for these environments"),
+                state: state.next().expect("a batch sized for these environments"),
+                reward,
+                terminated,
+                truncated,
+                success,
+            };
+            items.push((index, env, slot));
+        }
+        let per_thread = items.len().div_ceil(self.threads);
+        let work = &work;
+        let run_all = move |items: Vec<(usize, &mut TrainEnv, Slot<'_>)>| -> Result<()> {
+            items
+                .into_iter()
+                .try_for_each(|(index, env, slot)| work(index, env, slot))
+        };
+        if self.threads == 1 {
+            return run_all(items);
+        }
+        let mut groups = Vec::new();
+        while !items.is_empty() {
+            let rest = items.split_off(per_thread.min(items.len()));
+            groups.push(std::mem::replace(&mut items, rest));
+        }
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = groups
+                .into_iter()
+                .map(|group| scope.spawn(move || run_all(group)))
+                .collect();
+            handles.into_iter().try_for_each(|handle| {
+                handle
+                    .join()
+                    .map_err(|payload| {
+                        anyhow::anyhow!(
+                            "a training environment panicked: {}",
+                            crate::tick::panic_message(&*payload)
+                        )
+                    })
+                    .and_then(|result| result)
+            })
+        })
+    }
+}
+
 /// h's sum: how much of the heatmap lies near the image centre, per lit pixel.
 fn centred_attention(obs: &Observation, alpha: f32) -> f32 {
     let (w, h) = (obs.depth.width() as usize, obs.depth.height() as usize);
@@ -622,5 +963,111 @@ mod tests {
             seen_lit,
             "turning on the spot never saw a poster or a bright object"
         );
+    }
+
+    fn vec_env(count: usize, threads: usize) -> VecEnv {
+        let sim = SimConfig::default_config().unwrap();
+        VecEnv::new(&sim, &EnvConfig::default(), count, 20, threads).unwrap()
+    }
+
+    #[test]
+    fn actions_in_unit_range_scale_to_the_policy_limits() {
+        let limits = ActionLimits::default();
+        let a = scaled_action(&[1.0, -0.5, 0.0, 1.0, -1.0, 0.5], &limits);
+        assert_eq!(a.velocity_m_s, Vector3::new(2.0, -1.0, 0.0));
+        assert!((a.yaw_rate_rad_s - 60f32.to_radians()).abs() < 1e-6);
+        assert!((a.camera.pitch_rad + 60f32.to_radians()).abs() < 1e-6);
+        assert!((a.camera.yaw_rad - 22.5f32.to_radians()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_batch_holds_each_environments_observation_in_its_slot() {
+        let mut envs = vec_env(2, 1);
+        let mut batch = envs.batch();
+        envs.reset(batch.as_mut()).unwrap();
+        let shape = envs.shape();
+        assert_eq!(shape.image, (54, 96));
+        assert_eq!(batch.depth.len(), 2 * 54 * 96);
+        assert_eq!(batch.state.len(), 2 * STATE_DIM);
+        for (i, env) in envs.envs().iter().enumerate() {
+            let obs = env.observation();
+            let image = i * shape.image_len()..(i + 1) * shape.image_len();
+            assert_eq!(batch.depth[image.clone()], obs.depth.normalised[..]);
+            assert_eq!(batch.heatmap[image], obs.heatmap[..]);
+            let goal = obs.goal_in_vehicle_frame();
+            assert_eq!(
+                batch.state[i * STATE_DIM..i * STATE_DIM + 3],
+                [goal.x, goal.y, goal.z]
+            );
+            let occupied = batch.occupancy
+                [i * shape.occupancy_len()..(i + 1) * shape.occupancy_len()]
+                .iter()
+                .filter(|&&c| c == 1.0)
+                .count();
+            assert_eq!(occupied, obs.occupancy.occupied_cells().count());
+        }
+        let error = envs.step(&[[0.0; ACTION_DIM]], batch.as_mut()).unwrap_err();
+        assert!(
+            error.to_string().contains("1 actions for 2 environments"),
+            "{error}"
+        );
+        let mut short = Batch::new(1, shape);
+        let error = envs.reset(short.as_mut()).unwrap_err();
+        assert!(
+            error.to_string().contains("heatmap buffer holds 5184"),
+            "{error}"
+        );
+        let sim = SimConfig::default_config().unwrap();
+        assert!(VecEnv::new(&sim, &EnvConfig::default(), 0, 1, 1).is_err());
+    }
+
+    #[test]
+    fn threads_change_nothing_and_ended_episodes_restart_in_the_same_step() {
+        let (mut one, mut three) = (vec_env(3, 1), vec_env(3, 3));
+        let (mut a, mut b) = (one.batch(), three.batch());
+        one.reset(a.as_mut()).unwrap();
+        three.reset(b.as_mut()).unwrap();
+        assert_eq!(a, b);
+        let mut ended = None;
+        for step in 0..200 {
+            let actions: Vec<[f32; ACTION_DIM]> = (0..3)
+                .map(|i| [1.0, 0.0, 0.0, 0.1 * i as f32, 0.0, (step % 7) as f32 / 7.0])
+                .collect();
+            one.step(&actions, a.as_mut()).unwrap();
+            three.step(&actions, b.as_mut()).unwrap();
+            assert_eq!(a, b, "step {step}");
+            if let Some(i) = (0..3).find(|&i| a.terminated[i] || a.truncated[i]) {
+                ended = Some((i, step));
+                break;
+            }
+        }
+        let (i, step) = ended.expect("flying ahead at full speed ends an episode within 150 steps");
+        assert!(step < 150);
+        // The slot holds the new episode's first observation.
+        let env = &one.envs()[i];
+        assert_eq!(env.steps(), 0);
+        let image = i * one.shape().image_len()..(i + 1) * one.shape().image_len();
+        assert_eq!(a.depth[image], env.observation().depth.normalised[..]);
+    }
+
+    #[test]
+    fn without_autoreset_an_ended_episode_keeps_its_final_observation() {
+        let mut envs = vec_env(1, 1).with_autoreset(false);
+        let mut batch = envs.batch();
+        envs.reset(batch.as_mut()).unwrap();
+        for _ in 0..150 {
+            envs.step(&[[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]], batch.as_mut())
+                .unwrap();
+            if batch.terminated[0] || batch.truncated[0] {
+                break;
+            }
+        }
+        assert!(
+            batch.terminated[0],
+            "flying ahead at full speed ends in a collision"
+        );
+        let env = &envs.envs()[0];
+        assert!(env.steps() > 0 && env.vehicle().collisions() > 0);
+        assert_eq!(batch.depth[..], env.observation().depth.normalised[..]);
     }
 }

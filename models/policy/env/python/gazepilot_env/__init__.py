@@ -1,0 +1,158 @@
+"""gazepilot's policy training environment as gymnasium environments.
+
+The simulation runs in Rust (``gazepilot::sim::training``): the runtime's own observation
+builder and action shaper, procedural rooms drawn from each episode's seed, the paper's reward.
+Stepping releases the GIL and writes into arrays allocated once.
+
+- ``GazepilotVectorEnv(num_envs, seed=0, threads=1)``: a ``gymnasium.vector.VectorEnv`` that
+  resets an ended episode in the same step (``AutoresetMode.SAME_STEP``): the returned
+  observation is then the next episode's first; ``info["success"]`` says whether the ended one
+  reached its goal. The final observation itself is not returned. The returned arrays are the
+  env's own buffers, overwritten by the next call: copy what you keep.
+- ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
+  ``gymnasium.utils.env_checker.check_env`` and for looking at single episodes.
+
+Observations are dicts: ``heatmap`` and ``depth`` (54 x 96, in [0, 1]), ``occupancy`` (64 x 64,
+1 where occupied, rows forward, columns right) and ``state`` (10: the goal and the velocity in
+the yaw-only vehicle frame, roll, pitch, camera pitch and camera yaw). Actions are 6 values in
+[-1, 1]: velocity forward, right and down, yaw rate, camera pitch, camera yaw, scaled to the
+policy's limits.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ._native import VecEnv
+
+__all__ = ["GazepilotEnv", "GazepilotVectorEnv", "VecEnv"]
+
+EPISODE_STEPS = 150
+# What each state value can reach: the goal within a room (m), the velocity (m/s), four angles.
+STATE_BOUND = np.array([50.0] * 3 + [10.0] * 3 + [np.pi] * 4, np.float32)
+
+
+def _single_spaces(native: VecEnv) -> tuple[spaces.Dict, spaces.Box]:
+    rows, cols = native.image_shape
+    forward, right = native.occupancy_shape
+    observation = spaces.Dict(
+        {
+            "heatmap": spaces.Box(0.0, 1.0, (rows, cols), np.float32),
+            "depth": spaces.Box(0.0, 1.0, (rows, cols), np.float32),
+            "occupancy": spaces.Box(0.0, 1.0, (forward, right), np.float32),
+            "state": spaces.Box(-STATE_BOUND, STATE_BOUND, dtype=np.float32),
+        }
+    )
+    action = spaces.Box(-1.0, 1.0, (VecEnv.action_dim,), np.float32)
+    return observation, action
+
+
+class _Buffers:
+    """The arrays the native env fills, allocated once."""
+
+    def __init__(self, native: VecEnv) -> None:
+        n = native.num_envs
+        rows, cols = native.image_shape
+        forward, right = native.occupancy_shape
+        self.heatmap = np.zeros((n, rows, cols), np.float32)
+        self.depth = np.zeros((n, rows, cols), np.float32)
+        self.occupancy = np.zeros((n, forward, right), np.float32)
+        self.state = np.zeros((n, VecEnv.state_dim), np.float32)
+        self.reward = np.zeros(n, np.float32)
+        self.terminated = np.zeros(n, np.bool_)
+        self.truncated = np.zeros(n, np.bool_)
+        self.success = np.zeros(n, np.bool_)
+
+    def all(self) -> tuple[np.ndarray, ...]:
+        return (
+            self.heatmap,
+            self.depth,
+            self.occupancy,
+            self.state,
+            self.reward,
+            self.terminated,
+            self.truncated,
+            self.success,
+        )
+
+    def observation(self) -> dict[str, np.ndarray]:
+        return {
+            "heatmap": self.heatmap,
+            "depth": self.depth,
+            "occupancy": self.occupancy,
+            "state": self.state,
+        }
+
+
+class GazepilotVectorEnv(VectorEnv):
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self, num_envs: int, seed: int = 0, threads: int = 1, episode_steps: int = EPISODE_STEPS
+    ) -> None:
+        self._settings = (threads, episode_steps)
+        self._native = VecEnv(num_envs, seed, threads, episode_steps)
+        self._buffers = _Buffers(self._native)
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = _single_spaces(self._native)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if seed is not None:
+            threads, episode_steps = self._settings
+            self._native = VecEnv(self.num_envs, seed, threads, episode_steps)
+        self._native.reset(*self._buffers.all())
+        return self._buffers.observation(), {}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        actions = np.ascontiguousarray(actions, dtype=np.float32)
+        self._native.step(actions, *self._buffers.all())
+        b = self._buffers
+        return b.observation(), b.reward, b.terminated, b.truncated, {"success": b.success}
+
+
+class GazepilotEnv(gym.Env):
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self, seed: int = 0, episode_steps: int = EPISODE_STEPS) -> None:
+        self._episode_steps = episode_steps
+        self._native = VecEnv(1, seed, 1, episode_steps, autoreset=False)
+        self._buffers = _Buffers(self._native)
+        self.observation_space, self.action_space = _single_spaces(self._native)
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        return {k: v[0].copy() for k, v in self._buffers.observation().items()}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._native = VecEnv(1, seed, 1, self._episode_steps, autoreset=False)
+        self._native.reset(*self._buffers.all())
+        return self._observation(), {}
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        actions = np.ascontiguousarray(np.reshape(action, (1, -1)), dtype=np.float32)
+        self._native.step(actions, *self._buffers.all())
+        b = self._buffers
+        return (
+            self._observation(),
+            float(b.reward[0]),
+            bool(b.terminated[0]),
+            bool(b.truncated[0]),
+            {"success": bool(b.success[0])},
+        )

@@ -1,0 +1,181 @@
+//! gazepilot's policy training environment for Python: [`VecEnv`] stepped in Rust with the GIL
+//! released, its observations written into numpy arrays the caller allocated once
+//! (`gazepilot_env.GazepilotVectorEnv` wraps it as a gymnasium vector env).
+
+use gazepilot::sim::runner::SimConfig;
+use gazepilot::sim::training::{BatchMut, EnvConfig, VecEnv, ACTION_DIM, STATE_DIM};
+use numpy::{
+    PyReadonlyArray2, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteArray3,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+fn value_error(error: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(format!("{error:#}"))
+}
+
+/// The arrays one call fills, as numpy hands them over.
+struct Buffers<'py> {
+    heatmap: PyReadwriteArray3<'py, f32>,
+    depth: PyReadwriteArray3<'py, f32>,
+    occupancy: PyReadwriteArray3<'py, f32>,
+    state: PyReadwriteArray2<'py, f32>,
+    reward: PyReadwriteArray1<'py, f32>,
+    terminated: PyReadwriteArray1<'py, bool>,
+    truncated: PyReadwriteArray1<'py, bool>,
+    success: PyReadwriteArray1<'py, bool>,
+}
+
+/// Runs `work` on the buffers' memory with the GIL released.
+fn with_buffers(
+    py: Python<'_>,
+    mut buffers: Buffers<'_>,
+    work: impl FnOnce(BatchMut<'_>) -> anyhow::Result<()> + Send,
+) -> PyResult<()> {
+    let out = BatchMut {
+        heatmap: buffers.heatmap.as_slice_mut().map_err(value_error)?,
+        depth: buffers.depth.as_slice_mut().map_err(value_error)?,
+        occupancy: buffers.occupancy.as_slice_mut().map_err(value_error)?,
+        state: buffers.state.as_slice_mut().map_err(value_error)?,
+        reward: buffers.reward.as_slice_mut().map_err(value_error)?,
+        terminated: buffers.terminated.as_slice_mut().map_err(value_error)?,
+        truncated: buffers.truncated.as_slice_mut().map_err(value_error)?,
+        success: buffers.success.as_slice_mut().map_err(value_error)?,
+    };
+    py.detach(move || work(out)).map_err(value_error)
+}
+
+/// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True)`
+#[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
+struct PyVecEnv {
+    inner: VecEnv,
+}
+
+#[pymethods]
+impl PyVecEnv {
+    #[new]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true))]
+    fn new(
+        num_envs: usize,
+        seed: u64,
+        threads: usize,
+        episode_steps: u32,
+        world: &str,
+        autoreset: bool,
+    ) -> PyResult<Self> {
+        let sim = SimConfig::default_config().map_err(value_error)?;
+        let env = EnvConfig {
+            world: world.to_string(),
+            episode_steps,
+            ..EnvConfig::default()
+        };
+        let inner = VecEnv::new(&sim, &env, num_envs, seed, threads)
+            .map_err(value_error)?
+            .with_autoreset(autoreset);
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.inner.len()
+    }
+
+    /// (rows, columns) of the heatmap and the depth.
+    #[getter]
+    fn image_shape(&self) -> (usize, usize) {
+        self.inner.shape().image
+    }
+
+    /// (cells forward, cells right) of the occupancy grid.
+    #[getter]
+    fn occupancy_shape(&self) -> (usize, usize) {
+        self.inner.shape().occupancy
+    }
+
+    #[classattr]
+    fn state_dim() -> usize {
+        STATE_DIM
+    }
+
+    #[classattr]
+    fn action_dim() -> usize {
+        ACTION_DIM
+    }
+
+    /// Starts a new episode everywhere, filling the buffers.
+    #[pyo3(signature = (heatmap, depth, occupancy, state, reward, terminated, truncated, success))]
+    #[allow(clippy::too_many_arguments)]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        heatmap: PyReadwriteArray3<'py, f32>,
+        depth: PyReadwriteArray3<'py, f32>,
+        occupancy: PyReadwriteArray3<'py, f32>,
+        state: PyReadwriteArray2<'py, f32>,
+        reward: PyReadwriteArray1<'py, f32>,
+        terminated: PyReadwriteArray1<'py, bool>,
+        truncated: PyReadwriteArray1<'py, bool>,
+        success: PyReadwriteArray1<'py, bool>,
+    ) -> PyResult<()> {
+        let buffers = Buffers {
+            heatmap,
+            depth,
+            occupancy,
+            state,
+            reward,
+            terminated,
+            truncated,
+            success,
+        };
+        let inner = &mut self.inner;
+        with_buffers(py, buffers, move |out| inner.reset(out))
+    }
+
+    /// One step of every environment; `actions` is (num_envs, 6) in [-1, 1].
+    #[pyo3(signature = (actions, heatmap, depth, occupancy, state, reward, terminated, truncated, success))]
+    #[allow(clippy::too_many_arguments)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<'py, f32>,
+        heatmap: PyReadwriteArray3<'py, f32>,
+        depth: PyReadwriteArray3<'py, f32>,
+        occupancy: PyReadwriteArray3<'py, f32>,
+        state: PyReadwriteArray2<'py, f32>,
+        reward: PyReadwriteArray1<'py, f32>,
+        terminated: PyReadwriteArray1<'py, bool>,
+        truncated: PyReadwriteArray1<'py, bool>,
+        success: PyReadwriteArray1<'py, bool>,
+    ) -> PyResult<()> {
+        let values = actions.as_slice().map_err(value_error)?;
+        if actions.shape() != [self.inner.len(), ACTION_DIM] {
+            return Err(PyValueError::new_err(format!(
+                "actions have shape {:?}; expected ({}, {ACTION_DIM})",
+                actions.shape(),
+                self.inner.len()
+            )));
+        }
+        let actions: Vec<[f32; ACTION_DIM]> = values
+            .chunks_exact(ACTION_DIM)
+            .map(|a| a.try_into().expect("chunks of ACTION_DIM"))
+            .collect();
+        let buffers = Buffers {
+            heatmap,
+            depth,
+            occupancy,
+            state,
+            reward,
+            terminated,
+            truncated,
+            success,
+        };
+        let inner = &mut self.inner;
+        with_buffers(py, buffers, move |out| inner.step(&actions, out))
+    }
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyVecEnv>()
+}

@@ -1,0 +1,71 @@
+"""The training environment through its Python face: gymnasium's checker, shapes, determinism,
+autoreset and errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gazepilot_env import GazepilotEnv, GazepilotVectorEnv
+from gymnasium.utils.env_checker import check_env
+
+FORWARD = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], np.float32)
+
+
+def test_the_single_env_passes_gymnasiums_checker() -> None:
+    check_env(GazepilotEnv(seed=3), skip_render_check=True)
+
+
+def test_batches_have_the_documented_shapes_and_stay_in_their_spaces() -> None:
+    env = GazepilotVectorEnv(3, seed=1)
+    obs, info = env.reset()
+    assert info == {}
+    assert obs["heatmap"].shape == (3, 54, 96) and obs["depth"].shape == (3, 54, 96)
+    assert obs["occupancy"].shape == (3, 64, 64) and obs["state"].shape == (3, 10)
+    assert env.observation_space.contains({k: v.copy() for k, v in obs.items()})
+    obs, reward, terminated, truncated, info = env.step(np.tile(FORWARD * 0.3, (3, 1)))
+    assert reward.shape == (3,) and reward.dtype == np.float32
+    assert terminated.dtype == np.bool_ and not terminated.any() and not truncated.any()
+    assert info["success"].shape == (3,)
+
+
+def rollout(env: GazepilotVectorEnv, steps: int, seed: int) -> list[np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    out = [obs["state"].copy()]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        actions = rng.uniform(-1.0, 1.0, (env.num_envs, 6)).astype(np.float32)
+        obs, reward, *_ = env.step(actions)
+        out += [obs["state"].copy(), reward.copy()]
+    return out
+
+
+def test_one_seed_gives_one_rollout_whatever_the_threads() -> None:
+    single = rollout(GazepilotVectorEnv(2, threads=1), 15, seed=7)
+    threaded = rollout(GazepilotVectorEnv(2, threads=2), 15, seed=7)
+    other = rollout(GazepilotVectorEnv(2, threads=1), 15, seed=8)
+    assert all(np.array_equal(a, b) for a, b in zip(single, threaded, strict=True))
+    assert not all(np.array_equal(a, b) for a, b in zip(single, other, strict=True))
+
+
+def test_an_ended_episode_restarts_in_the_same_step() -> None:
+    env = GazepilotVectorEnv(1, seed=3)
+    obs, _ = env.reset()
+    first_goal = obs["state"][0, :3].copy()
+    for step in range(150):
+        obs, _, terminated, truncated, info = env.step(FORWARD[None, :])
+        if terminated[0] or truncated[0]:
+            break
+    else:
+        pytest.fail("flying straight ahead at full speed ended no episode in 150 steps")
+    assert step < 149 and terminated[0] and not info["success"][0]
+    # A new room: the goal, seen from the new start, is somewhere else.
+    assert not np.allclose(obs["state"][0, :3], first_goal)
+
+
+def test_bad_actions_are_errors_that_say_what_was_expected() -> None:
+    env = GazepilotVectorEnv(2)
+    env.reset()
+    with pytest.raises(ValueError, match=r"expected \(2, 6\)"):
+        env.step(np.zeros((3, 6), np.float32))
+    with pytest.raises(ValueError, match="unusable action"):
+        env.step(np.full((2, 6), np.nan, np.float32))
