@@ -27,8 +27,8 @@ use crate::config::LogConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef};
 use crate::policy::{
-    Action, ActionLimits, ActionShaper, Observation, ObservationBuilder, ObservationInputs,
-    RobotState,
+    Action, ActionLimits, ActionShaper, Observation, ObservationBuilder, ObservationInputs, Policy,
+    RobotState, SplitPolicy,
 };
 
 use super::camera::camera_model;
@@ -164,6 +164,8 @@ pub struct TrainEnv {
     perception: crate::perception::PerceptionConfig,
     builder: ObservationBuilder,
     shaper: ActionShaper,
+    /// The reactive policy, for behaviour cloning and as the baseline.
+    expert: SplitPolicy,
     heatmap: Vec<f32>,
     heatmap_size: (usize, usize),
     heatmap_sigma: f32,
@@ -200,6 +202,10 @@ impl TrainEnv {
             .policy
             .action_shaper()
             .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
+        let expert = config
+            .policy
+            .reactive_policy()
+            .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
         let steps_per_tick = ((1000.0 / s.step_ms as f64) / s.policy_hz).round() as u32;
         let world = Arc::new(World::generate(&env.world, seed)?);
         let servo_params = ServoParams {
@@ -226,6 +232,7 @@ impl TrainEnv {
             perception: config.perception,
             builder,
             shaper,
+            expert,
             heatmap: vec![
                 0.0;
                 config.attention.heatmap_width as usize
@@ -265,6 +272,7 @@ impl TrainEnv {
         self.builder = ObservationBuilder::new(&self.perception)
             .map_err(|e| anyhow::anyhow!("perception: {}", e.within("perception")))?;
         self.shaper.reset();
+        self.expert.reset();
         self.steps = 0;
         self.previous_action = [0.0; 6];
         self.previous_distance = self.distance_to_goal();
@@ -343,6 +351,13 @@ impl TrainEnv {
             truncated,
             success: truncated && distance <= self.env.goal_radius_m,
         })
+    }
+
+    /// What the reactive policy would do now (it keeps its own memory across the calls of an
+    /// episode: call it every step to follow it).
+    pub fn expert_action(&mut self) -> Action {
+        let obs = self.builder.observation();
+        self.expert.act(obs)
     }
 
     /// The newest observation.
@@ -487,6 +502,20 @@ pub fn scaled_action(a: &[f32; ACTION_DIM], limits: &ActionLimits) -> Action {
             yaw_rad: a[5] * limits.camera_yaw_limit_deg.to_radians(),
         },
     }
+}
+
+/// The inverse of [`scaled_action`], each value clamped to [-1, 1].
+pub fn normalised_action(action: &Action, limits: &ActionLimits) -> [f32; ACTION_DIM] {
+    let v = action.velocity_m_s / limits.max_speed_m_s;
+    [
+        v.x,
+        v.y,
+        v.z,
+        action.yaw_rate_rad_s / limits.max_yaw_rate_deg_s.to_radians(),
+        action.camera.pitch_rad / limits.camera_pitch_limit_deg.to_radians(),
+        action.camera.yaw_rad / limits.camera_yaw_limit_deg.to_radians(),
+    ]
+    .map(|a| a.clamp(-1.0, 1.0))
 }
 
 /// The flat arrays one observation fills (row-major f32):
@@ -681,6 +710,21 @@ impl VecEnv {
         Batch::new(self.len(), self.shape)
     }
 
+    /// The reactive expert's action for every environment's current observation, in [-1, 1]
+    /// (behaviour cloning, the baseline).
+    pub fn expert_actions(&mut self, out: &mut [[f32; ACTION_DIM]]) -> Result<()> {
+        anyhow::ensure!(
+            out.len() == self.len(),
+            "room for {} actions for {} environments",
+            out.len(),
+            self.len()
+        );
+        for (env, action) in self.envs.iter_mut().zip(out) {
+            *action = normalised_action(&env.expert_action(), &self.limits);
+        }
+        Ok(())
+    }
+
     /// Starts a new episode in every environment.
     pub fn reset(&mut self, out: BatchMut<'_>) -> Result<()> {
         self.run(out, |_, env, mut slot| {
@@ -830,7 +874,6 @@ fn centred_attention(obs: &Observation, alpha: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::Policy;
 
     fn env(seed: u64) -> TrainEnv {
         let sim = SimConfig::default_config().unwrap();
@@ -978,6 +1021,35 @@ mod tests {
         assert!((a.yaw_rate_rad_s - 60f32.to_radians()).abs() < 1e-6);
         assert!((a.camera.pitch_rad + 60f32.to_radians()).abs() < 1e-6);
         assert!((a.camera.yaw_rad - 22.5f32.to_radians()).abs() < 1e-6);
+        let back = normalised_action(&a, &limits);
+        let expected = [1.0, -0.5, 0.0, 1.0, -1.0, 0.5];
+        assert!(
+            back.iter().zip(expected).all(|(b, e)| (b - e).abs() < 1e-6),
+            "{back:?}"
+        );
+        let beyond = scaled_action(&[3.0, 0.0, 0.0, 0.0, 0.0, 0.0], &limits);
+        assert_eq!(normalised_action(&beyond, &limits)[0], 1.0);
+    }
+
+    #[test]
+    fn the_expert_through_the_vector_env_reaches_goals() {
+        let mut envs = vec_env(2, 2);
+        let mut batch = envs.batch();
+        envs.reset(batch.as_mut()).unwrap();
+        let mut actions = [[0.0; ACTION_DIM]; 2];
+        let (mut ended, mut successes) = (0, 0);
+        for _ in 0..300 {
+            envs.expert_actions(&mut actions).unwrap();
+            envs.step(&actions, batch.as_mut()).unwrap();
+            for i in 0..2 {
+                if batch.terminated[i] || batch.truncated[i] {
+                    ended += 1;
+                    successes += usize::from(batch.success[i]);
+                }
+            }
+        }
+        assert!(ended >= 4, "{ended} episodes ended in 300 steps of 2 envs");
+        assert!(successes >= 1, "the expert reached none of {ended} goals");
     }
 
     #[test]

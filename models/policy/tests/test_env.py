@@ -69,3 +69,17 @@ def test_bad_actions_are_errors_that_say_what_was_expected() -> None:
         env.step(np.zeros((3, 6), np.float32))
     with pytest.raises(ValueError, match="unusable action"):
         env.step(np.full((2, 6), np.nan, np.float32))
+
+
+def test_the_reactive_expert_reaches_goals_in_the_vector_env() -> None:
+    env = GazepilotVectorEnv(2, seed=20, threads=2)
+    env.reset()
+    ended = successes = 0
+    for _ in range(300):
+        actions = env.expert_actions()
+        assert actions.shape == (2, 6) and np.all(np.abs(actions) <= 1.0)
+        _, _, terminated, truncated, info = env.step(actions)
+        done = terminated | truncated
+        ended += int(done.sum())
+        successes += int(info["success"][done].sum())
+    assert ended >= 4 and successes >= 1, (ended, successes)

@@ -49,7 +49,19 @@ fn with_buffers(
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True)`
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
 struct PyVecEnv {
-    inner: VecEnv,
+    // A pyclass must be shareable between threads; the reactive expert inside is not, so the
+    // env sits in a mutex (taken with `get_mut`, which costs nothing: methods hold `&mut self`).
+    inner: std::sync::Mutex<VecEnv>,
+}
+
+impl PyVecEnv {
+    fn env(&mut self) -> &mut VecEnv {
+        self.inner.get_mut().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn env_ref(&self) -> std::sync::MutexGuard<'_, VecEnv> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
 }
 
 #[pymethods]
@@ -73,24 +85,26 @@ impl PyVecEnv {
         let inner = VecEnv::new(&sim, &env, num_envs, seed, threads)
             .map_err(value_error)?
             .with_autoreset(autoreset);
-        Ok(Self { inner })
+        Ok(Self {
+            inner: std::sync::Mutex::new(inner),
+        })
     }
 
     #[getter]
     fn num_envs(&self) -> usize {
-        self.inner.len()
+        self.env_ref().len()
     }
 
     /// (rows, columns) of the heatmap and the depth.
     #[getter]
     fn image_shape(&self) -> (usize, usize) {
-        self.inner.shape().image
+        self.env_ref().shape().image
     }
 
     /// (cells forward, cells right) of the occupancy grid.
     #[getter]
     fn occupancy_shape(&self) -> (usize, usize) {
-        self.inner.shape().occupancy
+        self.env_ref().shape().occupancy
     }
 
     #[classattr]
@@ -128,7 +142,7 @@ impl PyVecEnv {
             truncated,
             success,
         };
-        let inner = &mut self.inner;
+        let inner = self.env();
         with_buffers(py, buffers, move |out| inner.reset(out))
     }
 
@@ -149,11 +163,11 @@ impl PyVecEnv {
         success: PyReadwriteArray1<'py, bool>,
     ) -> PyResult<()> {
         let values = actions.as_slice().map_err(value_error)?;
-        if actions.shape() != [self.inner.len(), ACTION_DIM] {
+        if actions.shape() != [self.env_ref().len(), ACTION_DIM] {
             return Err(PyValueError::new_err(format!(
                 "actions have shape {:?}; expected ({}, {ACTION_DIM})",
                 actions.shape(),
-                self.inner.len()
+                self.env_ref().len()
             )));
         }
         let actions: Vec<[f32; ACTION_DIM]> = values
@@ -170,8 +184,34 @@ impl PyVecEnv {
             truncated,
             success,
         };
-        let inner = &mut self.inner;
+        let inner = self.env();
         with_buffers(py, buffers, move |out| inner.step(&actions, out))
+    }
+
+    /// The reactive expert's actions for the current observations into `out` (num_envs, 6).
+    fn expert_actions(
+        &mut self,
+        py: Python<'_>,
+        mut out: PyReadwriteArray2<'_, f32>,
+    ) -> PyResult<()> {
+        let values = out.as_slice_mut().map_err(value_error)?;
+        if values.len() != self.env_ref().len() * ACTION_DIM {
+            return Err(PyValueError::new_err(format!(
+                "room for {} values; expected ({}, {ACTION_DIM})",
+                values.len(),
+                self.env_ref().len()
+            )));
+        }
+        let inner = self.env();
+        py.detach(move || {
+            let mut actions = vec![[0.0; ACTION_DIM]; inner.len()];
+            inner.expert_actions(&mut actions)?;
+            for (chunk, action) in values.chunks_exact_mut(ACTION_DIM).zip(actions) {
+                chunk.copy_from_slice(&action);
+            }
+            anyhow::Ok(())
+        })
+        .map_err(value_error)
     }
 }
 

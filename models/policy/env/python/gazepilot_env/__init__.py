@@ -12,6 +12,9 @@ Stepping releases the GIL and writes into arrays allocated once.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
   ``gymnasium.utils.env_checker.check_env`` and for looking at single episodes.
 
+``expert_actions()`` gives the reactive policy's actions for the current observations, for
+behaviour cloning and as the baseline.
+
 Observations are dicts: ``heatmap`` and ``depth`` (54 x 96, in [0, 1]), ``occupancy`` (64 x 64,
 1 where occupied, rows forward, columns right) and ``state`` (10: the goal and the velocity in
 the yaw-only vehicle frame, roll, pitch, camera pitch and camera yaw). Actions are 6 values in
@@ -120,6 +123,14 @@ class GazepilotVectorEnv(VectorEnv):
         self._native.step(actions, *self._buffers.all())
         b = self._buffers
         return b.observation(), b.reward, b.terminated, b.truncated, {"success": b.success}
+
+    def expert_actions(self) -> np.ndarray:
+        """The reactive policy's actions for the current observations, (num_envs, 6) in [-1, 1]
+        (behaviour cloning, the baseline). Call it every step to follow it: it remembers where
+        it looked."""
+        out = np.zeros((self.num_envs, VecEnv.action_dim), np.float32)
+        self._native.expert_actions(out)
+        return out
 
 
 class GazepilotEnv(gym.Env):
