@@ -4,7 +4,7 @@ The simulation runs in Rust (``gazepilot::sim::training``): the runtime's own ob
 builder and action shaper, procedural rooms drawn from each episode's seed, the paper's reward.
 Stepping releases the GIL and writes into arrays allocated once.
 
-- ``GazepilotVectorEnv(num_envs, seed=0, threads=1)``: a ``gymnasium.vector.VectorEnv`` that
+- ``GazepilotVectorEnv(num_envs, seed=0, threads=1, world="random")``: a ``gymnasium.vector.VectorEnv`` that
   resets an ended episode in the same step (``AutoresetMode.SAME_STEP``): the returned
   observation is then the next episode's first; ``info["success"]`` says whether the ended one
   reached its goal. The final observation itself is not returned. The returned arrays are the
@@ -97,10 +97,15 @@ class GazepilotVectorEnv(VectorEnv):
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(
-        self, num_envs: int, seed: int = 0, threads: int = 1, episode_steps: int = EPISODE_STEPS
+        self,
+        num_envs: int,
+        seed: int = 0,
+        threads: int = 1,
+        episode_steps: int = EPISODE_STEPS,
+        world: str = "random",
     ) -> None:
-        self._settings = (threads, episode_steps)
-        self._native = VecEnv(num_envs, seed, threads, episode_steps)
+        self._settings = (threads, episode_steps, world)
+        self._native = VecEnv(num_envs, seed, threads, episode_steps, world)
         self._buffers = _Buffers(self._native)
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = _single_spaces(self._native)
@@ -111,8 +116,8 @@ class GazepilotVectorEnv(VectorEnv):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if seed is not None:
-            threads, episode_steps = self._settings
-            self._native = VecEnv(self.num_envs, seed, threads, episode_steps)
+            threads, episode_steps, world = self._settings
+            self._native = VecEnv(self.num_envs, seed, threads, episode_steps, world)
         self._native.reset(*self._buffers.all())
         return self._buffers.observation(), {}
 
