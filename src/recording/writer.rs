@@ -252,6 +252,11 @@ impl Gate {
     }
 
     fn admit(&mut self, t_ns: u64) -> bool {
+        // Every message: also one older than the last, as a frame GazeLNN ran on arrives after
+        // the newer frame a policy step already used (replay needs both).
+        if self.period_ns == 0 {
+            return true;
+        }
         if t_ns < self.next_ns {
             return false;
         }
@@ -770,6 +775,12 @@ mod tests {
         assert_eq!(free_path(&path), dir.path().join("flight-1.mcap"));
         std::fs::write(dir.path().join("flight-1.mcap"), b"second").unwrap();
         assert_eq!(free_path(&path), dir.path().join("flight-2.mcap"));
+    }
+
+    #[test]
+    fn an_unlimited_gate_admits_every_message_in_any_order() {
+        let mut gate = Gate::new(0.0);
+        assert!([50, 40, 40, 60, 10].iter().all(|&t| gate.admit(t)));
     }
 
     #[test]

@@ -420,6 +420,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         px4,
         runtime: figures,
         recording,
+        sim_lag: None,
     })
 }
 

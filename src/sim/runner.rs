@@ -256,6 +256,15 @@ pub struct SimSummary {
     pub max_setpoint_gap_ms: f64,
     /// Longest pause between setpoints in sim time as the simulated PX4 saw them.
     pub max_setpoint_gap_sim_ms: f64,
+    /// When (sim seconds) that pause ended.
+    pub max_setpoint_gap_sim_at_s: f64,
+    /// Software in the loop: the sim loop's largest lag behind real time and when (sim
+    /// seconds). The simulated PX4 reads setpoints once a sim step, so a lag this long shows
+    /// in its gap too: where the two meet, the gap is the simulator's, not the stream's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sim_max_lag_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sim_max_lag_at_s: Option<f64>,
     pub frames: u64,
     pub attention_frames: u64,
     /// Camera frames the runtime never saw (sequence gaps).
@@ -442,6 +451,9 @@ pub struct Flown {
     pub px4: Px4Stats,
     pub runtime: RuntimeFigures,
     pub recording: Option<RecordingSummary>,
+    /// Software in the loop: the sim loop's largest lag behind real time, and the sim time it
+    /// happened at.
+    pub sim_lag: Option<(Duration, Duration)>,
 }
 
 /// One flight's world, vehicle, route and what is collected along it; the executors move it.
@@ -757,6 +769,9 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         setpoint_rate_hz: r.setpoint_rate_hz,
         max_setpoint_gap_ms: r.max_setpoint_gap_ms,
         max_setpoint_gap_sim_ms: flown.px4.max_setpoint_gap.as_secs_f64() * 1e3,
+        max_setpoint_gap_sim_at_s: flown.px4.max_setpoint_gap_at.as_secs_f64(),
+        sim_max_lag_ms: flown.sim_lag.map(|(lag, _)| lag.as_secs_f64() * 1e3),
+        sim_max_lag_at_s: flown.sim_lag.map(|(_, at)| at.as_secs_f64()),
         frames: r.frames,
         attention_frames: r.attention_frames,
         dropped_frames: r.dropped_frames,

@@ -249,5 +249,6 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             end_to_end: stage(Stage::EndToEnd),
         },
         recording: summary.recording.clone(),
+        sim_lag: Some(max_lag),
     })
 }
