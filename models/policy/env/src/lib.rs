@@ -15,7 +15,9 @@ fn value_error(error: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(format!("{error:#}"))
 }
 
-/// The arrays one call fills, as numpy hands them over.
+/// The arrays one call fills: the attributes of the Python object passed in (the wrapper's
+/// `_Buffers`), read by name.
+#[derive(FromPyObject)]
 struct Buffers<'py> {
     heatmap: PyReadwriteArray3<'py, f32>,
     depth: PyReadwriteArray3<'py, f32>,
@@ -117,75 +119,30 @@ impl PyVecEnv {
         ACTION_DIM
     }
 
-    /// Starts a new episode everywhere, filling the buffers.
-    #[pyo3(signature = (heatmap, depth, occupancy, state, reward, terminated, truncated, success))]
-    #[allow(clippy::too_many_arguments)]
-    fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
-        heatmap: PyReadwriteArray3<'py, f32>,
-        depth: PyReadwriteArray3<'py, f32>,
-        occupancy: PyReadwriteArray3<'py, f32>,
-        state: PyReadwriteArray2<'py, f32>,
-        reward: PyReadwriteArray1<'py, f32>,
-        terminated: PyReadwriteArray1<'py, bool>,
-        truncated: PyReadwriteArray1<'py, bool>,
-        success: PyReadwriteArray1<'py, bool>,
-    ) -> PyResult<()> {
-        let buffers = Buffers {
-            heatmap,
-            depth,
-            occupancy,
-            state,
-            reward,
-            terminated,
-            truncated,
-            success,
-        };
+    /// Starts a new episode everywhere, filling `buffers` (an object with the arrays
+    /// `heatmap`, `depth`, `occupancy`, `state`, `reward`, `terminated`, `truncated`, `success`).
+    fn reset(&mut self, py: Python<'_>, buffers: Buffers<'_>) -> PyResult<()> {
         let inner = self.env();
         with_buffers(py, buffers, move |out| inner.reset(out))
     }
 
     /// One step of every environment; `actions` is (num_envs, 6) in [-1, 1].
-    #[pyo3(signature = (actions, heatmap, depth, occupancy, state, reward, terminated, truncated, success))]
-    #[allow(clippy::too_many_arguments)]
-    fn step<'py>(
+    fn step(
         &mut self,
-        py: Python<'py>,
-        actions: PyReadonlyArray2<'py, f32>,
-        heatmap: PyReadwriteArray3<'py, f32>,
-        depth: PyReadwriteArray3<'py, f32>,
-        occupancy: PyReadwriteArray3<'py, f32>,
-        state: PyReadwriteArray2<'py, f32>,
-        reward: PyReadwriteArray1<'py, f32>,
-        terminated: PyReadwriteArray1<'py, bool>,
-        truncated: PyReadwriteArray1<'py, bool>,
-        success: PyReadwriteArray1<'py, bool>,
+        py: Python<'_>,
+        actions: PyReadonlyArray2<'_, f32>,
+        buffers: Buffers<'_>,
     ) -> PyResult<()> {
-        let values = actions.as_slice().map_err(value_error)?;
-        if actions.shape() != [self.env_ref().len(), ACTION_DIM] {
+        let inner = self.env();
+        if actions.shape() != [inner.len(), ACTION_DIM] {
             return Err(PyValueError::new_err(format!(
                 "actions have shape {:?}; expected ({}, {ACTION_DIM})",
                 actions.shape(),
-                self.env_ref().len()
+                inner.len()
             )));
         }
-        let actions: Vec<[f32; ACTION_DIM]> = values
-            .chunks_exact(ACTION_DIM)
-            .map(|a| a.try_into().expect("chunks of ACTION_DIM"))
-            .collect();
-        let buffers = Buffers {
-            heatmap,
-            depth,
-            occupancy,
-            state,
-            reward,
-            terminated,
-            truncated,
-            success,
-        };
-        let inner = self.env();
-        with_buffers(py, buffers, move |out| inner.step(&actions, out))
+        let (actions, _) = actions.as_slice().map_err(value_error)?.as_chunks();
+        with_buffers(py, buffers, move |out| inner.step(actions, out))
     }
 
     /// The reactive expert's actions for the current observations into `out` (num_envs, 6).
@@ -194,24 +151,17 @@ impl PyVecEnv {
         py: Python<'_>,
         mut out: PyReadwriteArray2<'_, f32>,
     ) -> PyResult<()> {
-        let values = out.as_slice_mut().map_err(value_error)?;
-        if values.len() != self.env_ref().len() * ACTION_DIM {
+        let inner = self.env();
+        if out.shape() != [inner.len(), ACTION_DIM] {
             return Err(PyValueError::new_err(format!(
-                "room for {} values; expected ({}, {ACTION_DIM})",
-                values.len(),
-                self.env_ref().len()
+                "room for {:?} values; expected ({}, {ACTION_DIM})",
+                out.shape(),
+                inner.len()
             )));
         }
-        let inner = self.env();
-        py.detach(move || {
-            let mut actions = vec![[0.0; ACTION_DIM]; inner.len()];
-            inner.expert_actions(&mut actions)?;
-            for (chunk, action) in values.chunks_exact_mut(ACTION_DIM).zip(actions) {
-                chunk.copy_from_slice(&action);
-            }
-            anyhow::Ok(())
-        })
-        .map_err(value_error)
+        let (actions, _) = out.as_slice_mut().map_err(value_error)?.as_chunks_mut();
+        py.detach(move || inner.expert_actions(actions))
+            .map_err(value_error)
     }
 }
 

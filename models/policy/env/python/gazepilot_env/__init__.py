@@ -57,7 +57,7 @@ def _single_spaces(native: VecEnv) -> tuple[spaces.Dict, spaces.Box]:
 
 
 class _Buffers:
-    """The arrays the native env fills, allocated once."""
+    """The arrays the native env fills, allocated once; it reads them by attribute name."""
 
     def __init__(self, native: VecEnv) -> None:
         n = native.num_envs
@@ -71,18 +71,6 @@ class _Buffers:
         self.terminated = np.zeros(n, np.bool_)
         self.truncated = np.zeros(n, np.bool_)
         self.success = np.zeros(n, np.bool_)
-
-    def all(self) -> tuple[np.ndarray, ...]:
-        return (
-            self.heatmap,
-            self.depth,
-            self.occupancy,
-            self.state,
-            self.reward,
-            self.terminated,
-            self.truncated,
-            self.success,
-        )
 
     def observation(self) -> dict[str, np.ndarray]:
         return {
@@ -118,14 +106,14 @@ class GazepilotVectorEnv(VectorEnv):
         if seed is not None:
             threads, episode_steps, world = self._settings
             self._native = VecEnv(self.num_envs, seed, threads, episode_steps, world)
-        self._native.reset(*self._buffers.all())
+        self._native.reset(self._buffers)
         return self._buffers.observation(), {}
 
     def step(
         self, actions: np.ndarray
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         actions = np.ascontiguousarray(actions, dtype=np.float32)
-        self._native.step(actions, *self._buffers.all())
+        self._native.step(actions, self._buffers)
         b = self._buffers
         return b.observation(), b.reward, b.terminated, b.truncated, {"success": b.success}
 
@@ -156,14 +144,14 @@ class GazepilotEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:
             self._native = VecEnv(1, seed, 1, self._episode_steps, autoreset=False)
-        self._native.reset(*self._buffers.all())
+        self._native.reset(self._buffers)
         return self._observation(), {}
 
     def step(
         self, action: np.ndarray
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         actions = np.ascontiguousarray(np.reshape(action, (1, -1)), dtype=np.float32)
-        self._native.step(actions, *self._buffers.all())
+        self._native.step(actions, self._buffers)
         b = self._buffers
         return (
             self._observation(),
