@@ -303,6 +303,23 @@ fn pymavlink_px4_sees_our_stream_and_we_follow_its_modes() {
     assert!(final_telemetry.last.extended_sys_state.is_some());
 }
 
+/// One 20 ms beat of a policy asking for 0.5 m/s north; whether the link reports engaged.
+fn cruise(
+    commands: &LatestWriter<VelocityCommand>,
+    health: &mut LatestReader<FlightHealth>,
+) -> bool {
+    commands.publish(VelocityCommand {
+        vn: 0.5,
+        ve: 0.0,
+        vd: 0.0,
+        yaw_rate: 0.0,
+        stamp: Instant::now(),
+    });
+    let engaged = health.get().is_some_and(|h| h.engaged);
+    std::thread::sleep(Duration::from_millis(20));
+    engaged
+}
+
 /// Flies against the peer until `stop_at`, then stops the link as `gazepilot run` does at
 /// Ctrl-C, SIGTERM or `--seconds`; returns how long the stop took and the peer's report.
 fn fly_and_stop(on_exit: OnExit) -> (Duration, Value) {
@@ -328,15 +345,7 @@ fn fly_and_stop(on_exit: OnExit) -> (Duration, Value) {
     let started = Instant::now();
     let mut engaged = false;
     while started.elapsed() < stop_at {
-        commands.publish(VelocityCommand {
-            vn: 0.5,
-            ve: 0.0,
-            vd: 0.0,
-            yaw_rate: 0.0,
-            stamp: Instant::now(),
-        });
-        engaged |= health_out.get().is_some_and(|h| h.engaged);
-        std::thread::sleep(Duration::from_millis(20));
+        engaged |= cruise(&commands, &mut health_out);
     }
     assert!(engaged, "never engaged before the stop");
     let stopping = Instant::now();
@@ -436,15 +445,7 @@ fn fly_signed(our_key: &str, seconds: f64, extra: &[&str]) -> (LinkStats, bool, 
     let deadline = Instant::now() + Duration::from_secs_f64(seconds + 5.0);
     while peer.child.try_wait().unwrap().is_none() {
         assert!(Instant::now() < deadline, "the peer did not finish");
-        commands.publish(VelocityCommand {
-            vn: 0.5,
-            ve: 0.0,
-            vd: 0.0,
-            yaw_rate: 0.0,
-            stamp: Instant::now(),
-        });
-        engaged |= health_out.get().is_some_and(|h| h.engaged);
-        std::thread::sleep(Duration::from_millis(20));
+        engaged |= cruise(&commands, &mut health_out);
     }
     assert_eq!(peer.read_line().trim(), "DONE");
     let stats = link.stop().expect("clean stop");

@@ -147,6 +147,37 @@ pub struct Transition {
     pub success: bool,
 }
 
+/// What an episode's seed draws: the world, the vehicle at its start, the camera servos
+/// centred with their noise, and the proxy heatmap's jitter.
+struct Episode {
+    world: Arc<World>,
+    vehicle: Vehicle,
+    servos: [ServoMotion; 2],
+    jitter: SplitMix64,
+}
+
+impl Episode {
+    fn start(layout: &str, servo: ServoParams, centre: u16, seed: u64) -> Result<Self> {
+        let world = Arc::new(World::generate(layout, seed)?);
+        Ok(Self {
+            vehicle: Vehicle::at_start(VehicleParams::default(), &world)?,
+            servos: [
+                ServoMotion::new(centre, servo, seed),
+                ServoMotion::new(centre, servo, !seed),
+            ],
+            jitter: SplitMix64::new(seed ^ 0x6a09_e667_f3bc_c909),
+            world,
+        })
+    }
+}
+
+fn observation_builder(
+    perception: &crate::perception::PerceptionConfig,
+) -> Result<ObservationBuilder> {
+    ObservationBuilder::new(perception)
+        .map_err(|e| anyhow::anyhow!("perception: {}", e.within("perception")))
+}
+
 /// One training environment.
 pub struct TrainEnv {
     env: EnvConfig,
@@ -196,8 +227,7 @@ impl TrainEnv {
             LogConfig::default(),
         )?;
         config.perception.camera = camera_model(&intrinsics);
-        let builder = ObservationBuilder::new(&config.perception)
-            .map_err(|e| anyhow::anyhow!("perception: {}", e.within("perception")))?;
+        let builder = observation_builder(&config.perception)?;
         let shaper = config
             .policy
             .action_shaper()
@@ -207,19 +237,20 @@ impl TrainEnv {
             .reactive_policy()
             .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
         let steps_per_tick = ((1000.0 / s.step_ms as f64) / s.policy_hz).round() as u32;
-        let world = Arc::new(World::generate(&env.world, seed)?);
         let servo_params = ServoParams {
             max_speed_counts_s: s.servo_max_speed_counts_s,
             noise_std_counts: s.servo_noise_std_counts,
         };
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
-        let centre = gimbal.yaw.offset_counts;
+        let Episode {
+            world,
+            vehicle,
+            servos,
+            jitter,
+        } = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
         Ok(Self {
-            vehicle: Vehicle::at_start(VehicleParams::default(), &world)?,
-            servos: [
-                ServoMotion::new(centre, servo_params, seed),
-                ServoMotion::new(centre, servo_params, !seed),
-            ],
+            vehicle,
+            servos,
             world,
             env,
             seed,
@@ -243,7 +274,7 @@ impl TrainEnv {
                 config.attention.heatmap_height as usize,
             ),
             heatmap_sigma: config.attention.heatmap_sigma,
-            jitter: SplitMix64::new(seed ^ 0x6a09_e667_f3bc_c909),
+            jitter,
             physics_steps: steps_per_tick.max(1),
             physics_dt: s.step_ms as f64 / 1000.0,
             steps: 0,
@@ -260,17 +291,16 @@ impl TrainEnv {
             .wrapping_mul(0x9e37_79b9_7f4a_7c15)
             .wrapping_add(self.episodes);
         self.episodes += 1;
-        self.world = Arc::new(World::generate(&self.env.world, episode_seed)?);
-        self.vehicle = Vehicle::at_start(VehicleParams::default(), &self.world)?;
         let centre = self.gimbal.yaw.offset_counts;
-        self.servos = [
-            ServoMotion::new(centre, self.servo_params, episode_seed),
-            ServoMotion::new(centre, self.servo_params, !episode_seed),
-        ];
-        self.jitter = SplitMix64::new(episode_seed ^ 0x6a09_e667_f3bc_c909);
+        let episode = Episode::start(&self.env.world, self.servo_params, centre, episode_seed)?;
+        (self.world, self.vehicle, self.servos, self.jitter) = (
+            episode.world,
+            episode.vehicle,
+            episode.servos,
+            episode.jitter,
+        );
         // Nothing remembered from the last episode: obstacle memory, action smoothing.
-        self.builder = ObservationBuilder::new(&self.perception)
-            .map_err(|e| anyhow::anyhow!("perception: {}", e.within("perception")))?;
+        self.builder = observation_builder(&self.perception)?;
         self.shaper.reset();
         self.expert.reset();
         self.steps = 0;
