@@ -26,19 +26,51 @@ pub fn set_realtime_priority(priority: u8) -> io::Result<()> {
     }
 }
 
-/// [`set_realtime_priority`] for the thread `name`, logging the outcome instead of failing.
-pub fn request_realtime(name: &str, priority: u8) {
+/// [`set_realtime_priority`] for the thread `name`, logging the outcome instead of failing;
+/// says whether the priority was applied.
+pub fn request_realtime(name: &str, priority: u8) -> bool {
     if priority == 0 {
-        return;
+        return false;
     }
     match set_realtime_priority(priority) {
-        Ok(()) => tracing::info!(thread = name, priority, "real-time priority (SCHED_FIFO)"),
-        Err(error) => tracing::warn!(
-            thread = name,
-            priority,
-            "real-time priority refused ({error}); running at normal priority (the systemd \
+        Ok(()) => {
+            tracing::info!(thread = name, priority, "real-time priority (SCHED_FIFO)");
+            true
+        }
+        Err(error) => {
+            tracing::warn!(
+                thread = name,
+                priority,
+                "real-time priority refused ({error}); running at normal priority (the systemd \
              unit grants it with LimitRTPRIO)"
-        ),
+            );
+            false
+        }
+    }
+}
+
+/// Real-time priority for the calling thread until the scope is dropped; threads it spawns
+/// meanwhile inherit it, so it is for a loop that spawns none.
+pub struct RealtimeScope {
+    applied: bool,
+}
+
+impl RealtimeScope {
+    /// [`request_realtime`], undone on drop.
+    pub fn enter(name: &str, priority: u8) -> Self {
+        Self {
+            applied: request_realtime(name, priority),
+        }
+    }
+}
+
+impl Drop for RealtimeScope {
+    fn drop(&mut self) {
+        if self.applied {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in set_realtime_priority.
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+        }
     }
 }
 
@@ -71,6 +103,24 @@ mod tests {
                 // Without the privilege (EPERM) the thread stays as it was.
                 Err(_) => assert_eq!(current().unwrap(), before),
             }
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn a_realtime_scope_gives_the_priority_back_when_it_ends() {
+        std::thread::spawn(|| {
+            let before = current().unwrap();
+            {
+                let _scope = RealtimeScope::enter("test", 7);
+                let inside = current().unwrap();
+                assert!(
+                    inside == (libc::SCHED_FIFO, 7) || inside == before,
+                    "{inside:?}"
+                );
+            }
+            assert_eq!(current().unwrap(), (libc::SCHED_OTHER, 0));
         })
         .join()
         .unwrap();

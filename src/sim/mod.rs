@@ -23,6 +23,7 @@
 //!   millimetres (Z16), 0 = no data.
 //! - **Images**: row-major, top row first; pixel (u, v) has its centre at (u + 0.5, v + 0.5).
 
+pub mod arrival;
 pub mod camera;
 pub mod geometry;
 pub mod lockstep;

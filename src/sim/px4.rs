@@ -19,7 +19,7 @@
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavResult, MavState,
@@ -82,7 +82,8 @@ pub struct Px4Stats {
     pub offboard_accepted: u64,
     pub offboard_rejected: u64,
     pub offboard_losses: u64,
-    /// Longest gap between two setpoints in the injected time, and when it ended.
+    /// Longest gap between the arrivals of two setpoints in the injected time, and when it
+    /// ended (the kernel's receive stamps where the endpoint has them).
     pub max_setpoint_gap: Duration,
     pub max_setpoint_gap_at: Duration,
 }
@@ -111,6 +112,7 @@ pub struct Px4Sim {
     sub_mode: u8,
     stream_started: Option<Duration>,
     last_setpoint_at: Option<Duration>,
+    last_setpoint_arrived: Option<Duration>,
     last_setpoint: VelocitySetpoint,
     streams: [Stream; 5],
     stats: Px4Stats,
@@ -148,6 +150,7 @@ impl Px4Sim {
             sub_mode: 0,
             stream_started: None,
             last_setpoint_at: None,
+            last_setpoint_arrived: None,
             last_setpoint: zero_setpoint(),
             streams: [
                 stream(HEARTBEAT_ID, 1.0),
@@ -247,6 +250,17 @@ impl Px4Sim {
 
     /// Handles one received message; returns the reply (a COMMAND_ACK) if there is one.
     pub fn handle(&mut self, message: &MavMessage, now: Duration) -> Option<MavMessage> {
+        self.handle_arrived(message, now, now)
+    }
+
+    /// [`Self::handle`] for a message read at `now` that arrived at `arrived` (sim time): the
+    /// rules run at `now`, the setpoint stream's gap is measured between arrivals.
+    pub fn handle_arrived(
+        &mut self,
+        message: &MavMessage,
+        now: Duration,
+        arrived: Duration,
+    ) -> Option<MavMessage> {
         match message {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(data) => {
                 // The rules run on sim time; the stamp only says when it arrived.
@@ -261,6 +275,7 @@ impl Px4Sim {
                             yaw_rate: f64::from(command.yaw_rate),
                         },
                         now,
+                        arrived,
                     ),
                     Err(why) => {
                         self.stats.rejected_setpoints += 1;
@@ -274,15 +289,19 @@ impl Px4Sim {
         }
     }
 
-    fn on_setpoint(&mut self, setpoint: VelocitySetpoint, now: Duration) {
+    fn on_setpoint(&mut self, setpoint: VelocitySetpoint, now: Duration, arrived: Duration) {
         self.stats.setpoints += 1;
+        if let Some(last) = self.last_setpoint_arrived {
+            let gap = arrived.saturating_sub(last);
+            if gap > self.stats.max_setpoint_gap {
+                self.stats.max_setpoint_gap = gap;
+                self.stats.max_setpoint_gap_at = arrived;
+            }
+        }
+        self.last_setpoint_arrived = Some(arrived);
         match self.last_setpoint_at {
             Some(last) => {
                 let gap = now.saturating_sub(last);
-                if gap > self.stats.max_setpoint_gap {
-                    self.stats.max_setpoint_gap = gap;
-                    self.stats.max_setpoint_gap_at = now;
-                }
                 if gap > self.rules.stream_timeout {
                     self.stream_started = Some(now);
                 }
@@ -491,6 +510,8 @@ pub struct Px4Endpoint {
     header: MavHeader,
     buffer: Vec<u8>,
     outgoing: Vec<MavMessage>,
+    /// The wall-clock time of sim time zero, when datagrams carry the kernel's receive stamps.
+    stamped_from: Option<SystemTime>,
     pub send_errors: u64,
     pub decode_errors: u64,
 }
@@ -511,6 +532,7 @@ impl Px4Endpoint {
             },
             buffer: vec![0; 2048],
             outgoing: Vec::with_capacity(16),
+            stamped_from: None,
             send_errors: 0,
             decode_errors: 0,
         })
@@ -518,6 +540,15 @@ impl Px4Endpoint {
 
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
         self.socket.local_addr()
+    }
+
+    /// Measures the setpoint stream by the kernel's receive stamps, `sim_zero` being the wall
+    /// time of sim time zero: for a sim that follows the wall clock, where a setpoint read a
+    /// step late (or after a stall of the sim loop) still counts when it arrived.
+    pub fn stamp_arrivals(&mut self, sim_zero: SystemTime) -> io::Result<()> {
+        super::arrival::enable(&self.socket)?;
+        self.stamped_from = Some(sim_zero);
+        Ok(())
     }
 
     /// The `connection` string the runtime uses to reach this endpoint.
@@ -535,7 +566,7 @@ impl Px4Endpoint {
     ) -> u64 {
         let before = self.sim.stats().setpoints;
         loop {
-            let (n, from) = match self.socket.recv_from(&mut self.buffer) {
+            let received = match super::arrival::recv_stamped(&self.socket, &mut self.buffer) {
                 Ok(received) => received,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
                 Err(_) => {
@@ -543,10 +574,14 @@ impl Px4Endpoint {
                     break;
                 }
             };
-            self.peer = Some(from);
-            let mut reader = mavlink::MavlinkReader::new(&self.buffer[..n]);
+            self.peer = Some(received.from);
+            let arrived = match (self.stamped_from, received.arrived) {
+                (Some(zero), Some(at)) => at.duration_since(zero).unwrap_or(Duration::ZERO),
+                _ => now,
+            };
+            let mut reader = mavlink::MavlinkReader::new(&self.buffer[..received.len]);
             while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
-                if let Some(reply) = self.sim.handle(&message, now) {
+                if let Some(reply) = self.sim.handle_arrived(&message, now, arrived) {
                     self.outgoing.push(reply);
                 }
             }
@@ -685,6 +720,20 @@ mod tests {
         let events: Vec<_> = px4.drain_events().collect();
         assert!(events.contains(&Px4Event::OffboardEngaged));
         assert!(events.contains(&Px4Event::Armed));
+    }
+
+    #[test]
+    fn the_setpoint_gap_is_measured_between_arrivals_not_between_reads() {
+        let mut px4 = Px4Sim::new(Px4Rules::default());
+        // Arrived every 50 ms, but the second and third were read together after a 120 ms stall.
+        px4.handle_arrived(&setpoint(1.0), ms(0), ms(0));
+        px4.handle_arrived(&setpoint(1.0), ms(120), ms(50));
+        px4.handle_arrived(&setpoint(1.0), ms(120), ms(100));
+        assert_eq!(px4.stats().max_setpoint_gap, ms(50));
+        // A real pause of 140 ms is a gap, and says when it ended.
+        px4.handle_arrived(&setpoint(1.0), ms(240), ms(240));
+        assert_eq!(px4.stats().max_setpoint_gap, ms(140));
+        assert_eq!(px4.stats().max_setpoint_gap_at, ms(240));
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! the lock-step executor ([`super::lockstep`]) is the deterministic one. The simulator only adds
 //! what a mission planner would (the next waypoint) and watches the runtime's slots.
 
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 use anyhow::{bail, Context, Result};
 
@@ -70,6 +70,12 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         .gimbal
         .clone()
         .expect("set by runtime_config");
+    // The simulated PX4 and vehicle stand in for hardware with its own CPU: given the priority
+    // the runtime's MAVLink threads get, the machine's load does not stall them.
+    let sim_priority = runtime_config
+        .flight
+        .realtime_priority
+        .max(runtime_config.runtime.realtime_priority);
     let mut waypoints = LatestWriter::new();
     let waypoint_reader = waypoints.reader();
     let mut runtime = Runtime::start_with(
@@ -93,7 +99,10 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     // Sim time 0 is now, with the runtime up: counted from before its start (GazeLNN loads in
     // about half a second), the first steps would catch up without waiting, and the simulated
     // PX4 would see a gap in the setpoint stream that only the simulator made.
+    let _sim_priority = crate::sched::RealtimeScope::enter("sil-sim", sim_priority);
     let wall_start = clock.now();
+    px4.stamp_arrivals(SystemTime::now())
+        .context("asking the kernel to stamp the simulated PX4's datagrams")?;
     let mut sim_time = Duration::ZERO;
     let mut preroll_steps = 0u64;
     let mut mission_steps = 0u64;
