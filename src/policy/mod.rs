@@ -12,6 +12,7 @@
 //! fallback, and a learned policy replaces either part, or implements [`Policy`] whole. Frames are documented in [`crate::perception::frames`].
 
 pub mod action;
+pub mod features;
 pub mod gaze;
 pub mod navigator;
 pub mod observation;
