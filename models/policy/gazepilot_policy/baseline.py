@@ -2,7 +2,8 @@
 
     python -m gazepilot_policy.baseline --episodes 100 [--world random] [--envs 2] [--threads 2]
 
-Flies the reactive policy (`expert_actions()`) through whole episodes and prints the success
+Flies the reactive policy (`expert_actions()`) through whole episodes (the first episodes of every
+environment, so a fixed set of seeds) and prints the success
 rate (within 1 m of the goal at the end of the 15 s), the crash rate, the mean return and the
 environment steps a second. A learned policy has to beat these numbers.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -28,34 +30,61 @@ class Baseline:
     steps_per_s: float
 
 
+def fly_episodes(
+    env: GazepilotVectorEnv, episodes: int, act: Callable[[dict], np.ndarray]
+) -> dict[str, float]:
+    """Flies `act` through the first episodes of every env (`episodes` in all, as evenly as
+    they divide): a fixed set of seeds, not the first episodes to end (those would be the short
+    ones, the crashes).
+    Returns the success and collision rates, the mean return, the mean h per step and the env
+    steps taken."""
+    obs, _ = env.reset()
+    n = env.num_envs
+    per_env = -(-episodes // n)
+    returns, h_sum, steps = np.zeros(n), np.zeros(n), np.zeros(n)
+    ended: list[list[tuple[bool, bool, float, float]]] = [[] for _ in range(n)]
+    calls = 0
+    while min(len(e) for e in ended) < per_env:
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        calls += 1
+        returns += reward
+        h_sum += info["heatmap_reward"]
+        steps += 1
+        for i in np.flatnonzero(terminated | truncated):
+            ended[i].append(
+                (bool(info["success"][i]), bool(terminated[i]), returns[i], h_sum[i] / steps[i])
+            )
+            returns[i] = h_sum[i] = steps[i] = 0.0
+        if sum(len(e) for e in ended) % 10 == 0 and (terminated | truncated).any():
+            print(f"  {sum(len(e) for e in ended)} episodes", flush=True)
+    # Every env's first episode, then every env's second, ...: `episodes` of them.
+    rows = np.array([e[k] for k in range(per_env) for e in ended][:episodes], np.float64)
+    return {
+        "episodes": len(rows),
+        "success": float(rows[:, 0].mean()),
+        "collisions": float(rows[:, 1].mean()),
+        "mean_return": float(rows[:, 2].mean()),
+        "mean_h": float(rows[:, 3].mean()),
+        "env_steps": calls * n,
+    }
+
+
 def run(
     episodes: int, world: str = "random", envs: int = 2, threads: int = 2, seed: int = 0
 ) -> Baseline:
     if episodes < 1:
         raise ValueError(f"--episodes {episodes}: expected at least 1")
     env = GazepilotVectorEnv(envs, seed=seed, threads=threads, world=world)
-    env.reset()
-    returns = np.zeros(envs, np.float64)
-    finished: list[tuple[bool, bool, float]] = []
-    steps, started = 0, time.perf_counter()
-    while len(finished) < episodes:
-        _, reward, terminated, truncated, info = env.step(env.expert_actions())
-        steps += envs
-        returns += reward
-        for i in np.flatnonzero(terminated | truncated):
-            finished.append((bool(info["success"][i]), bool(terminated[i]), float(returns[i])))
-            returns[i] = 0.0
-            if len(finished) % 10 == 0:
-                print(f"  {len(finished)} episodes", flush=True)
-    finished = finished[:episodes]
+    started = time.perf_counter()
+    result = fly_episodes(env, episodes, lambda _: env.expert_actions())
     elapsed = time.perf_counter() - started
     return Baseline(
         world=world,
-        episodes=episodes,
-        success_rate=sum(s for s, _, _ in finished) / episodes,
-        crash_rate=sum(c for _, c, _ in finished) / episodes,
-        mean_return=float(np.mean([r for _, _, r in finished])),
-        steps_per_s=steps / elapsed,
+        episodes=int(result["episodes"]),
+        success_rate=result["success"],
+        crash_rate=result["collisions"],
+        mean_return=result["mean_return"],
+        steps_per_s=result["env_steps"] / elapsed,
     )
 
 

@@ -7,7 +7,7 @@ Stepping releases the GIL and writes into arrays allocated once.
 - ``GazepilotVectorEnv(num_envs, seed=0, threads=1, world="random")``: a ``gymnasium.vector.VectorEnv`` that
   resets an ended episode in the same step (``AutoresetMode.SAME_STEP``): the returned
   observation is then the next episode's first; ``info["success"]`` says whether the ended one
-  reached its goal. The final observation itself is not returned. The returned arrays are the
+  reached its goal, ``info["heatmap_reward"]`` is the reward's h term alone. The final observation itself is not returned. The returned arrays are the
   env's own buffers, overwritten by the next call: copy what you keep.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
   ``gymnasium.utils.env_checker.check_env`` and for looking at single episodes.
@@ -68,6 +68,7 @@ class _Buffers:
         self.occupancy = np.zeros((n, forward, right), np.float32)
         self.state = np.zeros((n, VecEnv.state_dim), np.float32)
         self.reward = np.zeros(n, np.float32)
+        self.heatmap_reward = np.zeros(n, np.float32)
         self.terminated = np.zeros(n, np.bool_)
         self.truncated = np.zeros(n, np.bool_)
         self.success = np.zeros(n, np.bool_)
@@ -115,7 +116,8 @@ class GazepilotVectorEnv(VectorEnv):
         actions = np.ascontiguousarray(actions, dtype=np.float32)
         self._native.step(actions, self._buffers)
         b = self._buffers
-        return b.observation(), b.reward, b.terminated, b.truncated, {"success": b.success}
+        info = {"success": b.success, "heatmap_reward": b.heatmap_reward}
+        return b.observation(), b.reward, b.terminated, b.truncated, info
 
     def expert_actions(self) -> np.ndarray:
         """The reactive policy's actions for the current observations, (num_envs, 6) in [-1, 1]
@@ -158,5 +160,5 @@ class GazepilotEnv(gym.Env):
             float(b.reward[0]),
             bool(b.terminated[0]),
             bool(b.truncated[0]),
-            {"success": bool(b.success[0])},
+            {"success": bool(b.success[0]), "heatmap_reward": float(b.heatmap_reward[0])},
         )

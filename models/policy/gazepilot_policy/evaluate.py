@@ -1,0 +1,45 @@
+"""The learned actor flown deterministically (its mean action) through whole episodes of the
+training env, next to the reactive expert on the same seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from gazepilot_env import GazepilotVectorEnv
+
+from .baseline import fly_episodes
+from .network import ActiveCameraNet
+
+
+def evaluate(
+    actor: ActiveCameraNet, episodes: int, seed: int, threads: int = 2, envs: int = 10
+) -> dict[str, dict[str, float]]:
+    """Success, collision rate, mean return and mean h over `episodes`, learned and expert."""
+    if episodes < 1:
+        raise ValueError(f"episodes {episodes}: expected at least 1")
+    actor = actor.eval()
+    hidden = torch.zeros(envs, actor.config.gru)
+
+    def learned(obs: dict[str, np.ndarray]) -> np.ndarray:
+        nonlocal hidden
+        t = {k: torch.from_numpy(v) for k, v in obs.items()}
+        with torch.no_grad():
+            action, hidden = actor(t["heatmap"], t["depth"], t["occupancy"], t["state"], hidden)
+        return action.numpy()
+
+    env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
+    # A finished episode restarts in the same step: its GRU state has to start over too.
+    original_step = env.step
+
+    def step(actions: np.ndarray):
+        out = original_step(actions)
+        nonlocal hidden
+        ended = torch.from_numpy(out[2] | out[3])
+        hidden = torch.where(ended[:, None], torch.zeros_like(hidden), hidden)
+        return out
+
+    env.step = step  # type: ignore[method-assign]
+    result = {"learned": fly_episodes(env, episodes, learned)}
+    expert_env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
+    result["expert"] = fly_episodes(expert_env, episodes, lambda _: expert_env.expert_actions())
+    return result

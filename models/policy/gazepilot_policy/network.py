@@ -1,0 +1,232 @@
+"""The paper's policy network, sized for a companion computer's CPU.
+
+    heatmap (1x54x96)   -> IMPALA-style ResNet ---------\\
+    depth (1x54x96)     -> our depth encoder (frozen) ---+-> MLP 256-128-64 (ELU) -> GRU 64 -> head
+    occupancy (1x64x64) -> conv encoder ----------------/
+    state (10)          ---------------------------------/
+
+The actor's head gives the 6 action means in [-1, 1] (tanh); the critic is the same network with
+a 1-value head. The depth encoder is the encoder half of an autoencoder trained on rendered
+depth (``depth_ae``) and then frozen, standing in for the paper's pretrained DCE.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+IMAGE = (54, 96)
+GRID = (64, 64)
+STATE_DIM = 10
+ACTION_DIM = 6
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    heatmap_channels: tuple[int, ...] = (8, 16, 16)
+    heatmap_features: int = 64
+    depth_features: int = 64
+    occupancy_features: int = 64
+    mlp: tuple[int, ...] = (256, 128, 64)
+    gru: int = 64
+
+
+class _Residual(nn.Module):
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.body(x)
+
+
+class HeatmapEncoder(nn.Module):
+    """IMPALA's ResNet (conv, max-pool, residual block per stage) after a 3x average pool: the
+    heatmap is a blurred blob whose place matters, not its fine texture."""
+
+    def __init__(self, channels: tuple[int, ...], features: int) -> None:
+        super().__init__()
+        layers: list[nn.Module] = [nn.AvgPool2d(3)]
+        previous = 1
+        for c in channels:
+            layers += [
+                nn.Conv2d(previous, c, 3, padding=1),
+                nn.MaxPool2d(3, stride=2, padding=1),
+                _Residual(c),
+            ]
+            previous = c
+        layers += [nn.ReLU(), nn.Flatten()]
+        self.conv = nn.Sequential(*layers)
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, 1, *IMAGE)).shape[1]
+        self.out = nn.Sequential(nn.Linear(flat, features), nn.ReLU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.conv(x))
+
+
+def _strided(channels: tuple[int, ...]) -> list[nn.Module]:
+    layers: list[nn.Module] = []
+    previous = 1
+    for c in channels:
+        layers += [nn.Conv2d(previous, c, 3, stride=2, padding=1), nn.ELU()]
+        previous = c
+    return layers
+
+
+class DepthEncoder(nn.Module):
+    """Four stride-2 convolutions and a linear layer: 54x96 depth to 64 features."""
+
+    CHANNELS = (8, 16, 32, 32)
+
+    def __init__(self, features: int) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(*_strided(self.CHANNELS), nn.Flatten())
+        with torch.no_grad():
+            self.flat_shape = self.conv[:-1](torch.zeros(1, 1, *IMAGE)).shape[1:]
+        self.out = nn.Linear(int(torch.tensor(self.flat_shape).prod()), features)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.conv(x))
+
+
+class DepthDecoder(nn.Module):
+    """The autoencoder's other half, used only to train the encoder."""
+
+    def __init__(self, encoder: DepthEncoder, features: int) -> None:
+        super().__init__()
+        self.shape = tuple(encoder.flat_shape)
+        self.inp = nn.Linear(features, int(torch.tensor(self.shape).prod()))
+        c = DepthEncoder.CHANNELS
+        self.up = nn.Sequential(
+            nn.ELU(),
+            nn.ConvTranspose2d(c[3], c[2], 4, stride=2, padding=1),
+            nn.ELU(),
+            nn.ConvTranspose2d(c[2], c[1], 4, stride=2, padding=1),
+            nn.ELU(),
+            nn.ConvTranspose2d(c[1], c[0], 4, stride=2, padding=1),
+            nn.ELU(),
+            nn.ConvTranspose2d(c[0], 1, 4, stride=2, padding=1),
+        )
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = self.up(self.inp(z).view(-1, *self.shape))
+        # The transposed convolutions overshoot 54x96 by a few pixels; crop back.
+        return torch.sigmoid(x[..., : IMAGE[0], : IMAGE[1]])
+
+
+class OccupancyEncoder(nn.Module):
+    """The ego-centric grid (64x64) through three stride-2 convolutions."""
+
+    def __init__(self, features: int) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(*_strided((8, 16, 16)), nn.Flatten())
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, 1, *GRID)).shape[1]
+        self.out = nn.Sequential(nn.Linear(flat, features), nn.ELU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.conv(x))
+
+
+class ActiveCameraNet(nn.Module):
+    """One step: observations and the GRU's hidden state in, head output and new state out.
+
+    Inputs are batches: heatmap and depth (B, 54, 96), occupancy (B, 64, 64), state (B, 10),
+    hidden (B, gru). The depth encoder is shared with (and frozen from) the trained autoencoder.
+    """
+
+    def __init__(self, config: NetworkConfig, out_dim: int, depth: DepthEncoder) -> None:
+        super().__init__()
+        self.config = config
+        self.out_dim = out_dim
+        self.heatmap = HeatmapEncoder(config.heatmap_channels, config.heatmap_features)
+        self.depth = depth
+        self.occupancy = OccupancyEncoder(config.occupancy_features)
+        widths = (
+            config.heatmap_features + config.depth_features + config.occupancy_features + STATE_DIM,
+            *config.mlp,
+        )
+        mlp: list[nn.Module] = []
+        for a, b in itertools.pairwise(widths):
+            mlp += [nn.Linear(a, b), nn.ELU()]
+        self.mlp = nn.Sequential(*mlp)
+        self.gru = nn.GRUCell(widths[-1], config.gru)
+        self.head = nn.Linear(config.gru, out_dim)
+
+    def features(
+        self,
+        heatmap: torch.Tensor,
+        depth: torch.Tensor,
+        occupancy: torch.Tensor,
+        state: torch.Tensor,
+    ) -> torch.Tensor:
+        with torch.no_grad():
+            depth_features = self.depth(depth.unsqueeze(1))
+        return self.mlp(
+            torch.cat(
+                [
+                    self.heatmap(heatmap.unsqueeze(1)),
+                    depth_features,
+                    self.occupancy(occupancy.unsqueeze(1)),
+                    state,
+                ],
+                dim=1,
+            )
+        )
+
+    def output(self, hidden: torch.Tensor) -> torch.Tensor:
+        out = self.head(hidden)
+        return torch.tanh(out) if self.out_dim == ACTION_DIM else out
+
+    def forward(
+        self,
+        heatmap: torch.Tensor,
+        depth: torch.Tensor,
+        occupancy: torch.Tensor,
+        state: torch.Tensor,
+        hidden: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        hidden = self.gru(self.features(heatmap, depth, occupancy, state), hidden)
+        return self.output(hidden), hidden
+
+    def unroll(
+        self,
+        observations: dict[str, torch.Tensor],
+        hidden: torch.Tensor,
+        starts: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sequences: observations (B, L, ...), hidden (B, gru) before the first step, starts
+        (B, L) true where an episode begins (the hidden state is zeroed there). Returns the
+        outputs (B, L, out) and the hidden state after the last step."""
+        b, length = starts.shape
+        flat = {k: v.reshape(b * length, *v.shape[2:]) for k, v in observations.items()}
+        # The encoders and the MLP see every step at once; only the GRU runs step by step.
+        x = self.features(flat["heatmap"], flat["depth"], flat["occupancy"], flat["state"])
+        x = x.view(b, length, -1)
+        outputs = []
+        for t in range(length):
+            hidden = torch.where(starts[:, t : t + 1], torch.zeros_like(hidden), hidden)
+            hidden = self.gru(x[:, t], hidden)
+            outputs.append(hidden)
+        hiddens = torch.stack(outputs, dim=1)
+        return self.output(hiddens), hidden
+
+
+def build(config: NetworkConfig, depth: DepthEncoder) -> tuple[ActiveCameraNet, ActiveCameraNet]:
+    """The actor and the critic, each with a frozen copy of the trained depth encoder."""
+    for p in depth.parameters():
+        p.requires_grad_(False)
+    return (
+        ActiveCameraNet(config, ACTION_DIM, depth),
+        ActiveCameraNet(config, 1, copy.deepcopy(depth)),
+    )

@@ -1,0 +1,258 @@
+"""RL with skrl's recurrent PPO (``PPO_RNN``) on the warm-started actor and critic.
+
+skrl is the learner because its models are plain torch modules we write ourselves: the paper's
+multi-encoder GRU network plugs in as it is, and ``PPO_RNN`` trains it on sequences with the
+hidden states it stored during the rollout. rsl-rl's recurrent actor-critic takes flat vectors
+into its own MLP and RNN; Sample Factory pins numpy < 2 and gymnasium < 1.
+
+The loop around the agent is ours (it is skrl's trainer loop, plus a wall-time budget, episode
+statistics and checkpoints that resume).
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from gazepilot_env import GazepilotVectorEnv
+from skrl.agents.torch.ppo import PPO_CFG, PPO_RNN
+from skrl.envs.wrappers.torch import wrap_env
+from skrl.memories.torch import RandomMemory
+from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
+from skrl.utils.spaces.torch import unflatten_tensorized_space
+
+from .network import ActiveCameraNet
+from .progress import Progress
+
+
+@dataclass(frozen=True)
+class PpoConfig:
+    """The predecessor's settings (rollout 32, recurrence 32, 4 epochs x 4 minibatches, lr 1e-4,
+    gamma 0.98, lambda 0.95, clip 0.2); `envs` x `rollout` is the batch (2048 there)."""
+
+    envs: int = 64
+    threads: int = 2
+    rollout: int = 32
+    sequence_length: int = 32
+    epochs: int = 4
+    minibatches: int = 4
+    lr: float = 1e-4
+    gamma: float = 0.98
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    entropy: float = 0.0
+    initial_log_std: float = -1.6
+
+
+class _Recurrent:
+    """What the actor and the critic share: observations unflattened, the GRU stepped or
+    unrolled over skrl's sequences (resetting where an episode ended)."""
+
+    net: ActiveCameraNet
+    observation_space: gymnasium.Space
+    sequence_length: int
+    num_envs: int
+    training: bool
+
+    def get_specification(self) -> dict[str, Any]:
+        return {
+            "rnn": {
+                "sequence_length": self.sequence_length,
+                "sizes": [(1, self.num_envs, self.net.config.gru)],
+            }
+        }
+
+    def run(self, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        obs = unflatten_tensorized_space(self.observation_space, inputs["observations"])
+        hidden = inputs["rnn"][0]
+        if not self.training:
+            out, h = self.net(
+                obs["heatmap"], obs["depth"], obs["occupancy"], obs["state"], hidden[0]
+            )
+            return out, h.unsqueeze(0)
+        length = self.sequence_length
+        seq = {k: v.reshape(-1, length, *v.shape[1:]) for k, v in obs.items()}
+        # The stored state before each step; the sequence starts from its first.
+        h0 = hidden.reshape(1, -1, length, hidden.shape[-1])[0, :, 0, :]
+        ended = inputs["terminated"].reshape(-1, length) | inputs["truncated"].reshape(-1, length)
+        starts = torch.zeros_like(ended)
+        starts[:, 1:] = ended[:, :-1]
+        out, h = self.net.unroll(seq, h0, starts)
+        return out.reshape(-1, out.shape[-1]), h.unsqueeze(0)
+
+
+class Actor(_Recurrent, GaussianMixin, Model):
+    def __init__(self, net, observation_space, action_space, num_envs, sequence_length, log_std):
+        Model.__init__(
+            self, observation_space=observation_space, action_space=action_space, device="cpu"
+        )
+        GaussianMixin.__init__(self, clip_actions=True, clip_log_std=True, role="policy")
+        self.net, self.num_envs, self.sequence_length = net, num_envs, sequence_length
+        self.log_std = torch.nn.Parameter(torch.full((net.out_dim,), log_std))
+
+    def compute(self, inputs, role=""):
+        out, h = self.run(inputs)
+        return out, {"log_std": self.log_std, "rnn": [h]}
+
+
+class Critic(_Recurrent, DeterministicMixin, Model):
+    def __init__(self, net, observation_space, action_space, num_envs, sequence_length):
+        Model.__init__(
+            self, observation_space=observation_space, action_space=action_space, device="cpu"
+        )
+        DeterministicMixin.__init__(self, clip_actions=False, role="value")
+        self.net, self.num_envs, self.sequence_length = net, num_envs, sequence_length
+
+    def compute(self, inputs, role=""):
+        out, h = self.run(inputs)
+        return out, {"rnn": [h]}
+
+
+# Episode figures are means over the last this many episodes: the envs start together, so the
+# episodes that end within one update come in waves (early crashes, then the time-outs).
+EPISODE_WINDOW = 200
+
+
+@dataclass
+class Curves:
+    """Per update: env steps so far, and the mean return, success and collision rates and mean h
+    of the last EPISODE_WINDOW episodes; episodes ended so far; the agent's losses."""
+
+    steps: list[int] = field(default_factory=list)
+    wall_s: list[float] = field(default_factory=list)
+    episodes: list[int] = field(default_factory=list)
+    episode_return: list[float] = field(default_factory=list)
+    success: list[float] = field(default_factory=list)
+    collisions: list[float] = field(default_factory=list)
+    heatmap_reward: list[float] = field(default_factory=list)
+    policy_loss: list[float] = field(default_factory=list)
+    value_loss: list[float] = field(default_factory=list)
+
+
+def make_agent(
+    actor_net: ActiveCameraNet, critic_net: ActiveCameraNet, config: PpoConfig, seed: int
+) -> tuple[PPO_RNN, Any]:
+    env = wrap_env(
+        GazepilotVectorEnv(config.envs, seed=seed, threads=config.threads), wrapper="gymnasium"
+    )
+    obs_space, act_space = env.observation_space, env.action_space
+    actor = Actor(
+        actor_net, obs_space, act_space, config.envs, config.sequence_length, config.initial_log_std
+    )
+    critic = Critic(critic_net, obs_space, act_space, config.envs, config.sequence_length)
+    cfg = PPO_CFG(
+        rollouts=config.rollout,
+        learning_epochs=config.epochs,
+        mini_batches=config.minibatches,
+        discount_factor=config.gamma,
+        gae_lambda=config.gae_lambda,
+        learning_rate=config.lr,
+        ratio_clip=config.clip,
+        entropy_loss_scale=config.entropy,
+        value_loss_scale=1.0,
+        grad_norm_clip=1.0,
+        time_limit_bootstrap=True,
+    )
+    cfg.experiment.write_interval = 0
+    cfg.experiment.checkpoint_interval = 0
+    memory = RandomMemory(memory_size=config.rollout, num_envs=config.envs, device="cpu")
+    agent = PPO_RNN(
+        models={"policy": actor, "value": critic},
+        memory=memory,
+        observation_space=obs_space,
+        action_space=act_space,
+        device="cpu",
+        cfg=cfg,
+    )
+    agent.init()
+    return agent, env
+
+
+def train(
+    agent: PPO_RNN,
+    env: Any,
+    config: PpoConfig,
+    minutes: float,
+    max_steps: int,
+    curves: Curves,
+    on_update: Any = None,
+) -> Curves:
+    """Runs PPO until `minutes` of wall time or `max_steps` env steps (whichever first),
+    stopping only at the end of an update. `on_update(curves)` runs after each (checkpoints)."""
+    budget = minutes * 60.0
+    started = time.perf_counter()
+    done_before = curves.steps[-1] if curves.steps else 0
+    wall_before = curves.wall_s[-1] if curves.wall_s else 0.0
+    returns = np.zeros(config.envs)
+    ended: collections.deque[tuple[float, bool, bool, float]] = collections.deque(
+        maxlen=EPISODE_WINDOW
+    )
+    episodes = curves.episodes[-1] if curves.episodes else 0
+    h_sum = np.zeros(config.envs)
+    n_steps = np.zeros(config.envs)
+    observations, _ = env.reset()
+    agent.enable_training_mode(True)
+    progress = Progress("ppo", max_steps)
+    timestep = 0
+    while True:
+        with torch.no_grad():
+            actions, _ = agent.act(observations, None, timestep=timestep, timesteps=max_steps)
+            next_obs, rewards, terminated, truncated, infos = env.step(actions)
+            agent.record_transition(
+                observations=observations,
+                states=None,
+                actions=actions,
+                rewards=rewards,
+                next_observations=next_obs,
+                next_states=None,
+                terminated=terminated,
+                truncated=truncated,
+                infos=infos,
+                timestep=timestep,
+                timesteps=max_steps,
+            )
+        agent.post_interaction(timestep=timestep, timesteps=max_steps)
+        observations = next_obs
+        timestep += 1
+        r = rewards.numpy().ravel()
+        term, trunc = terminated.numpy().ravel(), truncated.numpy().ravel()
+        returns += r
+        h_sum += infos["heatmap_reward"]
+        n_steps += 1
+        for i in np.flatnonzero(term | trunc):
+            episodes += 1
+            ended.append(
+                (returns[i], bool(infos["success"][i]), bool(term[i]), h_sum[i] / n_steps[i])
+            )
+            returns[i] = h_sum[i] = n_steps[i] = 0.0
+        if timestep % config.rollout == 0:
+            steps = done_before + timestep * config.envs
+            curves.steps.append(steps)
+            curves.wall_s.append(wall_before + time.perf_counter() - started)
+            curves.episodes.append(episodes)
+            rows = np.array(ended) if ended else np.full((1, 4), np.nan)
+            curves.episode_return.append(float(np.mean(rows[:, 0])))
+            curves.success.append(float(np.mean(rows[:, 1])))
+            curves.collisions.append(float(np.mean(rows[:, 2])))
+            curves.heatmap_reward.append(float(np.mean(rows[:, 3])))
+            data = agent.tracking_data
+            curves.policy_loss.append(float(np.mean(data.get("Loss / Policy loss", [np.nan]))))
+            curves.value_loss.append(float(np.mean(data.get("Loss / Value loss", [np.nan]))))
+            data.clear()
+            progress.update(
+                min(timestep * config.envs, max_steps),
+                success=curves.success[-1],
+                ret=curves.episode_return[-1],
+            )
+            if on_update is not None:
+                on_update(curves)
+            if time.perf_counter() - started > budget or timestep * config.envs >= max_steps:
+                break
+    progress.close()
+    agent.enable_training_mode(False)
+    return curves
