@@ -224,7 +224,7 @@ impl TrainEnv {
         let mount = GimbalMount::default();
         let mut config = runtime_config(
             sim,
-            sim.policy,
+            sim.policy.clone(),
             "udpin:0.0.0.0:0".into(),
             std::path::Path::new("/dev/null"),
             &mount,
@@ -376,7 +376,7 @@ impl TrainEnv {
             progress: w.progress * progress,
             smoothness: -w.smoothness * smoothness,
             proximity: if near { -w.proximity } else { 0.0 },
-            heatmap: w.heatmap * centred_attention(obs, w.heatmap_alpha),
+            heatmap: heatmap_reward(obs, &w),
         };
         let truncated = !crashed && self.steps >= self.env.episode_steps;
         Ok(Transition {
@@ -528,6 +528,8 @@ pub struct Batch {
     pub occupancy: Vec<f32>,
     pub state: Vec<f32>,
     pub reward: Vec<f32>,
+    /// The reward's heatmap term h alone (how centred the fixations were).
+    pub heatmap_reward: Vec<f32>,
     pub terminated: Vec<bool>,
     pub truncated: Vec<bool>,
     pub success: Vec<bool>,
@@ -541,6 +543,7 @@ impl Batch {
             occupancy: vec![0.0; envs * shape.occupancy_len()],
             state: vec![0.0; envs * STATE_DIM],
             reward: vec![0.0; envs],
+            heatmap_reward: vec![0.0; envs],
             terminated: vec![false; envs],
             truncated: vec![false; envs],
             success: vec![false; envs],
@@ -554,6 +557,7 @@ impl Batch {
             occupancy: &mut self.occupancy,
             state: &mut self.state,
             reward: &mut self.reward,
+            heatmap_reward: &mut self.heatmap_reward,
             terminated: &mut self.terminated,
             truncated: &mut self.truncated,
             success: &mut self.success,
@@ -568,6 +572,7 @@ pub struct BatchMut<'a> {
     pub occupancy: &'a mut [f32],
     pub state: &'a mut [f32],
     pub reward: &'a mut [f32],
+    pub heatmap_reward: &'a mut [f32],
     pub terminated: &'a mut [bool],
     pub truncated: &'a mut [bool],
     pub success: &'a mut [bool],
@@ -580,6 +585,7 @@ struct Slot<'a> {
     occupancy: &'a mut [f32],
     state: &'a mut [f32],
     reward: &'a mut f32,
+    heatmap_reward: &'a mut f32,
     terminated: &'a mut bool,
     truncated: &'a mut bool,
     success: &'a mut bool,
@@ -682,7 +688,7 @@ impl VecEnv {
     pub fn reset(&mut self, out: BatchMut<'_>) -> Result<()> {
         self.run(out, |_, env, mut slot| {
             slot.write_observation(env.reset()?);
-            *slot.reward = 0.0;
+            (*slot.reward, *slot.heatmap_reward) = (0.0, 0.0);
             (*slot.terminated, *slot.truncated, *slot.success) = (false, false, false);
             Ok(())
         })
@@ -702,6 +708,7 @@ impl VecEnv {
         self.run(out, |index, env, mut slot| {
             let t = env.step(&actions[index])?;
             *slot.reward = t.reward;
+            *slot.heatmap_reward = t.terms.heatmap;
             (*slot.terminated, *slot.truncated, *slot.success) =
                 (t.terminated, t.truncated, t.success);
             if autoreset && (t.terminated || t.truncated) {
@@ -730,6 +737,7 @@ impl VecEnv {
             ("occupancy", out.occupancy.len(), n * grid),
             ("state", out.state.len(), n * STATE_DIM),
             ("reward", out.reward.len(), n),
+            ("heatmap_reward", out.heatmap_reward.len(), n),
             ("terminated", out.terminated.len(), n),
             ("truncated", out.truncated.len(), n),
             ("success", out.success.len(), n),
@@ -747,12 +755,13 @@ impl VecEnv {
         let mut ends = out
             .reward
             .iter_mut()
+            .zip(out.heatmap_reward.iter_mut())
             .zip(out.terminated.iter_mut())
             .zip(out.truncated.iter_mut())
             .zip(out.success.iter_mut());
         let mut items = Vec::with_capacity(self.envs.len());
         for (index, env) in self.envs.iter_mut().enumerate() {
-            let (((reward, terminated), truncated), success) =
+            let ((((reward, heatmap_reward), terminated), truncated), success) =
                 ends.next().expect("a batch sized for these environments");
             let slot = Slot {
                 heatmap: heatmap
@@ -764,6 +773,7 @@ impl VecEnv {
                     .expect("a batch sized for these environments"),
                 state: state.next().expect("a batch sized for these environments"),
                 reward,
+                heatmap_reward,
                 terminated,
                 truncated,
                 success,
@@ -803,6 +813,12 @@ impl VecEnv {
             })
         })
     }
+}
+
+/// The reward's heatmap term h of an observation under `weights` (also what `gazepilot sim`
+/// reports as mean h).
+pub fn heatmap_reward(obs: &Observation, weights: &RewardWeights) -> f32 {
+    weights.heatmap * centred_attention(obs, weights.heatmap_alpha)
 }
 
 /// h's sum: how much of the heatmap lies near the image centre, per lit pixel.
