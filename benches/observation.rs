@@ -1,5 +1,6 @@
 //! The observation builder on one synthetic 848x480 D455 depth frame: depth pooling, heatmap
-//! registration, the occupancy grid, all three together, and the reactive policy on the result.
+//! registration, the occupancy grid, all three together, and the reactive and the learned
+//! policies on the result.
 //!
 //! `cargo bench --bench observation`
 
@@ -10,7 +11,9 @@ use gazepilot::perception::{
     BodyTilt, CameraAngles, DepthConfig, DepthImageRef, DepthProcessor, HeatmapRef,
     HeatmapRegistrar, OccupancyBuilder, PerceptionConfig, PoolingMethod,
 };
-use gazepilot::policy::{ObservationBuilder, ObservationInputs, Policy, PolicyConfig, RobotState};
+use gazepilot::policy::{
+    ObservationBuilder, ObservationInputs, Policy, PolicyConfig, PolicyKind, RobotState,
+};
 use nalgebra::Vector3;
 
 const WIDTH: u32 = 848;
@@ -129,6 +132,21 @@ fn observation(c: &mut Criterion) {
         b.iter(|| {
             shaper
                 .shape(&policy.act(black_box(&obs)), obs.state.yaw_rad)
+                .unwrap()
+        })
+    });
+
+    // The learned policy (the embedded model, one tract step with its GRU state) on the same
+    // observation; tract runs it on the calling thread, so this is one core's time.
+    let learned_config = PolicyConfig {
+        kind: PolicyKind::Learned,
+        ..PolicyConfig::default()
+    };
+    let mut learned = learned_config.policy().unwrap();
+    group.bench_function("learned_policy_and_shaping", |b| {
+        b.iter(|| {
+            shaper
+                .shape(&learned.act(black_box(&obs)), obs.state.yaw_rad)
                 .unwrap()
         })
     });

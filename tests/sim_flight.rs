@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use gazepilot::flight::setpoint::{arm_disarm, set_mode_offboard, velocity_setpoint, Target};
 use gazepilot::flight::telemetry::px4_mode;
 use gazepilot::flight::VelocityCommand;
-use gazepilot::policy::CameraMode;
+use gazepilot::policy::{CameraMode, PolicyKind};
 use gazepilot::sim::px4::{Px4Endpoint, Px4Rules};
 use gazepilot::sim::runner::{self, RunOptions, SimConfig};
 use gazepilot::sim::{Vehicle, VehicleParams, World};
@@ -358,4 +358,27 @@ fn a_patrol_turns_round_at_the_goal_and_flies_until_the_time_is_up() {
     assert_eq!(soak.holds_in_flight, 0);
     assert!(soak.rss.len() >= 4, "{:?}", soak.rss);
     assert!(soak.passed(), "{:?}", soak.failures);
+}
+
+#[test]
+fn the_learned_policy_flies_the_lock_step_sim_through_the_same_core() {
+    let mut config = SimConfig::default_config().expect("embedded sim.toml is valid");
+    config.policy.kind = PolicyKind::Learned;
+    let options = RunOptions {
+        seconds: Some(6.0),
+        seed: Some(2),
+        ..RunOptions::default()
+    };
+    let learned = runner::fly(&config, &options).expect("the flight runs");
+    assert_eq!(learned.policy, PolicyKind::Learned);
+    assert!(learned.offboard_engaged);
+    assert!(
+        learned.path_length_m > 0.5,
+        "it flew: {}",
+        learned.path_length_m
+    );
+    assert_eq!(learned.rejected_actions, 0, "no step fell back to a hold");
+    // The same seed again: the network and its GRU state are deterministic.
+    let again = runner::fly(&config, &options).expect("the flight runs");
+    assert_eq!(flown(&learned), flown(&again));
 }

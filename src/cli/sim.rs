@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use gazepilot::policy::CameraMode;
+use gazepilot::policy::{CameraMode, PolicyKind};
 use gazepilot::sim::runner::{self, Executor, RunOptions, SimConfig};
 use gazepilot::sim::sweep::{self, ComparedPair};
 use gazepilot::sim::{World, LAYOUTS};
@@ -37,6 +37,10 @@ pub struct SimArgs {
     /// Camera mode (default: the config's policy.camera_mode).
     #[arg(long, value_enum)]
     pub camera: Option<CameraArg>,
+    /// Which policy flies: reactive, or learned (models/policy, with the reactive one as its
+    /// fallback) (default: the config's policy.kind).
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyKind>,
     /// Sim seconds after engagement before giving up on the goal.
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -93,6 +97,10 @@ pub fn run(args: SimArgs) -> Result<()> {
         }
         None => SimConfig::default_config()?,
     };
+    let mut config = config;
+    if let Some(kind) = args.policy {
+        config.policy.kind = kind;
+    }
     let mut options = RunOptions {
         world: args.world.clone(),
         camera: args.camera.map(|c| match c {

@@ -14,6 +14,7 @@
 pub mod action;
 pub mod features;
 pub mod gaze;
+pub mod learned;
 pub mod navigator;
 pub mod observation;
 pub mod reactive;
@@ -40,10 +41,25 @@ pub trait Policy {
     fn reset(&mut self) {}
 }
 
+/// Which policy flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyKind {
+    /// The hand-written baseline: potential-field navigator and fixation-following gaze.
+    #[default]
+    Reactive,
+    /// The RL-trained network (models/policy), with the reactive policy as its fallback.
+    Learned,
+}
+
 /// The `[policy]` config table.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PolicyConfig {
+    pub kind: PolicyKind,
+    /// The learned policy's policy.onnx; absent: the model built into the binary.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<std::path::PathBuf>,
     /// `active` aims the camera at the predicted fixations, `static` keeps it forward.
     pub camera_mode: CameraMode,
     pub limits: ActionLimits,
@@ -55,6 +71,8 @@ pub struct PolicyConfig {
 impl Default for PolicyConfig {
     fn default() -> Self {
         Self {
+            kind: PolicyKind::Reactive,
+            model: None,
             camera_mode: CameraMode::Active,
             limits: ActionLimits::default(),
             smoothing: 0.5,
@@ -65,6 +83,15 @@ impl Default for PolicyConfig {
 
 impl PolicyConfig {
     pub fn validate(&self) -> Result<(), ConfigIssue> {
+        if let Some(path) = &self.model {
+            if !path.is_file() {
+                return Err(ConfigIssue::expected(
+                    "model",
+                    path.display(),
+                    "an exported policy.onnx (models/policy), or no `model` for the embedded one",
+                ));
+            }
+        }
         self.limits.validate().map_err(|e| e.within("limits"))?;
         check_positive("smoothing", self.smoothing, 1.0)?;
         self.reactive.validate().map_err(|e| e.within("reactive"))
@@ -73,6 +100,23 @@ impl PolicyConfig {
     pub fn reactive_policy(&self) -> Result<SplitPolicy, ConfigIssue> {
         SplitPolicy::reactive(self.reactive, self.limits, self.camera_mode)
             .map_err(|e| e.within("reactive"))
+    }
+
+    /// The configured policy: the reactive one, or the learned one with the reactive one as its
+    /// fallback. A learned model that cannot be loaded is an error here, before any flight.
+    pub fn policy(&self) -> anyhow::Result<Box<dyn Policy + Send>> {
+        let reactive = self
+            .reactive_policy()
+            .map_err(|e| anyhow::anyhow!("{}", e.within("policy")))?;
+        Ok(match self.kind {
+            PolicyKind::Reactive => Box::new(reactive),
+            PolicyKind::Learned => {
+                let source = learned::model_source(self.model.as_deref());
+                let network = learned::LearnedPolicy::load(&source, self.camera_mode)?;
+                tracing::info!(model = ?source, "learned policy loaded");
+                Box::new(learned::WithFallback::new(network, reactive))
+            }
+        })
     }
 
     pub fn action_shaper(&self) -> Result<ActionShaper, ConfigIssue> {

@@ -37,6 +37,7 @@ use super::camera::{SimCamera, StampedPose, TruthFrame};
 use super::px4::{Px4Rules, Px4Sim};
 use super::runner::{Flown, Mission, RuntimeFigures, SimConfig};
 use super::servos::ServoMotion;
+use super::training::{heatmap_reward, RewardWeights};
 
 /// PX4's and the companion's MAVLink identities, as on a real link.
 const PX4: MavHeader = MavHeader {
@@ -223,6 +224,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let mut sim_time = Duration::ZERO;
     let mut step_index = 0u64;
     let mut mission_start: Option<Duration> = None;
+    // The training env's h, for `mean_h`: how centred the fixations the policy steered by were.
+    let reward_weights = RewardWeights::default();
+    let (mut h_sum, mut h_steps) = (0.0f64, 0u64);
     let mut was_holding = true;
     let mut first_mission_step = 0u64;
     let outcome: Result<()> = loop {
@@ -313,6 +317,10 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         was_holding = out.holding;
         if out.policy_step {
             figures.policy_steps += 1;
+            if mission_start.is_some() && !out.held_step {
+                h_sum += f64::from(heatmap_reward(core.observation(), &reward_weights));
+                h_steps += 1;
+            }
         }
         if out.held_step {
             figures.held_steps += 1;
@@ -413,6 +421,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let flown_s = sim_time.as_secs_f64();
     figures.setpoint_rate_hz = link.setpoints_sent as f64 / flown_s.max(1e-9);
     figures.max_setpoint_gap_ms = px4.max_setpoint_gap.as_secs_f64() * 1e3;
+    figures.mean_h = (h_steps > 0).then(|| h_sum / h_steps as f64);
     figures.set_latency(&mut attention_ms, &mut policy_ms, &mut end_to_end_ms);
     Ok(Flown {
         offboard_engaged: mission_start.is_some(),

@@ -25,7 +25,7 @@ use crate::config::{AttentionSection, Config, FailsafeConfig, LogConfig, Runtime
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{CameraModelConfig, MountConfig, PerceptionConfig};
-use crate::policy::{CameraMode, PolicyConfig};
+use crate::policy::{CameraMode, PolicyConfig, PolicyKind};
 use crate::recording::{FoxgloveConfig, RecordingSummary};
 use crate::time::Stopwatch;
 
@@ -236,6 +236,7 @@ pub struct StageLatency {
 pub struct SimSummary {
     pub world: String,
     pub seed: u64,
+    pub policy: PolicyKind,
     pub camera: CameraMode,
     pub executor: Executor,
     pub goal_reached: bool,
@@ -254,13 +255,13 @@ pub struct SimSummary {
     pub setpoint_rate_hz: f64,
     /// Longest wall-clock pause of the runtime's setpoint stream (its own tx-side measure).
     pub max_setpoint_gap_ms: f64,
-    /// Longest pause between setpoints in sim time as the simulated PX4 saw them.
+    /// Longest pause between setpoints in sim time as the simulated PX4 saw them arrive (in
+    /// software in the loop by the kernel's receive stamps).
     pub max_setpoint_gap_sim_ms: f64,
     /// When (sim seconds) that pause ended.
     pub max_setpoint_gap_sim_at_s: f64,
     /// Software in the loop: the sim loop's largest lag behind real time and when (sim
-    /// seconds). The simulated PX4 reads setpoints once a sim step, so a lag this long shows
-    /// in its gap too: where the two meet, the gap is the simulator's, not the stream's.
+    /// seconds): how late the simulator read the links and moved the vehicle.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sim_max_lag_ms: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -277,6 +278,10 @@ pub struct SimSummary {
     pub failsafe_events: usize,
     /// Holds that began after the mission had started (the start's own hold not counted).
     pub holds_in_flight: u64,
+    /// Lock-step: the reward's heatmap term h (the training env's weights) averaged over the
+    /// mission's policy steps: how near the image centre GazeLNN's fixations were.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_h: Option<f64>,
     /// `--patrol`: legs flown between the start and the goal.
     pub laps: u32,
     /// `--patrol`: the soak's memory samples and verdict.
@@ -422,6 +427,8 @@ pub struct RuntimeFigures {
     pub failsafe_events: usize,
     /// Holds that began after the mission had started: failsafes in flight.
     pub holds_in_flight: u64,
+    /// The mean heatmap reward h of the mission's policy steps, where the executor sees them.
+    pub mean_h: Option<f64>,
     pub setpoint_rate_hz: f64,
     pub max_setpoint_gap_ms: f64,
     pub attention: Latency,
@@ -497,7 +504,7 @@ impl Mission {
         let seed = options.seed.unwrap_or(s.seed);
         let seconds = options.seconds.unwrap_or(s.seconds);
         check("--seconds", seconds, 1.0, 3600.0)?;
-        let mut policy = config.policy;
+        let mut policy = config.policy.clone();
         if let Some(mode) = options.camera {
             policy.camera_mode = mode;
         }
@@ -642,7 +649,7 @@ impl Mission {
         let tag = format!("{:?}", self.policy.camera_mode).to_lowercase();
         runtime_config(
             config,
-            self.policy,
+            self.policy.clone(),
             px4_connection,
             servo_port.unwrap_or(Path::new("/dev/null")),
             &self.mount,
@@ -754,6 +761,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
     let result = SimSummary {
         world: mission.world_name.clone(),
         seed: mission.seed,
+        policy: mission.policy.kind,
         camera: mission.policy.camera_mode,
         executor,
         goal_reached: mission.goal_reached,
@@ -779,6 +787,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         held_steps: r.held_steps,
         failsafe_events: r.failsafe_events,
         holds_in_flight: r.holds_in_flight,
+        mean_h: r.mean_h,
         laps: mission.laps(),
         soak: mission.patrol.then(|| {
             SoakReport::judge(
@@ -925,7 +934,7 @@ pub fn format_summary(s: &SimSummary) -> String {
     };
     let lat = |l: &Latency| format!("p50 {:.1} ms, p99 {:.1} ms", l.p50_ms, l.p99_ms);
     format!(
-        "world {} seed {} camera {:?} ({:?})\n\
+        "world {} seed {} policy {:?} camera {:?} ({:?})\n\
          goal reached: {}  time {:.1} s  path {:.1} m  collisions {}  min obstacle distance {:.2} m\n\
          offboard engaged: {} (rejected {}, losses {}), PX4 in {} at the end  setpoints {:.1} Hz, max gap {:.0} ms wall / {:.0} ms sim\n\
          frames {} (GazeLNN {}), dropped {}, rejected {}, held steps {}, failsafe events {}\n\
@@ -935,6 +944,7 @@ pub fn format_summary(s: &SimSummary) -> String {
          wall time {:.1} s",
         s.world,
         s.seed,
+        s.policy,
         s.camera,
         s.executor,
         s.goal_reached,

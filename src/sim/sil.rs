@@ -243,6 +243,8 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         px4_mode_at_end: px4_mode::name(px4.sim.main_mode(), px4.sim.sub_mode()),
         px4: px4.sim.stats(),
         runtime: RuntimeFigures {
+            // The runtime's observations stay inside its threads.
+            mean_h: None,
             frames: summary.frames,
             attention_frames: summary.attended_frames,
             dropped_frames: summary.dropped_frames,

@@ -153,12 +153,7 @@ impl Core {
             .map_err(|e| anyhow::anyhow!("perception: {}", e.within("perception")))?;
         let policy: BoxedPolicy = match policy {
             Some(policy) => policy,
-            None => Box::new(
-                config
-                    .policy
-                    .reactive_policy()
-                    .map_err(|e| anyhow::anyhow!("{}", e.within("policy")))?,
-            ),
+            None => config.policy.policy()?,
         };
         let shaper = config
             .policy
