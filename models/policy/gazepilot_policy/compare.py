@@ -20,7 +20,7 @@ def load(path: Path) -> list[dict]:
         pairs = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise SystemExit(f"{path}: {e}") from e
-    if not isinstance(pairs, list) or not all("stat" in p and "active" in p for p in pairs):
+    if not isinstance(pairs, list) or not all("static" in p and "active" in p for p in pairs):
         raise SystemExit(f"{path}: not the output of `gazepilot sim --compare --seeds ... --json`")
     return pairs
 
@@ -54,8 +54,8 @@ def table(runs: dict[str, list[dict]]) -> str:
             if p is None:
                 row += ["-", "-", "-"]
                 continue
-            r = ratio(p["active"]["fixation_voxels"], p["stat"]["fixation_voxels"])
-            row += [_flight(p["stat"]), _flight(p["active"]), f"{r:.2f}x"]
+            r = ratio(p["active"]["fixation_voxels"], p["static"]["fixation_voxels"])
+            row += [_flight(p["static"]), _flight(p["active"]), f"{r:.2f}x"]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -63,12 +63,12 @@ def table(runs: dict[str, list[dict]]) -> str:
 def summary(name: str, pairs: list[dict]) -> str:
     n = len(pairs)
     out = []
-    for camera in ("stat", "active"):
+    for camera in ("static", "active"):
         goals = sum(p[camera]["goal_reached"] for p in pairs)
         collided = sum(p[camera]["collisions"] > 0 for p in pairs)
         hs = [p[camera]["mean_h"] for p in pairs if p[camera].get("mean_h") is not None]
         mean_h = f"{statistics.mean(hs):.4f}" if hs else "-"
-        label = "static" if camera == "stat" else "active"
+        label = camera
         out.append(
             f"{name} {label}: goal in {goals}/{n}, a collision in {collided}/{n}, mean h {mean_h}"
         )
@@ -78,8 +78,8 @@ def summary(name: str, pairs: list[dict]) -> str:
     for world, ps in sorted(by_world.items()):
         goals = sum(p["active"]["goal_reached"] for p in ps)
         out.append(f"{name} active, {world}: goal in {goals}/{len(ps)}")
-    fix = [ratio(p["active"]["fixation_voxels"], p["stat"]["fixation_voxels"]) for p in pairs]
-    tot = [ratio(p["active"]["voxels_total"], p["stat"]["voxels_total"]) for p in pairs]
+    fix = [ratio(p["active"]["fixation_voxels"], p["static"]["fixation_voxels"]) for p in pairs]
+    tot = [ratio(p["active"]["voxels_total"], p["static"]["voxels_total"]) for p in pairs]
     out.append(
         f"{name}: median active/static ratio, fixation voxels {statistics.median(fix):.2f}x, "
         f"all voxels {statistics.median(tot):.2f}x"

@@ -193,7 +193,7 @@ def test_sweeps_become_one_table_with_medians(tmp_path: Path) -> None:
         {
             "world": "office",
             "seed": s,
-            "stat": flight(False, 100, 0.01),
+            "static": flight(False, 100, 0.01),
             "active": flight(True, f, 0.02),
         }
         for s, f in ((1, 200), (2, 300), (3, 50))
