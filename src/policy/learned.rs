@@ -6,7 +6,6 @@
 //! not by the flight config's limits: those are the [`super::ActionShaper`]'s to enforce.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
@@ -280,14 +279,16 @@ pub struct FallbackStats {
 }
 
 /// The learned policy, with the reactive one taking any step the network cannot: an error, a
-/// NaN or infinity in its action. Each fallback is logged (at most once a second) and counted;
+/// NaN or infinity in its action. Each fallback is counted, the first and every 50th logged;
 /// the next step tries the network again (with its state reset, as after a hold).
 pub struct WithFallback {
     learned: LearnedPolicy,
     reactive: SplitPolicy,
     pub stats: FallbackStats,
-    last_logged: Option<Instant>,
 }
+
+/// Fallbacks between two log lines.
+const LOG_EVERY: u64 = 50;
 
 impl WithFallback {
     pub fn new(learned: LearnedPolicy, reactive: SplitPolicy) -> Self {
@@ -295,22 +296,17 @@ impl WithFallback {
             learned,
             reactive,
             stats: FallbackStats::default(),
-            last_logged: None,
         }
     }
 
     fn fall_back(&mut self, obs: &Observation, reason: String) -> Action {
         self.stats.fallbacks += 1;
-        let now = Instant::now();
-        if self
-            .last_logged
-            .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
-        {
+        // The first and then every LOG_EVERY-th: at 10 Hz, a line every 5 s of a lasting fault.
+        if self.stats.fallbacks % LOG_EVERY == 1 {
             tracing::warn!(
                 fallbacks = self.stats.fallbacks,
                 "learned policy: {reason}; the reactive policy flies this step"
             );
-            self.last_logged = Some(now);
         }
         self.stats.last_reason = Some(reason);
         self.learned.reset_hidden();

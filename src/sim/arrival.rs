@@ -104,6 +104,7 @@ fn timestamp(header: &libc::msghdr) -> Option<SystemTime> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::time::Clock;
 
     fn pair() -> (UdpSocket, UdpSocket) {
         let receiver = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -115,11 +116,13 @@ mod tests {
     fn a_stamped_datagram_carries_the_time_it_was_queued_not_the_time_it_was_read() {
         let (receiver, sender) = pair();
         enable(&receiver).unwrap();
-        let before = SystemTime::now();
+        let clock = crate::time::MonotonicClock::new();
+        let calendar = || SystemTime::UNIX_EPOCH + clock.unix_now();
+        let before = calendar();
         sender
             .send_to(b"setpoint", receiver.local_addr().unwrap())
             .unwrap();
-        let after_send = SystemTime::now();
+        let after_send = calendar();
         std::thread::sleep(Duration::from_millis(50));
         let mut buffer = [0u8; 64];
         let received = recv_stamped(&receiver, &mut buffer).unwrap();

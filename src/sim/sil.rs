@@ -101,7 +101,8 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     // PX4 would see a gap in the setpoint stream that only the simulator made.
     let _sim_priority = crate::sched::RealtimeScope::enter("sil-sim", sim_priority);
     let wall_start = clock.now();
-    px4.stamp_arrivals(SystemTime::now())
+    // The kernel stamps datagrams with the system's calendar; the clock's calendar moves with it.
+    px4.stamp_arrivals(SystemTime::UNIX_EPOCH + clock.unix_now())
         .context("asking the kernel to stamp the simulated PX4's datagrams")?;
     let mut sim_time = Duration::ZERO;
     let mut preroll_steps = 0u64;
