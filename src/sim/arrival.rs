@@ -2,7 +2,8 @@
 //!
 //! The simulated PX4 reads its socket once per sim step, so the time it reads a setpoint is not
 //! the time the setpoint arrived: a step late or a loop that stalls would show as a gap the
-//! runtime never left. The kernel stamps each datagram as it is queued, whoever reads it later.
+//! runtime never left. The kernel stamps each datagram as it is queued, whoever reads it later
+//! (once the stamping it turns on lazily is running, a moment after the first request).
 
 use std::io;
 use std::mem::{size_of, zeroed};
@@ -10,7 +11,8 @@ use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::time::{Duration, SystemTime};
 
-/// Asks the kernel to stamp every datagram `socket` receives.
+/// Asks the kernel to stamp every datagram `socket` receives. Linux has it; an emulator may
+/// refuse it (ENOPROTOOPT).
 pub fn enable(socket: &UdpSocket) -> io::Result<()> {
     let on: libc::c_int = 1;
     // SAFETY: a valid socket descriptor and a pointer to an int of the size passed.
@@ -115,7 +117,19 @@ mod tests {
     #[test]
     fn a_stamped_datagram_carries_the_time_it_was_queued_not_the_time_it_was_read() {
         let (receiver, sender) = pair();
-        enable(&receiver).unwrap();
+        match enable(&receiver) {
+            Ok(()) => {}
+            // QEMU's user-mode emulation (the aarch64 tests) refuses the option; the SIL then
+            // measures by read time, as without stamps.
+            Err(e) if e.raw_os_error() == Some(libc::ENOPROTOOPT) => {
+                eprintln!("SO_TIMESTAMPNS not available here ({e}): nothing to test");
+                return;
+            }
+            Err(e) => panic!("SO_TIMESTAMPNS: {e}"),
+        }
+        // Linux turns stamping on through a deferred work item: until it has run, a datagram is
+        // stamped when read. Let it run (a SIL flight enables stamps long before it measures).
+        std::thread::sleep(Duration::from_millis(100));
         let clock = crate::time::MonotonicClock::new();
         let calendar = || SystemTime::UNIX_EPOCH + clock.unix_now();
         let before = calendar();
@@ -133,7 +147,7 @@ mod tests {
         // Read 50 ms later, stamped at the send.
         assert!(
             arrived <= after_send + Duration::from_millis(1),
-            "{arrived:?}"
+            "{arrived:?} is later than the send ({after_send:?})"
         );
     }
 

@@ -102,8 +102,12 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let _sim_priority = crate::sched::RealtimeScope::enter("sil-sim", sim_priority);
     let wall_start = clock.now();
     // The kernel stamps datagrams with the system's calendar; the clock's calendar moves with it.
-    px4.stamp_arrivals(SystemTime::UNIX_EPOCH + clock.unix_now())
-        .context("asking the kernel to stamp the simulated PX4's datagrams")?;
+    if let Err(error) = px4.stamp_arrivals(SystemTime::UNIX_EPOCH + clock.unix_now()) {
+        tracing::warn!(
+            "no kernel receive stamps ({error}): the simulated PX4 measures setpoint gaps by \
+             the sim step that reads them"
+        );
+    }
     let mut sim_time = Duration::ZERO;
     let mut preroll_steps = 0u64;
     let mut mission_steps = 0u64;
