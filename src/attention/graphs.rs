@@ -250,25 +250,29 @@ fn frame_units(encoder: &Plan, step: &Plan) -> Result<usize, String> {
     }
 }
 
+/// The string an export wrote as ONNX metadata `gazepilot.{key}` (GazeLNN's and the learned
+/// policy's exports both write their promises there).
+pub(crate) fn metadata(props: &Properties, key: &str) -> Option<String> {
+    props
+        .get(&format!("onnx.metadata_props.gazepilot.{key}"))
+        .and_then(|t| {
+            t.try_as_plain_ram()
+                .ok()?
+                .to_scalar::<String>()
+                .ok()
+                .cloned()
+        })
+}
+
 fn parse_meta(props: &Properties, role: &str, origin: &str) -> Result<ModelMeta, AttentionError> {
     let what = format!("{origin}/{role}.onnx");
     let get = |key: &str| -> Result<String, AttentionError> {
-        let full = format!("onnx.metadata_props.gazepilot.{key}");
-        props
-            .get(&full)
-            .and_then(|t| {
-                t.try_as_plain_ram()
-                    .ok()?
-                    .to_scalar::<String>()
-                    .ok()
-                    .cloned()
-            })
-            .ok_or_else(|| AttentionError::Mismatch {
-                what: what.clone(),
-                detail: format!(
-                    "metadata `gazepilot.{key}` is missing; was it exported by models/gazelnn?"
-                ),
-            })
+        metadata(props, key).ok_or_else(|| AttentionError::Mismatch {
+            what: what.clone(),
+            detail: format!(
+                "metadata `gazepilot.{key}` is missing; was it exported by models/gazelnn?"
+            ),
+        })
     };
     let bad = |key: &str, value: &str, expected: &str| AttentionError::Mismatch {
         what: what.clone(),

@@ -3,6 +3,7 @@
 //! "previous fixation". The argmax of each map is a fixation.
 
 mod graphs;
+pub(crate) use graphs::metadata as onnx_metadata;
 mod heatmap;
 mod preprocess;
 

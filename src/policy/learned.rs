@@ -87,21 +87,9 @@ impl LearnedPolicy {
             .model_for_read(&mut std::io::Cursor::new(bytes))
             .context("not a readable ONNX graph")?;
         let meta = |key: &str| -> Result<String> {
-            model
-                .properties
-                .get(&format!("onnx.metadata_props.gazepilot.{key}"))
-                .and_then(|t| {
-                    t.try_as_plain_ram()
-                        .ok()?
-                        .to_scalar::<String>()
-                        .ok()
-                        .cloned()
-                })
-                .with_context(|| {
-                    format!(
-                        "metadata `gazepilot.{key}` is missing; was it exported by models/policy?"
-                    )
-                })
+            crate::attention::onnx_metadata(&model.properties, key).with_context(|| {
+                format!("metadata `gazepilot.{key}` is missing; was it exported by models/policy?")
+            })
         };
         let recipe = meta("recipe")?;
         if recipe != SUPPORTED_RECIPE {
