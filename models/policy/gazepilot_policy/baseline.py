@@ -31,21 +31,26 @@ class Baseline:
 
 
 def fly_episodes(
-    env: GazepilotVectorEnv, episodes: int, act: Callable[[dict], np.ndarray]
+    env: GazepilotVectorEnv,
+    episodes: int,
+    act: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray],
 ) -> dict[str, float]:
     """Flies `act` through the first episodes of every env (`episodes` in all, as evenly as
     they divide): a fixed set of seeds, not the first episodes to end (those would be the short
     ones, the crashes).
-    Returns the success and collision rates, the mean return, the mean h per step and the env
+    `act(observations, starts)` gets, beside the observations, which envs began a new episode
+    with them (a recurrent policy starts its state over there). Returns the success and
+    collision rates, the mean return, the mean h per step and the env
     steps taken."""
     obs, _ = env.reset()
     n = env.num_envs
     per_env = -(-episodes // n)
     returns, h_sum, steps = np.zeros(n), np.zeros(n), np.zeros(n)
     ended: list[list[tuple[bool, bool, float, float]]] = [[] for _ in range(n)]
-    calls = 0
+    calls, starts = 0, np.ones(n, np.bool_)
     while min(len(e) for e in ended) < per_env:
-        obs, reward, terminated, truncated, info = env.step(act(obs))
+        obs, reward, terminated, truncated, info = env.step(act(obs, starts))
+        starts = terminated | truncated
         calls += 1
         returns += reward
         h_sum += info["heatmap_reward"]
@@ -76,7 +81,7 @@ def run(
         raise ValueError(f"--episodes {episodes}: expected at least 1")
     env = GazepilotVectorEnv(envs, seed=seed, threads=threads, world=world)
     started = time.perf_counter()
-    result = fly_episodes(env, episodes, lambda _: env.expert_actions())
+    result = fly_episodes(env, episodes, lambda _obs, _starts: env.expert_actions())
     elapsed = time.perf_counter() - started
     return Baseline(
         world=world,

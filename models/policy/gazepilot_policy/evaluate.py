@@ -20,26 +20,19 @@ def evaluate(
     actor = actor.eval()
     hidden = torch.zeros(envs, actor.config.gru)
 
-    def learned(obs: dict[str, np.ndarray]) -> np.ndarray:
+    def learned(obs: dict[str, np.ndarray], starts: np.ndarray) -> np.ndarray:
         nonlocal hidden
+        # A finished episode restarts in the same step: its GRU state starts over too.
+        hidden = torch.where(torch.from_numpy(starts)[:, None], torch.zeros_like(hidden), hidden)
         t = {k: torch.from_numpy(v) for k, v in obs.items()}
         with torch.no_grad():
             action, hidden = actor(t["heatmap"], t["depth"], t["occupancy"], t["state"], hidden)
         return action.numpy()
 
     env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
-    # A finished episode restarts in the same step: its GRU state has to start over too.
-    original_step = env.step
-
-    def step(actions: np.ndarray):
-        out = original_step(actions)
-        nonlocal hidden
-        ended = torch.from_numpy(out[2] | out[3])
-        hidden = torch.where(ended[:, None], torch.zeros_like(hidden), hidden)
-        return out
-
-    env.step = step  # type: ignore[method-assign]
     result = {"learned": fly_episodes(env, episodes, learned)}
     expert_env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
-    result["expert"] = fly_episodes(expert_env, episodes, lambda _: expert_env.expert_actions())
+    result["expert"] = fly_episodes(
+        expert_env, episodes, lambda _obs, _starts: expert_env.expert_actions()
+    )
     return result
