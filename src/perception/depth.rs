@@ -268,6 +268,29 @@ impl DepthProcessor {
             InvalidFill::Near => min_range_m,
         };
         let span = max_range_m - min_range_m;
+        let mut write = |index: usize, raw: Option<u16>| {
+            let (metres, hit) = match raw {
+                Some(raw) => {
+                    let metres = raw as f32 * depth_unit_m;
+                    (
+                        metres.clamp(min_range_m, max_range_m),
+                        metres <= max_range_m,
+                    )
+                }
+                None => (fill, false),
+            };
+            out.metres[index] = metres;
+            out.normalised[index] = (metres - min_range_m) / span;
+            out.hit[index] = hit;
+        };
+        if (out_w, out_h) == (self.input_width, self.input_height) {
+            // One pixel a block (the training env renders at the output size): its pooled
+            // value is the pixel when it is valid, whatever the pooling.
+            for (index, &raw) in image.data.iter().enumerate() {
+                write(index, (raw != 0).then_some(raw));
+            }
+            return Ok(());
+        }
         let stride = self.input_width as usize;
         for (cell_row, rows) in self.row_bounds.windows(2).enumerate() {
             for (cell_column, columns) in self.column_bounds.windows(2).enumerate() {
@@ -276,20 +299,7 @@ impl DepthProcessor {
                     columns: columns[0]..columns[1],
                 };
                 let raw = pool_block(&self.config, &mut self.scratch, image.data, stride, block);
-                let index = cell_row * out_w as usize + cell_column;
-                let (metres, hit) = match raw {
-                    Some(raw) => {
-                        let metres = raw as f32 * depth_unit_m;
-                        (
-                            metres.clamp(min_range_m, max_range_m),
-                            metres <= max_range_m,
-                        )
-                    }
-                    None => (fill, false),
-                };
-                out.metres[index] = metres;
-                out.normalised[index] = (metres - min_range_m) / span;
-                out.hit[index] = hit;
+                write(cell_row * out_w as usize + cell_column, raw);
             }
         }
         Ok(())
@@ -409,6 +419,24 @@ mod tests {
             .process(DepthImageRef::new(4, 2, &pixels).unwrap(), &mut frame)
             .unwrap();
         frame
+    }
+
+    #[test]
+    fn at_the_input_size_each_pixel_is_its_own_block() {
+        let pixels = [1000, 0, 9000, 300, 2500, 2500, 0, 4500];
+        for pooling in [PoolingMethod::Min, PoolingMethod::LowPercentile] {
+            let config = DepthConfig {
+                output_width: 4,
+                output_height: 2,
+                invalid_fill: InvalidFill::Far,
+                ..config(pooling)
+            };
+            let frame = run(config, pixels);
+            // Holes take the far fill; out of range clamps, and past the far limit is no hit.
+            assert_metres(&frame, &[1.0, 4.5, 4.5, 0.5, 2.5, 2.5, 4.5, 4.5]);
+            let hits = [true, false, false, true, true, true, false, true];
+            assert_eq!(frame.hit, hits);
+        }
     }
 
     #[test]

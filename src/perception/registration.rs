@@ -31,7 +31,8 @@ impl<'a> HeatmapRef<'a> {
         // Within half a pixel of the border the nearest row/column is repeated.
         let u = u.clamp(0.0, w - 1.0);
         let v = v.clamp(0.0, h - 1.0);
-        let (u0, v0) = (u.floor() as usize, v.floor() as usize);
+        // Non-negative after the clamp, so truncation is the floor (and cheaper).
+        let (u0, v0) = (u as usize, v as usize);
         let u1 = (u0 + 1).min(self.width as usize - 1);
         let v1 = (v0 + 1).min(self.height as usize - 1);
         let (fu, fv) = (u - u0 as f32, v - v0 as f32);
@@ -58,6 +59,10 @@ pub struct HeatmapRegistrar {
     /// Each depth cell's z = 1 ray already rotated into the colour frame, so a cell costs a
     /// multiply-add, a division and a bilinear sample per frame.
     rays_in_colour: Vec<Vector3<f32>>,
+    /// The depth camera at the output size, and whether the colour camera sits exactly where it
+    /// does (the simulator's camera): a heatmap at the same intrinsics is then copied.
+    depth: PinholeIntrinsics,
+    coincident: bool,
     width: u32,
     height: u32,
 }
@@ -80,6 +85,8 @@ impl HeatmapRegistrar {
             colour: *colour,
             translation: depth_to_colour.translation.vector,
             rays_in_colour,
+            depth: *depth,
+            coincident: *depth_to_colour == Isometry3::identity(),
             width: depth.width,
             height: depth.height,
         }
@@ -117,6 +124,13 @@ impl HeatmapRegistrar {
             });
         }
         let colour = self.colour.scaled_to(heatmap.width(), heatmap.height());
+        if self.coincident && colour == self.depth {
+            // Each cell sees its own pixel: the projection would only add rounding.
+            for (value, &heat) in out.iter_mut().zip(heatmap.data()) {
+                *value = if heat.is_finite() { heat } else { 0.0 };
+            }
+            return Ok(());
+        }
         for ((value, ray), &z) in out.iter_mut().zip(&self.rays_in_colour).zip(&depth.metres) {
             let point = Point3::from(ray * z + self.translation);
             *value = match colour.project(&point) {
@@ -192,6 +206,12 @@ mod tests {
             .collect();
         let registrar = HeatmapRegistrar::new(&OBS, &OBS, &Isometry3::identity());
         let mut out = vec![0.0; 96 * 54];
+        register_at(&registrar, 3.0, (96, 54), &heat, &mut out);
+        assert_eq!(out, heat, "one camera: the heatmap as it is");
+        // A rotation of a hair's breadth goes through the projection, and lands on the same
+        // pixels within the rounding.
+        let tilted = Isometry3::rotation(Vector3::new(0.0, 1e-6, 0.0));
+        let registrar = HeatmapRegistrar::new(&OBS, &OBS, &tilted);
         register_at(&registrar, 3.0, (96, 54), &heat, &mut out);
         let worst = out
             .iter()

@@ -185,7 +185,7 @@ impl Shape {
         }
     }
 
-    /// The bounding box (used for the acceleration grid and the top-down map).
+    /// The bounding box (used for the renderer's culling and the top-down map).
     pub fn bounds(&self) -> Aabb {
         match self {
             Shape::Box(b) => *b,
@@ -196,15 +196,19 @@ impl Shape {
         }
     }
 
-    /// Distance in the horizontal plane from (x, y) to the shape's footprint (0 inside).
-    pub fn footprint_distance(&self, x: f64, y: f64) -> f64 {
+    /// Whether (x, y) is farther than `margin` from the shape's footprint in the horizontal
+    /// plane, compared squared (world generation asks it of every cell and object).
+    pub fn footprint_clear_of(&self, x: f64, y: f64, margin: f64) -> bool {
         match self {
             Shape::Box(b) => {
                 let dx = (b.min.x - x).max(x - b.max.x).max(0.0);
                 let dy = (b.min.y - y).max(y - b.max.y).max(0.0);
-                dx.hypot(dy)
+                dx * dx + dy * dy > margin * margin
             }
-            Shape::Cylinder(c) => ((x - c.cx).hypot(y - c.cy) - c.radius).max(0.0),
+            Shape::Cylinder(c) => {
+                let reach = c.radius + margin;
+                (x - c.cx).powi(2) + (y - c.cy).powi(2) > reach * reach
+            }
         }
     }
 }
@@ -300,6 +304,15 @@ mod tests {
         assert!((c.distance(&Vector3::new(0.0, 0.0, -4.0)) - 3.0).abs() < 1e-12);
         assert_eq!(c.distance(&Vector3::new(0.5, 0.0, -0.5)), 0.0);
         let s = Shape::Cylinder(c);
-        assert!((s.footprint_distance(0.0, 2.5) - 1.5).abs() < 1e-12);
+        assert!(s.footprint_clear_of(0.0, 2.5, 1.49));
+        assert!(!s.footprint_clear_of(0.0, 2.5, 1.51));
+        assert!(
+            !s.footprint_clear_of(0.0, 0.5, 0.0),
+            "inside is never clear"
+        );
+        let b = Shape::Box(b);
+        // (4, 2) is 1 m beyond x = 3 and 1 m beyond y = 1: sqrt(2) from the box's corner.
+        assert!(b.footprint_clear_of(4.0, 2.0, 1.41));
+        assert!(!b.footprint_clear_of(4.0, 2.0, 1.42));
     }
 }

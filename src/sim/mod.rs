@@ -25,6 +25,7 @@
 
 pub mod arrival;
 pub mod camera;
+pub mod culling;
 pub mod geometry;
 pub mod lockstep;
 pub mod px4;

@@ -14,6 +14,7 @@ use image::{ImageBuffer, Luma, RgbImage};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use super::culling::{TileLists, View};
 use super::geometry::Ray;
 use super::texture::Rgb;
 use super::world::{Material, SurfaceKind, World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
@@ -147,6 +148,8 @@ pub struct RenderedFrame {
     /// Which surface each pixel sees (see [`crate::sim::world::SURFACE_FLOOR`] and friends),
     /// simulator-only ground truth.
     pub surface: Vec<u16>,
+    /// The renderer's per-tile object lists, kept so that a frame allocates nothing.
+    culling: TileLists,
 }
 
 impl RenderedFrame {
@@ -162,6 +165,7 @@ impl RenderedFrame {
             rgb: vec![0; n * 3],
             depth_mm: vec![0; n],
             surface: vec![SURFACE_NONE; n],
+            culling: TileLists::default(),
         }
     }
 
@@ -231,6 +235,9 @@ pub struct Renderer {
     pub settings: RenderSettings,
     column_offset: Vec<f64>,
     row_offset: Vec<f64>,
+    /// The pixels' left and top edges in the same units (one more than columns and rows).
+    column_edges: Vec<f64>,
+    row_edges: Vec<f64>,
     key_light: Vector3<f64>,
     fill_light: Vector3<f64>,
 }
@@ -243,11 +250,19 @@ impl Renderer {
         let row_offset = (0..intrinsics.height)
             .map(|v| (f64::from(v) + 0.5 - intrinsics.cy) / intrinsics.fy)
             .collect();
+        let column_edges = (0..=intrinsics.width)
+            .map(|u| (f64::from(u) - intrinsics.cx) / intrinsics.fx)
+            .collect();
+        let row_edges = (0..=intrinsics.height)
+            .map(|v| (f64::from(v) - intrinsics.cy) / intrinsics.fy)
+            .collect();
         Self {
             intrinsics,
             settings,
             column_offset,
             row_offset,
+            column_edges,
+            row_edges,
             // Toward the lights, NED: a key light above and a horizontal fill, so that the
             // four wall orientations get four different tones.
             key_light: Vector3::new(0.35, 0.25, -1.0).normalize(),
@@ -268,6 +283,27 @@ impl Renderer {
         pose: &CameraPose,
         frame: &mut RenderedFrame,
     ) -> Result<(), SimError> {
+        self.render(world, pose, frame, true)
+    }
+
+    /// As [`render_into`](Self::render_into) without the colour image (left as it was): depth
+    /// and surfaces are all the policy's training env reads, and shading is a fifth of a frame.
+    pub fn render_depth_into(
+        &self,
+        world: &World,
+        pose: &CameraPose,
+        frame: &mut RenderedFrame,
+    ) -> Result<(), SimError> {
+        self.render(world, pose, frame, false)
+    }
+
+    fn render(
+        &self,
+        world: &World,
+        pose: &CameraPose,
+        frame: &mut RenderedFrame,
+        colour: bool,
+    ) -> Result<(), SimError> {
         if frame.intrinsics != self.intrinsics {
             return Err(SimError::FrameMismatch {
                 frame: (frame.intrinsics.width, frame.intrinsics.height),
@@ -278,17 +314,24 @@ impl Renderer {
         let (right, down, forward) = pose.basis();
         let max_t = self.settings.max_depth * 4.0;
         let width = self.intrinsics.width as usize;
+        let view = View {
+            origin: pose.position,
+            right,
+            down,
+            forward,
+            column_edges: &self.column_edges,
+            row_edges: &self.row_edges,
+        };
+        frame.culling.build(world, &view);
         for (v, &b) in self.row_offset.iter().enumerate() {
             let row_dir = forward + down * b;
             for (u, &a) in self.column_offset.iter().enumerate() {
                 // The direction's forward component is 1, so t is the optical-axis depth.
                 let ray = Ray::new(pose.position, row_dir + right * a);
                 let index = v * width + u;
-                let (color, depth, surface) = match world.cast(&ray, max_t) {
+                let hit = world.cast_among(&ray, max_t, frame.culling.at(u, v));
+                let (depth, surface) = match hit {
                     Some(hit) => {
-                        let point = ray.at(hit.t);
-                        let base = surface_color(world, hit.surface, &point, &hit.normal);
-                        let color = self.shade(world, hit.surface, base, &hit.normal, hit.t);
                         let valid =
                             hit.t >= self.settings.min_depth && hit.t <= self.settings.max_depth;
                         let depth = if valid {
@@ -296,13 +339,20 @@ impl Renderer {
                         } else {
                             0
                         };
-                        (color, depth, hit.surface)
+                        (depth, hit.surface)
                     }
-                    None => ([0, 0, 0], 0, SURFACE_NONE),
+                    None => (0, SURFACE_NONE),
                 };
-                frame.rgb[index * 3..index * 3 + 3].copy_from_slice(&color);
                 frame.depth_mm[index] = depth;
                 frame.surface[index] = surface;
+                if colour {
+                    let color = hit.map_or([0, 0, 0], |hit| {
+                        let point = ray.at(hit.t);
+                        let base = surface_color(world, hit.surface, &point, &hit.normal);
+                        self.shade(world, hit.surface, base, &hit.normal, hit.t)
+                    });
+                    frame.rgb[index * 3..index * 3 + 3].copy_from_slice(&color);
+                }
             }
         }
         Ok(())
@@ -367,6 +417,58 @@ fn surface_color(world: &World, surface: u16, p: &Vector3<f64>, normal: &Vector3
 mod tests {
     use super::*;
     use crate::sim::world::{WorldBuilder, SURFACE_FIRST_OBJECT};
+
+    #[test]
+    fn culled_frames_see_what_every_object_tested_sees() {
+        // Every pixel against every object (World::cast), from poses all over the
+        // named and training worlds, looking up, down and sideways.
+        let renderer = Renderer::new(Intrinsics::d455(96, 54).unwrap(), RenderSettings::default());
+        let mut frame = renderer.new_frame();
+        let mut rng = crate::sim::rng::SplitMix64::new(5);
+        let (mut pixels, mut objects_seen) = (0, 0);
+        for (name, seed) in [
+            ("office", 1),
+            ("warehouse", 2),
+            ("corridor", 3),
+            ("random", 4),
+        ] {
+            let world = World::generate(name, seed).unwrap();
+            let b = world.bounds;
+            for _ in 0..12 {
+                let pose = CameraPose {
+                    position: Vector3::new(
+                        rng.range(b.min.x, b.max.x),
+                        rng.range(b.min.y, b.max.y),
+                        rng.range(-world.ceiling_height + 0.2, -0.2),
+                    ),
+                    yaw: rng.range(-3.2, 3.2),
+                    pitch: rng.range(-1.2, 1.2),
+                };
+                renderer
+                    .render_depth_into(&world, &pose, &mut frame)
+                    .unwrap();
+                let (right, down, forward) = pose.basis();
+                for (v, &bv) in renderer.row_offset.iter().enumerate() {
+                    for (u, &au) in renderer.column_offset.iter().enumerate() {
+                        let ray = Ray::new(pose.position, forward + down * bv + right * au);
+                        let expected = world.cast(&ray, renderer.settings.max_depth * 4.0);
+                        let i = v * 96 + u;
+                        let surface = expected.map_or(SURFACE_NONE, |h| h.surface);
+                        assert_eq!(
+                            frame.surface[i], surface,
+                            "{name} {pose:?} pixel ({u}, {v})"
+                        );
+                        pixels += 1;
+                        objects_seen += usize::from(surface >= SURFACE_FIRST_OBJECT);
+                    }
+                }
+            }
+        }
+        assert!(
+            objects_seen > pixels / 3,
+            "{objects_seen} of {pixels} pixels see an object"
+        );
+    }
 
     fn room() -> World {
         // Interior 0..10 x 0..4, ceiling 3 m.

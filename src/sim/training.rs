@@ -431,7 +431,7 @@ impl TrainEnv {
             [0, 1].map(|i| raw_to_angle(&calibration[i], self.servos[i].position()).to_radians());
         let pose = CameraPose::on_gimbal(state.position, state.yaw, pan, tilt, &self.mount);
         self.renderer
-            .render_into(&self.world, &pose, &mut self.rendered)
+            .render_depth_into(&self.world, &pose, &mut self.rendered)
             .map_err(|e| anyhow::anyhow!("rendering: {e}"))?;
         self.draw_proxy_heatmap();
         // The policy sees the servos as their potentiometers report them: noisy, in counts.
@@ -720,8 +720,8 @@ impl VecEnv {
         })
     }
 
-    /// Calls `work` with every environment, its index and its share of `out`, the environments
-    /// split into `threads` runs of neighbours.
+    /// Calls `work` with every environment, its index and its share of `out`, on `threads`
+    /// threads that each take the next environment left.
     fn run<F>(&mut self, out: BatchMut<'_>, work: F) -> Result<()>
     where
         F: Fn(usize, &mut TrainEnv, Slot<'_>) -> Result<()> + Sync,
@@ -780,25 +780,26 @@ impl VecEnv {
             };
             items.push((index, env, slot));
         }
-        let per_thread = items.len().div_ceil(self.threads);
         let work = &work;
-        let run_all = move |items: Vec<(usize, &mut TrainEnv, Slot<'_>)>| -> Result<()> {
-            items
-                .into_iter()
-                .try_for_each(|(index, env, slot)| work(index, env, slot))
-        };
         if self.threads == 1 {
-            return run_all(items);
-        }
-        let mut groups = Vec::new();
-        while !items.is_empty() {
-            let rest = items.split_off(per_thread.min(items.len()));
-            groups.push(std::mem::replace(&mut items, rest));
-        }
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = groups
+            return items
                 .into_iter()
-                .map(|group| scope.spawn(move || run_all(group)))
+                .try_for_each(|(index, env, slot)| work(index, env, slot));
+        }
+        // Each thread takes the next environment when it is free: a step that resets (a new
+        // world) costs several ordinary ones, so fixed shares would leave a thread idle.
+        let queue = std::sync::Mutex::new(items.into_iter());
+        let next = || queue.lock().unwrap_or_else(|e| e.into_inner()).next();
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..self.threads)
+                .map(|_| {
+                    scope.spawn(|| {
+                        while let Some((index, env, slot)) = next() {
+                            work(index, env, slot)?;
+                        }
+                        Ok(())
+                    })
+                })
                 .collect();
             handles.into_iter().try_for_each(|handle| {
                 handle
@@ -809,7 +810,7 @@ impl VecEnv {
                             crate::tick::panic_message(&*payload)
                         )
                     })
-                    .and_then(|result| result)
+                    .and_then(|result: Result<()>| result)
             })
         })
     }

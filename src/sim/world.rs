@@ -10,6 +10,7 @@ use std::collections::VecDeque;
 
 use nalgebra::Vector3;
 
+use super::culling::Candidate;
 use super::geometry::{Aabb, Cylinder, Ray, Shape};
 use super::rng::SplitMix64;
 use super::texture::{Pattern, Rgb};
@@ -83,60 +84,6 @@ pub struct SurfaceHit {
     pub surface: u16,
 }
 
-/// Uniform 2D grid over the world's footprint listing the objects overlapping each cell, in
-/// compressed rows, so that a ray only tests the objects of the cells it crosses, nearest first.
-#[derive(Debug, Clone)]
-struct AccelGrid {
-    origin_x: f64,
-    origin_y: f64,
-    cell: f64,
-    nx: usize,
-    ny: usize,
-    cell_start: Vec<u32>,
-    items: Vec<u32>,
-}
-
-impl AccelGrid {
-    fn build(bounds: &Aabb, objects: &[Object], cell: f64) -> Self {
-        let origin_x = bounds.min.x - cell;
-        let origin_y = bounds.min.y - cell;
-        let nx = (((bounds.max.x - origin_x) / cell).ceil() as usize + 1).max(1);
-        let ny = (((bounds.max.y - origin_y) / cell).ceil() as usize + 1).max(1);
-        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
-        for (index, object) in objects.iter().enumerate() {
-            let b = object.shape.bounds();
-            let clamp_x = |x: f64| (((x - origin_x) / cell).floor().max(0.0) as usize).min(nx - 1);
-            let clamp_y = |y: f64| (((y - origin_y) / cell).floor().max(0.0) as usize).min(ny - 1);
-            for j in clamp_y(b.min.y)..=clamp_y(b.max.y) {
-                for i in clamp_x(b.min.x)..=clamp_x(b.max.x) {
-                    lists[j * nx + i].push(index as u32);
-                }
-            }
-        }
-        let mut cell_start = Vec::with_capacity(nx * ny + 1);
-        let mut items = Vec::new();
-        cell_start.push(0);
-        for list in &lists {
-            items.extend_from_slice(list);
-            cell_start.push(items.len() as u32);
-        }
-        Self {
-            origin_x,
-            origin_y,
-            cell,
-            nx,
-            ny,
-            cell_start,
-            items,
-        }
-    }
-
-    fn cell_items(&self, i: usize, j: usize) -> &[u32] {
-        let c = j * self.nx + i;
-        &self.items[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
-    }
-}
-
 /// A complete world: geometry, materials, start and goal.
 #[derive(Debug, Clone)]
 pub struct World {
@@ -152,7 +99,6 @@ pub struct World {
     pub goal: Vector3<f64>,
     pub floor_color: Rgb,
     pub ceiling_color: Rgb,
-    grid: AccelGrid,
 }
 
 impl World {
@@ -200,90 +146,43 @@ impl World {
         }
     }
 
-    /// Nearest surface along `ray` with t < `t_max`, through the acceleration grid.
+    /// Nearest surface along `ray` with t < `t_max`, every object tested (the renderer tests
+    /// only its tiles' candidates: [`World::cast_among`]).
     pub fn cast(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
-        let mut best = self.cast_planes(ray, t_max);
-        let mut best_t = best.map_or(t_max, |h| h.t);
-        let g = &self.grid;
-        let (dx, dy) = (ray.dir.x, ray.dir.y);
-        // Enter the grid rectangle (the origin may lie outside it).
-        let gx1 = g.origin_x + g.cell * g.nx as f64;
-        let gy1 = g.origin_y + g.cell * g.ny as f64;
-        let mut t0: f64 = 0.0;
-        let mut t1 = best_t;
-        for (o, d, lo, hi) in [
-            (ray.origin.x, dx, g.origin_x, gx1),
-            (ray.origin.y, dy, g.origin_y, gy1),
-        ] {
-            if d == 0.0 {
-                if o < lo || o > hi {
-                    return best;
-                }
-            } else {
-                let (a, b) = ((lo - o) / d, (hi - o) / d);
-                t0 = t0.max(a.min(b));
-                t1 = t1.min(a.max(b));
-            }
-        }
-        if t0 > t1 {
-            return best;
-        }
-        let px = ray.origin.x + dx * t0;
-        let py = ray.origin.y + dy * t0;
-        let mut i = (((px - g.origin_x) / g.cell).floor().max(0.0) as usize).min(g.nx - 1);
-        let mut j = (((py - g.origin_y) / g.cell).floor().max(0.0) as usize).min(g.ny - 1);
-        // Amanatides-Woo: t at the next cell boundary along x and y, and the t per cell.
-        let step_x: isize = if dx > 0.0 { 1 } else { -1 };
-        let step_y: isize = if dy > 0.0 { 1 } else { -1 };
-        let next_boundary = |o: f64, d: f64, origin: f64, idx: usize| -> (f64, f64) {
-            if d == 0.0 {
-                return (f64::INFINITY, f64::INFINITY);
-            }
-            let edge = origin + g.cell * (idx as f64 + if d > 0.0 { 1.0 } else { 0.0 });
-            ((edge - o) / d, g.cell / d.abs())
-        };
-        let (mut t_next_x, dt_x) = next_boundary(ray.origin.x, dx, g.origin_x, i);
-        let (mut t_next_y, dt_y) = next_boundary(ray.origin.y, dy, g.origin_y, j);
-        loop {
-            for &index in g.cell_items(i, j) {
-                let object = &self.objects[index as usize];
-                if let Some(hit) = object.shape.intersect(ray, best_t) {
-                    best_t = hit.t;
-                    best = Some(SurfaceHit {
-                        t: hit.t,
-                        normal: hit.normal,
-                        surface: SURFACE_FIRST_OBJECT + index as u16,
-                    });
-                }
-            }
-            let t_cell_exit = t_next_x.min(t_next_y);
-            if best_t <= t_cell_exit || t_cell_exit > t1 {
-                return best;
-            }
-            if t_next_x < t_next_y {
-                let ni = i as isize + step_x;
-                if ni < 0 || ni as usize >= g.nx {
-                    return best;
-                }
-                i = ni as usize;
-                t_next_x += dt_x;
-            } else {
-                let nj = j as isize + step_y;
-                if nj < 0 || nj as usize >= g.ny {
-                    return best;
-                }
-                j = nj as usize;
-                t_next_y += dt_y;
-            }
-        }
+        let every = (0..self.objects.len() as u32).map(|object| Candidate {
+            object,
+            nearest: f64::NEG_INFINITY,
+        });
+        self.cast_in_order(ray, t_max, every)
     }
 
-    /// The same query as [`World::cast`] by testing every object (a reference for tests).
-    pub fn cast_brute_force(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
+    /// The nearest hit among the floor, the ceiling and `candidates` (nearest first, as
+    /// [`TileLists`](super::culling::TileLists) gives them): the renderer's cast.
+    pub fn cast_among(
+        &self,
+        ray: &Ray,
+        t_max: f64,
+        candidates: &[Candidate],
+    ) -> Option<SurfaceHit> {
+        self.cast_in_order(ray, t_max, candidates.iter().copied())
+    }
+
+    /// The floor, the ceiling, then `candidates` in their order, stopping at the first that
+    /// cannot be nearer than the hit so far.
+    fn cast_in_order(
+        &self,
+        ray: &Ray,
+        t_max: f64,
+        candidates: impl Iterator<Item = Candidate>,
+    ) -> Option<SurfaceHit> {
         let mut best = self.cast_planes(ray, t_max);
         let mut best_t = best.map_or(t_max, |h| h.t);
-        for (index, object) in self.objects.iter().enumerate() {
-            if let Some(hit) = object.shape.intersect(ray, best_t) {
+        for candidate in candidates {
+            if candidate.nearest >= best_t {
+                break; // this one and all after it lie beyond the hit
+            }
+            let index = candidate.object as usize;
+            if let Some(hit) = self.objects[index].shape.intersect(ray, best_t) {
                 best_t = hit.t;
                 best = Some(SurfaceHit {
                     t: hit.t,
@@ -369,7 +268,7 @@ impl World {
                 free[j * nx + i] = inside
                     && blocking
                         .iter()
-                        .all(|o| o.shape.footprint_distance(x, y) > margin);
+                        .all(|o| o.shape.footprint_clear_of(x, y, margin));
             }
         }
         let to_cell = |p: &Vector3<f64>| {
@@ -633,7 +532,6 @@ impl WorldBuilder {
     }
 
     pub fn finish(self, name: &str, seed: u64) -> World {
-        let grid = AccelGrid::build(&self.bounds, &self.objects, 1.0);
         World {
             name: name.to_string(),
             seed,
@@ -645,7 +543,6 @@ impl WorldBuilder {
             goal: self.goal,
             floor_color: [110, 110, 110],
             ceiling_color: [190, 190, 190],
-            grid,
         }
     }
 }
@@ -1184,31 +1081,6 @@ mod tests {
             .finish("wide", 0)
             .free_path(0.5, FLIGHT_Z, 0.1)
             .is_some());
-    }
-
-    #[test]
-    fn grid_cast_matches_brute_force() {
-        let world = World::generate("warehouse", 3).unwrap();
-        let mut rng = SplitMix64::new(99);
-        for _ in 0..3000 {
-            let o = Vector3::new(
-                rng.range(0.5, 29.5),
-                rng.range(0.5, 19.5),
-                rng.range(-5.5, -0.5),
-            );
-            let d = Vector3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-0.5, 0.5),
-            );
-            let ray = Ray::new(o, d);
-            let fast = world.cast(&ray, 1e9);
-            let slow = world.cast_brute_force(&ray, 1e9);
-            match (fast, slow) {
-                (Some(a), Some(b)) => assert!((a.t - b.t).abs() < 1e-9, "{a:?} vs {b:?}"),
-                (a, b) => assert_eq!(a.is_some(), b.is_some(), "{o:?} {d:?}"),
-            }
-        }
     }
 
     #[test]
