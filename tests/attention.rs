@@ -109,10 +109,11 @@ fn predictions_are_in_image_pixels_and_repeatable() {
             .to_rgb8();
     let first = model.predict(&image).unwrap().clone();
     assert_eq!(first.fixations.len(), 8);
-    // Inhibition of return (on by default) keeps consecutive fixations apart.
+    // Inhibition of return (on by default) keeps each fixation away from the latest ones.
     let radius_px = model.config().inhibition_radius * 800.0 / model.meta().map_width as f32;
+    let memory = model.config().inhibition_memory;
     for (i, a) in first.fixations.iter().enumerate() {
-        for b in &first.fixations[..i] {
+        for b in first.fixations[..i].iter().rev().take(memory) {
             assert!(
                 (a[0] - b[0]).hypot(a[1] - b[1]) >= radius_px - 1e-3,
                 "{a:?} near {b:?}"

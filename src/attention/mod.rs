@@ -46,6 +46,9 @@ pub struct AttentionConfig {
     /// Inhibition of return, in map cells: a fixation's argmax skips cells this close to the
     /// earlier fixations of the same frame (0 = the plain argmax of each map).
     pub inhibition_radius: f32,
+    /// How many of the latest fixations inhibit: older ones may be fixated again, as people
+    /// return to what they looked at a while before.
+    pub inhibition_memory: usize,
 }
 
 impl Default for AttentionConfig {
@@ -54,6 +57,7 @@ impl Default for AttentionConfig {
             dt: 1.0,
             heatmap_sigma: 0.05,
             inhibition_radius: INHIBITION_RADIUS_DEFAULT,
+            inhibition_memory: INHIBITION_MEMORY_DEFAULT,
         }
     }
 }
@@ -81,6 +85,12 @@ impl AttentionConfig {
                 self.inhibition_radius
             ));
         }
+        if !(1..=64).contains(&self.inhibition_memory) {
+            return Err(format!(
+                "attention.inhibition_memory = {}: expected a number of fixations in [1, 64]",
+                self.inhibition_memory
+            ));
+        }
         Ok(())
     }
 }
@@ -88,6 +98,8 @@ impl AttentionConfig {
 /// Chosen on the OSIE validation split (models/gazelnn/MODEL.md): without it the trained model
 /// tends to repeat one fixation, as the KL-DTW loss lets one prediction align to many targets.
 const INHIBITION_RADIUS_DEFAULT: f32 = 3.0;
+/// Chosen on the OSIE validation split too (MODEL.md): the last 6 of a frame's 8 fixations.
+const INHIBITION_MEMORY_DEFAULT: usize = 6;
 
 /// One frame's prediction: the fixations in the input image's pixels, in order.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -279,14 +291,12 @@ impl GazeLnn {
     fn run_preprocessed(&mut self, width: u32, height: u32) -> Result<&Scanpath, AttentionError> {
         let (map_w, map_h) = (self.graphs.meta.map_width, self.graphs.meta.map_height);
         let cell_px = [width as f32 / map_w as f32, height as f32 / map_h as f32];
-        let radius = self.config.inhibition_radius;
+        let (radius, memory) = (self.config.inhibition_radius, self.config.inhibition_memory);
         // Filled in place (no allocation); taken out of self while the graphs are borrowed.
         let mut fixations = std::mem::take(&mut self.scanpath.fixations);
         fixations.clear();
         let result = self.unroll(|map| {
-            let earlier = fixations
-                .iter()
-                .map(|&[x, y]| [x / cell_px[0], y / cell_px[1]]);
+            let earlier = inhibiting(&fixations, cell_px, memory);
             let cell = argmax_inhibited(map, map_w, earlier, radius);
             let (row, col) = (cell / map_w, cell % map_w);
             fixations.push([
@@ -325,6 +335,20 @@ fn argmax(values: &[f32]) -> usize {
         }
     }
     best
+}
+
+/// The fixations that inhibit the next one, in map cells: the latest `memory` of `fixations`
+/// (image pixels, `cell_px` a cell).
+fn inhibiting(
+    fixations: &[[f32; 2]],
+    cell_px: [f32; 2],
+    memory: usize,
+) -> impl Iterator<Item = [f32; 2]> + Clone + '_ {
+    fixations
+        .iter()
+        .rev()
+        .take(memory)
+        .map(move |&[x, y]| [x / cell_px[0], y / cell_px[1]])
 }
 
 /// The argmax over cells farther than `radius` (cells) from every earlier fixation (given in
@@ -376,6 +400,22 @@ mod tests {
     }
 
     #[test]
+    fn only_the_latest_fixations_inhibit() {
+        // 1 x 6 map, cells 10 px wide: fixated cell 1, then cell 4.
+        let map = [0.1, 0.9, 0.8, 0.0, 0.5, 0.0];
+        let fixations = [[15.0, 5.0], [45.0, 5.0]];
+        let next =
+            |memory| argmax_inhibited(&map, 6, inhibiting(&fixations, [10.0, 10.0], memory), 1.0);
+        // Remembering both, the best cell left is 2; remembering only cell 4, cell 1 again.
+        assert_eq!(next(2), 2);
+        assert_eq!(next(1), 1);
+        assert_eq!(
+            inhibiting(&fixations, [10.0, 10.0], 1).collect::<Vec<_>>(),
+            [[4.5, 0.5]]
+        );
+    }
+
+    #[test]
     fn argmax_takes_first_of_ties() {
         assert_eq!(argmax(&[0.1, 0.5, 0.5, 0.2]), 1);
         assert_eq!(argmax(&[3.0]), 0);
@@ -393,6 +433,14 @@ mod tests {
             ..Default::default()
         };
         assert!(bad.validate().unwrap_err().contains("heatmap_sigma"));
+        let bad = AttentionConfig {
+            inhibition_memory: 0,
+            ..Default::default()
+        };
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .contains("inhibition_memory = 0"));
         assert!(AttentionConfig::default().validate().is_ok());
     }
 }

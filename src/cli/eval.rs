@@ -56,6 +56,9 @@ pub struct EvalArgs {
     /// GazeLNN's inhibition of return in map cells (0 = plain argmax); the flight default if unset.
     #[arg(long, value_name = "CELLS")]
     pub inhibition_radius: Option<f32>,
+    /// How many of the latest fixations inhibit the next; the flight default if unset.
+    #[arg(long, value_name = "N")]
+    pub inhibition_memory: Option<usize>,
 }
 
 /// GazeLNN behind the evaluation trait: reads the stimulus, predicts, and rescales the
@@ -66,7 +69,11 @@ struct GazeLnnSource {
 }
 
 impl GazeLnnSource {
-    fn load(dir: Option<&Path>, inhibition_radius: Option<f32>) -> anyhow::Result<Self> {
+    fn load(
+        dir: Option<&Path>,
+        inhibition_radius: Option<f32>,
+        inhibition_memory: Option<usize>,
+    ) -> anyhow::Result<Self> {
         let source = match dir {
             Some(dir) => ModelSource::Dir(dir.to_path_buf()),
             None => ModelSource::Embedded,
@@ -74,6 +81,7 @@ impl GazeLnnSource {
         let defaults = AttentionConfig::default();
         let config = AttentionConfig {
             inhibition_radius: inhibition_radius.unwrap_or(defaults.inhibition_radius),
+            inhibition_memory: inhibition_memory.unwrap_or(defaults.inhibition_memory),
             ..defaults
         };
         let model = GazeLnn::load(&source, config)
@@ -140,6 +148,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         None => Some(Box::new(GazeLnnSource::load(
             args.model.as_deref(),
             args.inhibition_radius,
+            args.inhibition_memory,
         )?)),
     };
     let bar = indicatif::ProgressBar::new(images.len() as u64).with_style(

@@ -27,6 +27,9 @@ pub struct PredictArgs {
     /// close to earlier ones; 0 takes the plain argmax of each step's map.
     #[arg(long, default_value_t = AttentionConfig::default().inhibition_radius)]
     inhibition_radius: f32,
+    /// How many of the latest fixations inhibit the next (older ones may be fixated again).
+    #[arg(long, default_value_t = AttentionConfig::default().inhibition_memory)]
+    inhibition_memory: usize,
 }
 
 pub fn run(args: PredictArgs) -> Result<()> {
@@ -38,6 +41,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         dt: args.dt,
         heatmap_sigma: args.sigma,
         inhibition_radius: args.inhibition_radius,
+        inhibition_memory: args.inhibition_memory,
     };
     let mut model = GazeLnn::load(&source, config).context("loading the GazeLNN model")?;
     if source == ModelSource::Embedded {
