@@ -226,6 +226,17 @@ fn optimise(bytes: &[u8], name: &str) -> Result<(Plan, Properties), AttentionErr
         .model_for_read(&mut std::io::Cursor::new(bytes))
         .map_err(context)?;
     let properties = model.properties.clone();
+    let mut model = model
+        .into_typed()
+        .and_then(|m| m.into_decluttered())
+        .map_err(context)?;
+    // Channel-last convolutions: tract's depthwise kernels then run along the channels, which
+    // the small maps of the deep stages need (4x6 pixels by 1152 channels); the encoder's
+    // depthwise convolutions took a third of the time they take channel-first (MODEL.md).
+    let channels_last = tract_onnx::tract_core::transform::get_transform("conv_nhwc")
+        .map_err(context)?
+        .ok_or_else(|| context(anyhow::anyhow!("tract has no conv_nhwc transform")))?;
+    model.transform(&*channels_last).map_err(context)?;
     let plan = model
         .into_optimized()
         .and_then(|m| m.into_runnable())
