@@ -13,13 +13,16 @@ use super::world::World;
 /// Tile side in pixels.
 pub const TILE_PX: usize = 8;
 
-/// One candidate: the object's index and a lower bound of the optical-axis depth at which a ray
-/// of the frame can meet it (the renderer's rays have a forward component of 1, so their t is
-/// that depth).
+/// One candidate: the object's index, a lower bound of the optical-axis depth at which a ray
+/// of its tile can meet it (the renderer's rays have a forward component of 1, so their t is
+/// that depth), and its rank, which breaks ties between equally near hits: the lower wins, as
+/// the first of them would in the frame's nearest-first order (ranks start at 1; the floor and
+/// the ceiling, 0, win every tie).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Candidate {
     pub object: u32,
     pub nearest: f64,
+    pub rank: u32,
 }
 
 /// The camera's frame for one image: position and orthonormal axes, and the ray offsets of the
@@ -58,16 +61,20 @@ impl TileLists {
                 let candidate = Candidate {
                     object: index as u32,
                     nearest: whole.nearest_depth(&bounds),
+                    rank: 0,
                 };
                 self.in_frame.push((candidate, bounds));
             }
         }
-        // Nearest first, so that a ray can stop at the first candidate beyond its hit.
+        // The frame's nearest-first order gives the ranks.
         self.in_frame.sort_by(|(a, _), (b, _)| {
             a.nearest
                 .total_cmp(&b.nearest)
                 .then(a.object.cmp(&b.object))
         });
+        for (rank, (candidate, _)) in self.in_frame.iter_mut().enumerate() {
+            candidate.rank = rank as u32 + 1;
+        }
         self.candidates.clear();
         self.starts.clear();
         for ty in 0..tiles_y {
@@ -75,21 +82,88 @@ impl TileLists {
             for tx in 0..self.tiles_x {
                 let columns = [tx * TILE_PX, ((tx + 1) * TILE_PX).min(width)];
                 let tile = Frustum::new(view, columns, rows);
-                self.starts.push(self.candidates.len());
+                let directions = DirectionRange::of(view, columns, rows);
+                let start = self.candidates.len();
+                self.starts.push(start);
                 for (candidate, bounds) in &self.in_frame {
                     if tile.may_contain(bounds) {
-                        self.candidates.push(*candidate);
+                        let entry = directions.entry_bound(&view.origin, bounds);
+                        self.candidates.push(Candidate {
+                            nearest: candidate.nearest.max(entry),
+                            ..*candidate
+                        });
                     }
                 }
+                // Nearest first within the tile, so that a ray can stop at the first candidate
+                // beyond its hit: an object that the frame's order puts first (a wall beside
+                // the camera) may lie far behind what this tile's rays meet.
+                self.candidates[start..]
+                    .sort_by(|a, b| a.nearest.total_cmp(&b.nearest).then(a.rank.cmp(&b.rank)));
             }
         }
         self.starts.push(self.candidates.len());
     }
 
-    /// The candidates of the tile holding pixel (u, v), nearest first.
-    pub fn at(&self, u: usize, v: usize) -> &[Candidate] {
-        let tile = (v / TILE_PX) * self.tiles_x + u / TILE_PX;
+    /// The candidates of tile (tx, ty) (pixels `TILE_PX * tx ..` and `TILE_PX * ty ..`),
+    /// nearest first.
+    pub fn tile(&self, tx: usize, ty: usize) -> &[Candidate] {
+        let tile = ty * self.tiles_x + tx;
         &self.candidates[self.starts[tile]..self.starts[tile + 1]]
+    }
+}
+
+/// The range of each world component of the ray directions through a pixel rectangle (the
+/// directions are `forward + a right + b down` with a and b between the rectangle's edges, so
+/// each component is extreme at a corner).
+struct DirectionRange {
+    low: Vector3<f64>,
+    high: Vector3<f64>,
+}
+
+impl DirectionRange {
+    /// Widening of the range: the renderer sums the same terms in another order.
+    const SLACK: f64 = 1e-12;
+
+    fn of(view: &View<'_>, columns: [usize; 2], rows: [usize; 2]) -> Self {
+        let (a0, a1) = (view.column_edges[columns[0]], view.column_edges[columns[1]]);
+        let (b0, b1) = (view.row_edges[rows[0]], view.row_edges[rows[1]]);
+        let (mut low, mut high) = (view.forward, view.forward);
+        for k in 0..3 {
+            let (ra, rb) = (view.right[k] * a0, view.right[k] * a1);
+            let (da, db) = (view.down[k] * b0, view.down[k] * b1);
+            low[k] += ra.min(rb) + da.min(db) - Self::SLACK;
+            high[k] += ra.max(rb) + da.max(db) + Self::SLACK;
+        }
+        Self { low, high }
+    }
+
+    /// A lower bound of the t at which any of these rays from `origin` enters `bounds`: on
+    /// each axis where the origin lies outside the box's slab, the slab's near face is reached
+    /// no sooner than along the direction with the largest component towards it (infinite when
+    /// none points towards it). Shrunk a little, so that rounding never makes it exceed a hit.
+    fn entry_bound(&self, origin: &Vector3<f64>, bounds: &Aabb) -> f64 {
+        let mut bound: f64 = 0.0;
+        for k in 0..3 {
+            let axis = if origin[k] < bounds.min[k] {
+                let towards = self.high[k];
+                if towards > 0.0 {
+                    (bounds.min[k] - origin[k]) / towards
+                } else {
+                    f64::INFINITY
+                }
+            } else if origin[k] > bounds.max[k] {
+                let towards = self.low[k];
+                if towards < 0.0 {
+                    (bounds.max[k] - origin[k]) / towards
+                } else {
+                    f64::INFINITY
+                }
+            } else {
+                0.0
+            };
+            bound = bound.max(axis);
+        }
+        bound * (1.0 - 1e-9) - 1e-9
     }
 }
 

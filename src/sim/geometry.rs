@@ -56,34 +56,35 @@ impl Aabb {
     /// Slab test. Returns the entry hit with `RAY_EPSILON < t < t_max`; a ray starting inside
     /// the box sees nothing of it (a camera inside an obstacle is already a collision).
     pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<Hit> {
-        let mut t_enter = f64::NEG_INFINITY;
-        let mut t_exit = f64::INFINITY;
-        let mut enter_axis = 0;
-        for axis in 0..3 {
-            let inv = ray.inv_dir[axis];
-            let o = ray.origin[axis];
-            if inv.is_infinite() {
-                // Parallel to this slab: inside it or never.
-                if o < self.min[axis] || o > self.max[axis] {
-                    return None;
-                }
-                continue;
-            }
-            let t0 = (self.min[axis] - o) * inv;
-            let t1 = (self.max[axis] - o) * inv;
-            let (near, far) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
-            if near > t_enter {
-                t_enter = near;
-                enter_axis = axis;
-            }
-            t_exit = t_exit.min(far);
-        }
-        if t_enter > t_exit || t_enter <= RAY_EPSILON || t_enter >= t_max {
+        let (t, axis) = self.entry(ray, t_max)?;
+        let mut normal = Vector3::zeros();
+        normal[axis] = -ray.dir[axis].signum();
+        Some(Hit { t, normal })
+    }
+
+    /// The `t` of [`intersect`](Self::intersect) without its normal (the depth renderer's
+    /// hot path).
+    #[inline]
+    pub fn entry_t(&self, ray: &Ray, t_max: f64) -> Option<f64> {
+        self.entry(ray, t_max).map(|(t, _)| t)
+    }
+
+    /// The entry `t` and the axis of the face it enters through.
+    #[inline(always)]
+    fn entry(&self, ray: &Ray, t_max: f64) -> Option<(f64, usize)> {
+        let mut span = Span {
+            enter: f64::NEG_INFINITY,
+            exit: f64::INFINITY,
+            axis: 0,
+        };
+        // The axes written out: a loop over them kept its bounds checks and NaN-aware minima.
+        span.clip(0, ray.origin.x, ray.inv_dir.x, self.min.x, self.max.x)?;
+        span.clip(1, ray.origin.y, ray.inv_dir.y, self.min.y, self.max.y)?;
+        span.clip(2, ray.origin.z, ray.inv_dir.z, self.min.z, self.max.z)?;
+        if span.enter > span.exit || span.enter <= RAY_EPSILON || span.enter >= t_max {
             return None;
         }
-        let mut normal = Vector3::zeros();
-        normal[enter_axis] = -ray.dir[enter_axis].signum();
-        Some(Hit { t: t_enter, normal })
+        Some((span.enter, span.axis))
     }
 
     /// Euclidean distance from `p` to the box (0 inside).
@@ -94,6 +95,38 @@ impl Aabb {
 
     pub fn contains(&self, p: &Vector3<f64>) -> bool {
         (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+}
+
+/// The part of a ray inside the slabs clipped so far, and the axis of the slab it enters last.
+struct Span {
+    enter: f64,
+    exit: f64,
+    axis: usize,
+}
+
+impl Span {
+    /// Clips to the slab `min..=max` of `axis`, for a ray from `o` with reciprocal direction
+    /// `inv` along it; `None` when the ray runs parallel to the slab outside it.
+    #[inline(always)]
+    fn clip(&mut self, axis: usize, o: f64, inv: f64, min: f64, max: f64) -> Option<()> {
+        if inv.is_infinite() {
+            // Parallel to this slab: inside it or never.
+            return (min <= o && o <= max).then_some(());
+        }
+        // The near face by the direction's sign (the same values as the smaller and the larger
+        // of the two faces' t: multiplying by inv keeps their order).
+        let (near_face, far_face) = if inv > 0.0 { (min, max) } else { (max, min) };
+        let near = (near_face - o) * inv;
+        let far = (far_face - o) * inv;
+        if near > self.enter {
+            self.enter = near;
+            self.axis = axis;
+        }
+        if far < self.exit {
+            self.exit = far;
+        }
+        Some(())
     }
 }
 
@@ -111,7 +144,27 @@ pub struct Cylinder {
 impl Cylinder {
     /// Nearest hit on the side or the caps with `RAY_EPSILON < t < t_max`.
     pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<Hit> {
-        let mut best: Option<Hit> = None;
+        let (t, cap) = self.entry(ray, t_max)?;
+        let normal = match cap {
+            Some(nz) => Vector3::new(0.0, 0.0, nz),
+            None => {
+                let (ox, oy) = (ray.origin.x - self.cx, ray.origin.y - self.cy);
+                Vector3::new(ox + t * ray.dir.x, oy + t * ray.dir.y, 0.0) / self.radius
+            }
+        };
+        Some(Hit { t, normal })
+    }
+
+    /// The `t` of [`intersect`](Self::intersect) without its normal.
+    #[inline]
+    pub fn entry_t(&self, ray: &Ray, t_max: f64) -> Option<f64> {
+        self.entry(ray, t_max).map(|(t, _)| t)
+    }
+
+    /// The nearest entry `t`, and the cap's normal z if it is a cap (`None`: the side).
+    #[inline(always)]
+    fn entry(&self, ray: &Ray, t_max: f64) -> Option<(f64, Option<f64>)> {
+        let mut best: Option<(f64, Option<f64>)> = None;
         let ox = ray.origin.x - self.cx;
         let oy = ray.origin.y - self.cy;
         let (dx, dy) = (ray.dir.x, ray.dir.y);
@@ -126,8 +179,7 @@ impl Cylinder {
                 if t > RAY_EPSILON && t < t_max {
                     let z = ray.origin.z + t * ray.dir.z;
                     if z >= self.z_top && z <= self.z_bottom {
-                        let n = Vector3::new(ox + t * dx, oy + t * dy, 0.0) / self.radius;
-                        best = Some(Hit { t, normal: n });
+                        best = Some((t, None));
                     }
                 }
             }
@@ -139,15 +191,12 @@ impl Cylinder {
                     continue;
                 }
                 let t = (z_cap - ray.origin.z) * ray.inv_dir.z;
-                let limit = best.map_or(t_max, |h| h.t);
+                let limit = best.map_or(t_max, |(t, _)| t);
                 if t > RAY_EPSILON && t < limit {
                     let px = ox + t * dx;
                     let py = oy + t * dy;
                     if px * px + py * py <= self.radius * self.radius {
-                        best = Some(Hit {
-                            t,
-                            normal: Vector3::new(0.0, 0.0, nz),
-                        });
+                        best = Some((t, Some(nz)));
                     }
                 }
             }
@@ -175,6 +224,15 @@ impl Shape {
         match self {
             Shape::Box(b) => b.intersect(ray, t_max),
             Shape::Cylinder(c) => c.intersect(ray, t_max),
+        }
+    }
+
+    /// The `t` of [`intersect`](Self::intersect) without its normal.
+    #[inline]
+    pub fn entry_t(&self, ray: &Ray, t_max: f64) -> Option<f64> {
+        match self {
+            Shape::Box(b) => b.entry_t(ray, t_max),
+            Shape::Cylinder(c) => c.entry_t(ray, t_max),
         }
     }
 

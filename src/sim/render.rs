@@ -14,7 +14,7 @@ use image::{ImageBuffer, Luma, RgbImage};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::culling::{TileLists, View};
+use super::culling::{TileLists, View, TILE_PX};
 use super::geometry::Ray;
 use super::texture::Rgb;
 use super::world::{Material, SurfaceKind, World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
@@ -323,35 +323,40 @@ impl Renderer {
             row_edges: &self.row_edges,
         };
         frame.culling.build(world, &view);
-        for (v, &b) in self.row_offset.iter().enumerate() {
-            let row_dir = forward + down * b;
-            for (u, &a) in self.column_offset.iter().enumerate() {
-                // The direction's forward component is 1, so t is the optical-axis depth.
-                let ray = Ray::new(pose.position, row_dir + right * a);
-                let index = v * width + u;
-                let hit = world.cast_among(&ray, max_t, frame.culling.at(u, v));
-                let (depth, surface) = match hit {
-                    Some(hit) => {
-                        let valid =
-                            hit.t >= self.settings.min_depth && hit.t <= self.settings.max_depth;
-                        let depth = if valid {
-                            (hit.t * 1000.0).round() as u16
-                        } else {
-                            0
+        // Tile by tile: each tile's pixels share its candidates.
+        for (ty, rows) in self.row_offset.chunks(TILE_PX).enumerate() {
+            for (tx, columns) in self.column_offset.chunks(TILE_PX).enumerate() {
+                let candidates = frame.culling.tile(tx, ty);
+                for (dv, &b) in rows.iter().enumerate() {
+                    let v = ty * TILE_PX + dv;
+                    let row_dir = forward + down * b;
+                    for (du, &a) in columns.iter().enumerate() {
+                        let u = tx * TILE_PX + du;
+                        // The direction's forward component is 1, so t is the optical-axis depth.
+                        let dir = row_dir + right * a;
+                        let index = v * width + u;
+                        let hit = world.first_surface_among(pose.position, dir, max_t, candidates);
+                        let (depth, surface) = match hit {
+                            Some((t, surface)) => {
+                                let valid =
+                                    t >= self.settings.min_depth && t <= self.settings.max_depth;
+                                (if valid { millimetres(t) } else { 0 }, surface)
+                            }
+                            None => (0, SURFACE_NONE),
                         };
-                        (depth, hit.surface)
+                        frame.depth_mm[index] = depth;
+                        frame.surface[index] = surface;
+                        if colour {
+                            let color = hit.map_or([0, 0, 0], |(t, surface)| {
+                                let ray = Ray::new(pose.position, dir);
+                                let point = ray.at(t);
+                                let normal = world.surface_normal(&ray, surface);
+                                let base = surface_color(world, surface, &point, &normal);
+                                self.shade(world, surface, base, &normal, t)
+                            });
+                            frame.rgb[index * 3..index * 3 + 3].copy_from_slice(&color);
+                        }
                     }
-                    None => (0, SURFACE_NONE),
-                };
-                frame.depth_mm[index] = depth;
-                frame.surface[index] = surface;
-                if colour {
-                    let color = hit.map_or([0, 0, 0], |hit| {
-                        let point = ray.at(hit.t);
-                        let base = surface_color(world, hit.surface, &point, &hit.normal);
-                        self.shade(world, hit.surface, base, &hit.normal, hit.t)
-                    });
-                    frame.rgb[index * 3..index * 3 + 3].copy_from_slice(&color);
                 }
             }
         }
@@ -375,6 +380,20 @@ impl Renderer {
         }
         out
     }
+}
+
+/// A positive depth in whole millimetres, rounded half away from zero as `f64::round` does,
+/// saturating at `u16::MAX`; without SSE4.1 `round` is a library call, and the renderer makes
+/// one per pixel.
+fn millimetres(t: f64) -> u16 {
+    let mm = t * 1000.0;
+    let whole = mm as u32; // truncates; exact below 2^32
+    let rounded = if mm - f64::from(whole) >= 0.5 {
+        whole.saturating_add(1)
+    } else {
+        whole
+    };
+    u16::try_from(rounded).unwrap_or(u16::MAX)
 }
 
 /// The unshaded colour of a surface at a point, with texture coordinates laid out so that a
@@ -417,6 +436,20 @@ fn surface_color(world: &World, surface: u16, p: &Vector3<f64>, normal: &Vector3
 mod tests {
     use super::*;
     use crate::sim::world::{WorldBuilder, SURFACE_FIRST_OBJECT};
+
+    #[test]
+    fn millimetres_round_as_f64_round_does_and_saturate() {
+        let mut rng = crate::sim::rng::SplitMix64::new(9);
+        let halves = (0..2000).map(|k| (f64::from(k) + 0.5) / 1000.0);
+        let random = (0..20_000).map(|_| rng.range(0.0, 70.0));
+        for t in halves
+            .chain(random)
+            .chain([0.0, 1e-4, 65.535, 65.5355, 1e6])
+        {
+            let expected = (t * 1000.0).round() as u16; // saturating, as `as` is
+            assert_eq!(millimetres(t), expected, "t = {t}");
+        }
+    }
 
     #[test]
     fn culled_frames_see_what_every_object_tested_sees() {

@@ -152,6 +152,7 @@ impl World {
         let every = (0..self.objects.len() as u32).map(|object| Candidate {
             object,
             nearest: f64::NEG_INFINITY,
+            rank: object + 1,
         });
         self.cast_in_order(ray, t_max, every)
     }
@@ -167,48 +168,94 @@ impl World {
         self.cast_in_order(ray, t_max, candidates.iter().copied())
     }
 
-    /// The floor, the ceiling, then `candidates` in their order, stopping at the first that
-    /// cannot be nearer than the hit so far.
+    /// [`cast_among`](Self::cast_among)'s `t` and surface without the normal, which only
+    /// shading needs (see [`surface_normal`](Self::surface_normal)).
+    #[inline]
+    pub fn first_surface_among(
+        &self,
+        origin: Vector3<f64>,
+        dir: Vector3<f64>,
+        t_max: f64,
+        candidates: &[Candidate],
+    ) -> Option<(f64, u16)> {
+        self.first_surface_in_order(origin, dir, t_max, candidates.iter().copied())
+    }
+
+    /// The outward normal where `ray` meets `surface` (as found by a cast).
+    pub fn surface_normal(&self, ray: &Ray, surface: u16) -> Vector3<f64> {
+        match surface {
+            SURFACE_FLOOR => Vector3::new(0.0, 0.0, -1.0),
+            SURFACE_CEILING => Vector3::new(0.0, 0.0, 1.0),
+            // The cast accepted this hit below a finite t_max, so the unbounded test repeats it.
+            _ => self
+                .object(surface)
+                .and_then(|o| o.shape.intersect(ray, f64::INFINITY))
+                .map_or_else(Vector3::zeros, |hit| hit.normal),
+        }
+    }
+
     fn cast_in_order(
         &self,
         ray: &Ray,
         t_max: f64,
         candidates: impl Iterator<Item = Candidate>,
     ) -> Option<SurfaceHit> {
-        let mut best = self.cast_planes(ray, t_max);
-        let mut best_t = best.map_or(t_max, |h| h.t);
+        let (t, surface) = self.first_surface_in_order(ray.origin, ray.dir, t_max, candidates)?;
+        Some(SurfaceHit {
+            t,
+            normal: self.surface_normal(ray, surface),
+            surface,
+        })
+    }
+
+    /// The floor, the ceiling, then `candidates` in their order, stopping at the first that
+    /// cannot be nearer than the hit so far.
+    #[inline]
+    fn first_surface_in_order(
+        &self,
+        origin: Vector3<f64>,
+        dir: Vector3<f64>,
+        t_max: f64,
+        candidates: impl Iterator<Item = Candidate>,
+    ) -> Option<(f64, u16)> {
+        let mut best = self.cast_planes(origin.z, dir.z, t_max);
+        let mut best_t = best.map_or(t_max, |(t, _)| t);
+        let mut best_rank = 0; // the planes' (and no hit's): they win ties
+        let mut candidates = candidates.peekable();
+        if candidates.peek().is_none_or(|c| c.nearest > best_t) {
+            return best;
+        }
+        // The direction's reciprocals only now: many rays that meet the floor or the ceiling
+        // stop at their first candidate.
+        let ray = Ray::new(origin, dir);
         for candidate in candidates {
-            if candidate.nearest >= best_t {
+            if candidate.nearest > best_t {
                 break; // this one and all after it lie beyond the hit
             }
             let index = candidate.object as usize;
-            if let Some(hit) = self.objects[index].shape.intersect(ray, best_t) {
-                best_t = hit.t;
-                best = Some(SurfaceHit {
-                    t: hit.t,
-                    normal: hit.normal,
-                    surface: SURFACE_FIRST_OBJECT + index as u16,
-                });
+            let Some(t) = self.objects[index].shape.entry_t(&ray, f64::INFINITY) else {
+                continue;
+            };
+            if t < best_t || (t == best_t && candidate.rank < best_rank) {
+                (best_t, best_rank) = (t, candidate.rank);
+                best = Some((t, SURFACE_FIRST_OBJECT + index as u16));
             }
         }
         best
     }
 
-    fn cast_planes(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
-        let dz = ray.dir.z;
-        let (plane_z, normal_z, surface) = if dz > 0.0 {
-            (0.0, -1.0, SURFACE_FLOOR)
+    /// The floor or the ceiling, for a ray from height `origin_z` with vertical component
+    /// `dz`.
+    fn cast_planes(&self, origin_z: f64, dz: f64, t_max: f64) -> Option<(f64, u16)> {
+        let (plane_z, surface) = if dz > 0.0 {
+            (0.0, SURFACE_FLOOR)
         } else if dz < 0.0 {
-            (-self.ceiling_height, 1.0, SURFACE_CEILING)
+            (-self.ceiling_height, SURFACE_CEILING)
         } else {
             return None;
         };
-        let t = (plane_z - ray.origin.z) / dz;
-        (t > 0.0 && t < t_max).then(|| SurfaceHit {
-            t,
-            normal: Vector3::new(0.0, 0.0, normal_z),
-            surface,
-        })
+        let t = (plane_z - origin_z) / dz;
+        (t > 0.0 && t < t_max).then_some((t, surface))
     }
 
     /// Distance from `p` to the nearest object (walls included; floor and ceiling excluded).
@@ -261,14 +308,27 @@ impl World {
         for j in 0..ny {
             for i in 0..nx {
                 let (x, y) = centre(i, j);
-                let inside = x - b.min.x >= margin
+                free[j * nx + i] = x - b.min.x >= margin
                     && b.max.x - x >= margin
                     && y - b.min.y >= margin
                     && b.max.y - y >= margin;
-                free[j * nx + i] = inside
-                    && blocking
-                        .iter()
-                        .all(|o| o.shape.footprint_clear_of(x, y, margin));
+            }
+        }
+        // Each object tests only the cells near its footprint (a cell beyond its bounds
+        // inflated by the margin is clear of it); a spare cell each side absorbs rounding.
+        let cells_near = |low: f64, high: f64, origin: f64, count: usize| {
+            let first = ((low - margin - origin) / cell - 1.5).floor().max(0.0) as usize;
+            let last = ((high + margin - origin) / cell + 0.5).ceil().max(0.0) as usize;
+            first..(last + 1).min(count)
+        };
+        for object in &blocking {
+            let ob = object.shape.bounds();
+            for j in cells_near(ob.min.y, ob.max.y, b.min.y, ny) {
+                for i in cells_near(ob.min.x, ob.max.x, b.min.x, nx) {
+                    let (x, y) = centre(i, j);
+                    let cell_free = &mut free[j * nx + i];
+                    *cell_free = *cell_free && object.shape.footprint_clear_of(x, y, margin);
+                }
             }
         }
         let to_cell = |p: &Vector3<f64>| {
