@@ -268,39 +268,47 @@ impl DepthProcessor {
             InvalidFill::Near => min_range_m,
         };
         let span = max_range_m - min_range_m;
-        let mut write = |index: usize, raw: Option<u16>| {
-            let (metres, hit) = match raw {
-                Some(raw) => {
-                    let metres = raw as f32 * depth_unit_m;
-                    (
-                        metres.clamp(min_range_m, max_range_m),
-                        metres <= max_range_m,
-                    )
-                }
-                None => (fill, false),
-            };
-            out.metres[index] = metres;
-            out.normalised[index] = (metres - min_range_m) / span;
-            out.hit[index] = hit;
+        // A pooled value (None: no valid return) as metres and whether it is a hit.
+        let convert = |raw: Option<u16>| match raw {
+            Some(raw) => {
+                let metres = raw as f32 * depth_unit_m;
+                (
+                    metres.clamp(min_range_m, max_range_m),
+                    metres <= max_range_m,
+                )
+            }
+            None => (fill, false),
+        };
+        let cells = out
+            .metres
+            .iter_mut()
+            .zip(out.normalised.iter_mut())
+            .zip(out.hit.iter_mut());
+        let write = |((metres, normalised), hit): ((&mut f32, &mut f32), &mut bool),
+                     raw: Option<u16>| {
+            (*metres, *hit) = convert(raw);
+            *normalised = (*metres - min_range_m) / span;
         };
         if (out_w, out_h) == (self.input_width, self.input_height) {
             // One pixel a block (the training env renders at the output size): its pooled
             // value is the pixel when it is valid, whatever the pooling.
-            for (index, &raw) in image.data.iter().enumerate() {
-                write(index, (raw != 0).then_some(raw));
+            for (cell, &raw) in cells.zip(image.data) {
+                write(cell, (raw != 0).then_some(raw));
             }
             return Ok(());
         }
         let stride = self.input_width as usize;
-        for (cell_row, rows) in self.row_bounds.windows(2).enumerate() {
-            for (cell_column, columns) in self.column_bounds.windows(2).enumerate() {
-                let block = BlockRect {
-                    rows: rows[0]..rows[1],
-                    columns: columns[0]..columns[1],
-                };
-                let raw = pool_block(&self.config, &mut self.scratch, image.data, stride, block);
-                write(cell_row * out_w as usize + cell_column, raw);
-            }
+        let columns = &self.column_bounds;
+        let blocks = self.row_bounds.windows(2).flat_map(|rows| {
+            columns.windows(2).map(move |columns| BlockRect {
+                rows: rows[0]..rows[1],
+                columns: columns[0]..columns[1],
+            })
+        });
+        // Row-major, as the cells are.
+        for (cell, block) in cells.zip(blocks) {
+            let raw = pool_block(&self.config, &mut self.scratch, image.data, stride, block);
+            write(cell, raw);
         }
         Ok(())
     }

@@ -158,12 +158,14 @@ impl OccupancyGrid {
 
     /// The cell holding vehicle-frame point `(x, y)`, if inside the grid.
     pub fn cell_of(&self, x: f32, y: f32) -> Option<(u32, u32)> {
-        let row = (x / self.resolution_m + self.cells_forward as f32 / 2.0).floor();
-        let column = (y / self.resolution_m + self.cells_lateral as f32 / 2.0).floor();
+        let row = x / self.resolution_m + self.cells_forward as f32 / 2.0;
+        let column = y / self.resolution_m + self.cells_lateral as f32 / 2.0;
         let inside = row >= 0.0
             && row < self.cells_forward as f32
             && column >= 0.0
             && column < self.cells_lateral as f32;
+        // Inside, truncation is the floor (and no library call: this runs for every depth
+        // pixel); NaN is outside.
         inside.then_some((row as u32, column as u32))
     }
 
@@ -206,6 +208,11 @@ impl OccupancyGrid {
 
     pub fn is_occupied(&self, row: u32, column: u32) -> bool {
         self.hit_count(row, column) >= self.min_hits
+    }
+
+    /// Whether each cell is occupied, row-major.
+    pub fn occupied_flags(&self) -> impl Iterator<Item = bool> + '_ {
+        self.hits.iter().map(|&hits| hits >= self.min_hits)
     }
 
     /// Centres of the occupied cells.

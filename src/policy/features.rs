@@ -88,11 +88,8 @@ pub struct FeaturesMut<'a> {
 pub fn write_features(obs: &Observation, out: FeaturesMut<'_>) {
     out.heatmap.copy_from_slice(&obs.heatmap);
     out.depth.copy_from_slice(&obs.depth.normalised);
-    let grid = &obs.occupancy;
-    let columns = grid.cells_lateral();
-    for (i, cell) in out.occupancy.iter_mut().enumerate() {
-        let (row, column) = (i as u32 / columns, i as u32 % columns);
-        *cell = f32::from(u8::from(grid.is_occupied(row, column)));
+    for (cell, occupied) in out.occupancy.iter_mut().zip(obs.occupancy.occupied_flags()) {
+        *cell = f32::from(u8::from(occupied));
     }
     let to_vehicle = vehicle_to_local_ned(obs.state.yaw_rad).inverse();
     let goal = obs.goal_in_vehicle_frame();
