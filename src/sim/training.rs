@@ -156,15 +156,41 @@ pub struct Transition {
 /// centred with their noise, and the proxy heatmap's jitter.
 struct Episode {
     world: Arc<World>,
+    salient: SalientSurfaces,
     vehicle: Vehicle,
     servos: [ServoMotion; 2],
     jitter: SplitMix64,
+}
+
+/// Which surface ids of a world are salient (posters and salient objects), looked up for
+/// every pixel of the proxy heatmap.
+#[derive(Debug, Clone, Default)]
+struct SalientSurfaces(Vec<bool>);
+
+impl SalientSurfaces {
+    fn of(world: &World) -> Self {
+        let ids = 0..SURFACE_FIRST_OBJECT as usize + world.objects.len();
+        Self(
+            ids.map(|id| {
+                matches!(
+                    world.surface_kind(id as u16),
+                    Some(SurfaceKind::Poster | SurfaceKind::Salient)
+                )
+            })
+            .collect(),
+        )
+    }
+
+    fn contains(&self, surface: u16) -> bool {
+        self.0.get(usize::from(surface)).copied().unwrap_or(false)
+    }
 }
 
 impl Episode {
     fn start(layout: &str, servo: ServoParams, centre: u16, seed: u64) -> Result<Self> {
         let world = Arc::new(World::generate(layout, seed)?);
         Ok(Self {
+            salient: SalientSurfaces::of(&world),
             vehicle: Vehicle::at_start(VehicleParams::default(), &world)?,
             servos: [
                 ServoMotion::new(centre, servo, seed),
@@ -190,6 +216,7 @@ pub struct TrainEnv {
     seed: u64,
     episodes: u64,
     world: Arc<World>,
+    salient: SalientSurfaces,
     vehicle: Vehicle,
     servos: [ServoMotion; 2],
     servo_params: ServoParams,
@@ -249,11 +276,13 @@ impl TrainEnv {
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
         let Episode {
             world,
+            salient,
             vehicle,
             servos,
             jitter,
         } = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
         Ok(Self {
+            salient,
             vehicle,
             servos,
             world,
@@ -298,8 +327,15 @@ impl TrainEnv {
         self.episodes += 1;
         let centre = self.gimbal.yaw.offset_counts;
         let episode = Episode::start(&self.env.world, self.servo_params, centre, episode_seed)?;
-        (self.world, self.vehicle, self.servos, self.jitter) = (
+        (
+            self.world,
+            self.salient,
+            self.vehicle,
+            self.servos,
+            self.jitter,
+        ) = (
             episode.world,
+            episode.salient,
             episode.vehicle,
             episode.servos,
             episode.jitter,
@@ -473,12 +509,7 @@ impl TrainEnv {
         // Pixel count and coordinate sums of each salient surface in view.
         let mut salient: Vec<(u16, usize, f64, f64)> = Vec::new();
         for (i, &surface) in self.rendered.surface.iter().enumerate() {
-            if surface < SURFACE_FIRST_OBJECT
-                || !matches!(
-                    self.world.surface_kind(surface),
-                    Some(SurfaceKind::Poster | SurfaceKind::Salient)
-                )
-            {
+            if surface < SURFACE_FIRST_OBJECT || !self.salient.contains(surface) {
                 continue;
             }
             let (x, y) = ((i % w) as f64, (i / w) as f64);
