@@ -14,16 +14,26 @@ pub fn render_heatmap(
     let inv = -1.0 / (2.0 * sigma * sigma);
     // Beyond 4 sigma a Gaussian adds less than 3.4e-4 of its peak: skip those pixels.
     let reach = (4.0 * sigma).ceil();
+    // The Gaussian is separable: a column factor times a row factor, so a point costs one
+    // exponential per row and per column of its reach instead of one per pixel.
+    let mut columns = Vec::new();
     for [px, py] in points {
         let x0 = ((px - reach).floor().max(0.0)) as usize;
         let x1 = ((px + reach).ceil().max(0.0) as usize).min(width);
         let y0 = ((py - reach).floor().max(0.0)) as usize;
         let y1 = ((py + reach).ceil().max(0.0) as usize).min(height);
+        let x0 = x0.min(x1); // a point beyond the right edge
+        columns.clear();
+        columns.extend((x0..x1).map(|x| {
+            let dx = x as f32 + 0.5 - px;
+            (dx * dx * inv).exp()
+        }));
         for y in y0..y1 {
             let dy = y as f32 + 0.5 - py;
-            for x in x0..x1 {
-                let dx = x as f32 + 0.5 - px;
-                out[y * width + x] += ((dx * dx + dy * dy) * inv).exp();
+            let row = (dy * dy * inv).exp();
+            let pixels = &mut out[y * width + x0..y * width + x1];
+            for (value, column) in pixels.iter_mut().zip(&columns) {
+                *value += row * column;
             }
         }
     }
@@ -69,7 +79,9 @@ mod tests {
         let mut map = vec![1.0; 4 * 4];
         render_heatmap(std::iter::empty(), 4, 4, 1.0, &mut map);
         assert!(map.iter().all(|v| *v == 0.0));
-        render_heatmap([[-100.0, -100.0]], 4, 4, 1.0, &mut map);
-        assert!(map.iter().all(|v| *v == 0.0));
+        for outside in [[-100.0, -100.0], [100.0, 2.0], [2.0, 100.0], [100.0, 100.0]] {
+            render_heatmap([outside], 4, 4, 1.0, &mut map);
+            assert!(map.iter().all(|v| *v == 0.0), "{outside:?}");
+        }
     }
 }
