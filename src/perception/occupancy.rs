@@ -308,6 +308,12 @@ impl OccupancyBuilder {
         }
         let [low, high] = self.config.height_band_m;
         let camera_to_vehicle = self.mount.camera_to_vehicle(camera, tilt);
+        // As a matrix: a quaternion would rotate each of the frame's points with twice the
+        // arithmetic.
+        let (rotation, translation) = (
+            camera_to_vehicle.rotation.to_rotation_matrix(),
+            camera_to_vehicle.translation,
+        );
         grid.clear();
         for ((ray, &z), _) in self
             .rays
@@ -317,7 +323,7 @@ impl OccupancyBuilder {
             .zip(&depth.hit)
             .filter(|(_, &hit)| hit)
         {
-            let point = camera_to_vehicle * Point3::from(ray * z);
+            let point = translation * (rotation * Point3::from(ray * z));
             let height = -point.z;
             if (low..=high).contains(&height) {
                 grid.insert(point.x, point.y);
