@@ -229,9 +229,10 @@ impl OccupancyGrid {
 
     /// The nearest occupied cell, if any.
     pub fn nearest_obstacle(&self) -> Option<Obstacle> {
+        // The bearing (an atan2) only for the nearest: the training env asks every step.
         self.occupied_cells()
+            .min_by(|a, b| a.norm().total_cmp(&b.norm()))
             .map(Obstacle::at)
-            .min_by(|a, b| a.distance_m.total_cmp(&b.distance_m))
     }
 
     /// The nearest occupied cell whose bearing is within `half_width_rad` of `direction_rad`.

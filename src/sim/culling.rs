@@ -86,8 +86,9 @@ impl TileLists {
                 let start = self.candidates.len();
                 self.starts.push(start);
                 for (candidate, bounds) in &self.in_frame {
-                    if tile.may_contain(bounds) {
-                        let entry = directions.entry_bound(&view.origin, bounds);
+                    // An infinite bound: no ray of the tile points towards the box at all.
+                    let entry = directions.entry_bound(&view.origin, bounds);
+                    if entry.is_finite() && tile.may_contain(bounds) {
                         self.candidates.push(Candidate {
                             nearest: candidate.nearest.max(entry),
                             ..*candidate

@@ -454,7 +454,8 @@ mod tests {
     #[test]
     fn culled_frames_see_what_every_object_tested_sees() {
         // Every pixel against every object (World::cast), from poses all over the
-        // named and training worlds, looking up, down and sideways.
+        // named and training worlds, looking up, down and sideways: the same surface and depth,
+        // and every object hit listed in the pixel's tile with a bound no farther than the hit.
         let renderer = Renderer::new(Intrinsics::d455(96, 54).unwrap(), RenderSettings::default());
         let mut frame = renderer.new_frame();
         let mut rng = crate::sim::rng::SplitMix64::new(5);
@@ -491,6 +492,32 @@ mod tests {
                             frame.surface[i], surface,
                             "{name} {pose:?} pixel ({u}, {v})"
                         );
+                        assert_eq!(
+                            frame.depth_mm[i],
+                            expected.map_or(0, |h| {
+                                let settings = &renderer.settings;
+                                let valid = h.t >= settings.min_depth && h.t <= settings.max_depth;
+                                if valid {
+                                    (h.t * 1000.0).round() as u16
+                                } else {
+                                    0
+                                }
+                            }),
+                            "{name} {pose:?} pixel ({u}, {v})"
+                        );
+                        // Every object the ray meets is in its tile's list, and no nearer than
+                        // the tile's bound for it.
+                        let listed = frame.culling.tile(u / TILE_PX, v / TILE_PX);
+                        for (index, object) in world.objects.iter().enumerate() {
+                            if let Some(t) = object.shape.entry_t(&ray, f64::INFINITY) {
+                                let candidate = listed.iter().find(|c| c.object as usize == index);
+                                assert!(
+                                    candidate.is_some_and(|c| c.nearest <= t),
+                                    "{name} {pose:?} pixel ({u}, {v}): object {index} at {t} \
+                                     against {candidate:?}"
+                                );
+                            }
+                        }
                         pixels += 1;
                         objects_seen += usize::from(surface >= SURFACE_FIRST_OBJECT);
                     }
