@@ -147,29 +147,24 @@ impl World {
     }
 
     /// Nearest surface along `ray` with t < `t_max`, every object tested (the renderer tests
-    /// only its tiles' candidates: [`World::cast_among`]).
+    /// only its tiles' candidates: [`World::first_surface_among`]).
     pub fn cast(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
         let every = (0..self.objects.len() as u32).map(|object| Candidate {
             object,
             nearest: f64::NEG_INFINITY,
             rank: object + 1,
         });
-        self.cast_in_order(ray, t_max, every)
+        let (t, surface) = self.first_surface_in_order(ray.origin, ray.dir, t_max, every)?;
+        Some(SurfaceHit {
+            t,
+            normal: self.surface_normal(ray, surface),
+            surface,
+        })
     }
 
-    /// The nearest hit among the floor, the ceiling and `candidates` (nearest first, as
-    /// [`TileLists`](super::culling::TileLists) gives them): the renderer's cast.
-    pub fn cast_among(
-        &self,
-        ray: &Ray,
-        t_max: f64,
-        candidates: &[Candidate],
-    ) -> Option<SurfaceHit> {
-        self.cast_in_order(ray, t_max, candidates.iter().copied())
-    }
-
-    /// [`cast_among`](Self::cast_among)'s `t` and surface without the normal, which only
-    /// shading needs (see [`surface_normal`](Self::surface_normal)).
+    /// The nearest hit's `t` and surface among the floor, the ceiling and `candidates` (nearest
+    /// first, as [`TileLists`](super::culling::TileLists) gives them): the renderer's cast. Its
+    /// normal, which only shading needs, is [`surface_normal`](Self::surface_normal).
     #[inline]
     pub fn first_surface_among(
         &self,
@@ -192,20 +187,6 @@ impl World {
                 .and_then(|o| o.shape.intersect(ray, f64::INFINITY))
                 .map_or_else(Vector3::zeros, |hit| hit.normal),
         }
-    }
-
-    fn cast_in_order(
-        &self,
-        ray: &Ray,
-        t_max: f64,
-        candidates: impl Iterator<Item = Candidate>,
-    ) -> Option<SurfaceHit> {
-        let (t, surface) = self.first_surface_in_order(ray.origin, ray.dir, t_max, candidates)?;
-        Some(SurfaceHit {
-            t,
-            normal: self.surface_normal(ray, surface),
-            surface,
-        })
     }
 
     /// The floor, the ceiling, then `candidates` in their order, stopping at the first that
