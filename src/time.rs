@@ -49,6 +49,13 @@ pub trait Clock: Send + Sync {
 /// A clock shared between threads.
 pub type ClockRef = Arc<dyn Clock>;
 
+/// The system's calendar now: what the kernel stamps received datagrams with. It may be
+/// stepped (NTP, a virtual machine resumed), so use it only for the age of such a stamp, read
+/// at once, never for a duration between two readings.
+pub fn system_calendar() -> SystemTime {
+    SystemTime::now()
+}
+
 /// The monotonic wall clock: flight. Stamps count from its creation.
 #[derive(Debug, Clone, Copy)]
 pub struct MonotonicClock {

@@ -31,7 +31,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::flight::setpoint::velocity_from_setpoint;
 use crate::flight::telemetry::px4_mode;
-use crate::time::Clock;
+use crate::time::{Clock, ClockRef};
 
 use super::vehicle::{VehicleState, VelocitySetpoint};
 
@@ -501,6 +501,27 @@ impl Px4Sim {
     }
 }
 
+/// When a datagram read at `read_at` arrived, since `zero` on the same clock: its age by the
+/// calendar the kernel stamped it with (`stamp`, `calendar_now`), taken from `read_at`. The
+/// calendar may be stepped between two datagrams (a resumed virtual machine stepped it by
+/// seconds), which the stamps alone would count as a gap; and an age is at most the time since
+/// the socket was last read empty (`drained_at`), which bounds the error of a step during the
+/// wait to one read period.
+fn arrival_since(
+    zero: Instant,
+    read_at: Instant,
+    drained_at: Option<Instant>,
+    stamp: SystemTime,
+    calendar_now: SystemTime,
+) -> Duration {
+    let waited = drained_at.map_or(Duration::MAX, |at| read_at.saturating_duration_since(at));
+    let age = calendar_now
+        .duration_since(stamp)
+        .unwrap_or(Duration::ZERO)
+        .min(waited);
+    read_at.saturating_duration_since(zero).saturating_sub(age)
+}
+
 /// [`Px4Sim`] served on a UDP loopback socket; pumped by its owner (no thread of its own), so
 /// lock-step runs decide when it sees messages and when time moves.
 pub struct Px4Endpoint {
@@ -510,8 +531,12 @@ pub struct Px4Endpoint {
     header: MavHeader,
     buffer: Vec<u8>,
     outgoing: Vec<MavMessage>,
-    /// The wall-clock time of sim time zero, when datagrams carry the kernel's receive stamps.
-    stamped_from: Option<SystemTime>,
+    /// When datagrams carry the kernel's receive stamps: the clock the sim follows and the
+    /// sim's time zero on it.
+    stamped: Option<(ClockRef, Instant)>,
+    /// On that clock, when the socket was last read empty: no datagram read now arrived
+    /// earlier.
+    drained_at: Option<Instant>,
     pub send_errors: u64,
     pub decode_errors: u64,
 }
@@ -532,7 +557,8 @@ impl Px4Endpoint {
             },
             buffer: vec![0; 2048],
             outgoing: Vec::with_capacity(16),
-            stamped_from: None,
+            stamped: None,
+            drained_at: None,
             send_errors: 0,
             decode_errors: 0,
         })
@@ -542,13 +568,25 @@ impl Px4Endpoint {
         self.socket.local_addr()
     }
 
-    /// Measures the setpoint stream by the kernel's receive stamps, `sim_zero` being the wall
-    /// time of sim time zero: for a sim that follows the wall clock, where a setpoint read a
-    /// step late (or after a stall of the sim loop) still counts when it arrived.
-    pub fn stamp_arrivals(&mut self, sim_zero: SystemTime) -> io::Result<()> {
+    /// Measures the setpoint stream by the kernel's receive stamps, for a sim that follows
+    /// `clock` from `sim_zero`: a setpoint read a step late (or after a stall of the sim loop)
+    /// still counts when it arrived.
+    pub fn stamp_arrivals(&mut self, clock: ClockRef, sim_zero: Instant) -> io::Result<()> {
         super::arrival::enable(&self.socket)?;
-        self.stamped_from = Some(sim_zero);
+        self.stamped = Some((clock, sim_zero));
         Ok(())
+    }
+
+    /// When a datagram stamped `stamp` arrived, in sim time (see [`arrival_since`]).
+    fn arrival_of(&self, stamp: SystemTime) -> Option<Duration> {
+        let (clock, zero) = self.stamped.as_ref()?;
+        Some(arrival_since(
+            *zero,
+            clock.now(),
+            self.drained_at,
+            stamp,
+            crate::time::system_calendar(),
+        ))
     }
 
     /// The `connection` string the runtime uses to reach this endpoint.
@@ -568,17 +606,20 @@ impl Px4Endpoint {
         loop {
             let received = match super::arrival::recv_stamped(&self.socket, &mut self.buffer) {
                 Ok(received) => received,
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                    self.drained_at = self.stamped.as_ref().map(|(clock, _)| clock.now());
+                    break;
+                }
                 Err(_) => {
                     self.decode_errors += 1;
                     break;
                 }
             };
             self.peer = Some(received.from);
-            let arrived = match (self.stamped_from, received.arrived) {
-                (Some(zero), Some(at)) => at.duration_since(zero).unwrap_or(Duration::ZERO),
-                _ => now,
-            };
+            let arrived = received
+                .arrived
+                .and_then(|stamp| self.arrival_of(stamp))
+                .unwrap_or(now);
             let mut reader = mavlink::MavlinkReader::new(&self.buffer[..received.len]);
             while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
                 if let Some(reply) = self.sim.handle_arrived(&message, now, arrived) {
@@ -720,6 +761,27 @@ mod tests {
         let events: Vec<_> = px4.drain_events().collect();
         assert!(events.contains(&Px4Event::OffboardEngaged));
         assert!(events.contains(&Px4Event::Armed));
+    }
+
+    #[test]
+    fn an_arrival_is_its_stamps_age_before_the_read_whatever_the_calendar_did() {
+        let zero = crate::time::ManualClock::new(0).now();
+        let read_at = zero + ms(10_000);
+        let drained = Some(read_at - ms(20));
+        let calendar = SystemTime::UNIX_EPOCH + Duration::from_secs(1_800_000_000);
+        let arrival = |stamp| arrival_since(zero, read_at, drained, stamp, calendar);
+        // Stamped 5 ms before the read.
+        assert_eq!(arrival(calendar - ms(5)), ms(9_995));
+        // The calendar stepped 30 s forward after the stamp: the age is bounded by the wait
+        // since the socket was last empty.
+        assert_eq!(arrival(calendar - ms(30_000)), ms(9_980));
+        // Stepped back: a stamp from the calendar's future arrived at the read.
+        assert_eq!(arrival(calendar + ms(3_000)), ms(10_000));
+        // Never read empty yet: the whole age counts.
+        assert_eq!(
+            arrival_since(zero, read_at, None, calendar - ms(700), calendar),
+            ms(9_300)
+        );
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! the lock-step executor ([`super::lockstep`]) is the deterministic one. The simulator only adds
 //! what a mission planner would (the next waypoint) and watches the runtime's slots.
 
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 
@@ -101,8 +101,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     // PX4 would see a gap in the setpoint stream that only the simulator made.
     let _sim_priority = crate::sched::RealtimeScope::enter("sil-sim", sim_priority);
     let wall_start = clock.now();
-    // The kernel stamps datagrams with the system's calendar; the clock's calendar moves with it.
-    if let Err(error) = px4.stamp_arrivals(SystemTime::UNIX_EPOCH + clock.unix_now()) {
+    if let Err(error) = px4.stamp_arrivals(clock.clone(), wall_start) {
         tracing::warn!(
             "no kernel receive stamps ({error}): the simulated PX4 measures setpoint gaps by \
              the sim step that reads them"
