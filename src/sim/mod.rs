@@ -1,8 +1,10 @@
 //! The built-in simulator (`gazepilot sim`).
 //!
-//! - pure pieces: a [`world`], a ray-cast camera ([`render`], [`camera`]), a multicopter
+//! - pure pieces: a [`world`], a ray-cast camera ([`render`] with its per-tile [`culling`],
+//!   [`camera`]), a multicopter
 //!   ([`vehicle`]), [`voxels`] statistics and a [`topdown`] map;
-//! - the runtime's peers: a simulated PX4 ([`px4`]: its rules, and a UDP endpoint) and the SCS
+//! - the runtime's peers: a simulated PX4 ([`px4`]: its rules, and a UDP endpoint that times
+//!   datagrams by their kernel stamps, [`arrival`]) and the SCS
 //!   servos ([`servos`]: their motion, and a pty bus);
 //! - a mission and its outputs ([`runner`], [`sweep`]), flown by one of two executors of the
 //!   flight core: [`lockstep`] (in memory on a manual clock, deterministic) or [`sil`] (the
