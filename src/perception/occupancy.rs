@@ -218,10 +218,9 @@ impl OccupancyGrid {
     /// Centres of the occupied cells.
     pub fn occupied_cells(&self) -> impl Iterator<Item = Vector2<f32>> + '_ {
         let lateral = self.cells_lateral as usize;
-        self.hits
-            .iter()
+        self.occupied_flags()
             .enumerate()
-            .filter(|(_, &hits)| hits >= self.min_hits)
+            .filter(|&(_, occupied)| occupied)
             .map(move |(index, _)| {
                 self.cell_centre((index / lateral) as u32, (index % lateral) as u32)
             })
@@ -231,8 +230,9 @@ impl OccupancyGrid {
     pub fn nearest_obstacle(&self) -> Option<Obstacle> {
         // The bearing (an atan2) only for the nearest: the training env asks every step.
         self.occupied_cells()
-            .min_by(|a, b| a.norm().total_cmp(&b.norm()))
-            .map(Obstacle::at)
+            .map(|cell| (cell.norm(), cell))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, cell)| Obstacle::at(cell))
     }
 
     /// The nearest occupied cell whose bearing is within `half_width_rad` of `direction_rad`.

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::culling::{TileLists, View, TILE_PX};
 use super::geometry::Ray;
 use super::texture::Rgb;
-use super::world::{Material, SurfaceKind, World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
+use super::world::{Material, World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
 use super::SimError;
 
 /// The D455 depth stream's native resolution and focal length.
@@ -364,10 +364,7 @@ impl Renderer {
     }
 
     fn shade(&self, world: &World, surface: u16, base: Rgb, normal: &Vector3<f64>, t: f64) -> Rgb {
-        let lit = matches!(
-            world.surface_kind(surface),
-            Some(SurfaceKind::Poster | SurfaceKind::Salient)
-        );
+        let lit = world.is_salient(surface);
         let light = AMBIENT
             + 0.45 * normal.dot(&self.key_light).max(0.0)
             + 0.25 * normal.dot(&self.fill_light).max(0.0)
@@ -435,7 +432,7 @@ fn surface_color(world: &World, surface: u16, p: &Vector3<f64>, normal: &Vector3
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::world::{WorldBuilder, SURFACE_FIRST_OBJECT};
+    use crate::sim::world::{SurfaceKind, WorldBuilder, SURFACE_FIRST_OBJECT};
 
     #[test]
     fn millimetres_round_as_f64_round_does_and_saturate() {

@@ -42,7 +42,7 @@ use super::rng::SplitMix64;
 use super::runner::{raw_to_angle, runtime_config, SimConfig};
 use super::servos::{ServoMotion, ServoParams};
 use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
-use super::world::{SurfaceKind, World, SURFACE_FIRST_OBJECT};
+use super::world::{World, SURFACE_FIRST_OBJECT};
 
 /// The reward's weights (the paper's R = r + l + p + h).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -170,15 +170,7 @@ struct SalientSurfaces(Vec<bool>);
 impl SalientSurfaces {
     fn of(world: &World) -> Self {
         let ids = 0..SURFACE_FIRST_OBJECT as usize + world.objects.len();
-        Self(
-            ids.map(|id| {
-                matches!(
-                    world.surface_kind(id as u16),
-                    Some(SurfaceKind::Poster | SurfaceKind::Salient)
-                )
-            })
-            .collect(),
-        )
+        Self(ids.map(|id| world.is_salient(id as u16)).collect())
     }
 
     fn contains(&self, surface: u16) -> bool {
@@ -509,7 +501,7 @@ impl TrainEnv {
         // Pixel count and coordinate sums of each salient surface in view.
         let mut salient: Vec<(u16, usize, f64, f64)> = Vec::new();
         for (i, &surface) in self.rendered.surface.iter().enumerate() {
-            if surface < SURFACE_FIRST_OBJECT || !self.salient.contains(surface) {
+            if !self.salient.contains(surface) {
                 continue;
             }
             let (x, y) = ((i % w) as f64, (i / w) as f64);
@@ -991,12 +983,11 @@ mod tests {
                 ..Action::HOLD
             })
             .unwrap();
-            let salient = env.rendered.surface.iter().any(|&s| {
-                matches!(
-                    env.world.surface_kind(s),
-                    Some(SurfaceKind::Poster | SurfaceKind::Salient)
-                )
-            });
+            let salient = env
+                .rendered
+                .surface
+                .iter()
+                .any(|&s| env.world.is_salient(s));
             let peak = env.heatmap.iter().copied().fold(0.0f32, f32::max);
             if !salient {
                 assert_eq!(peak, 0.0);

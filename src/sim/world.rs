@@ -146,6 +146,15 @@ impl World {
         }
     }
 
+    /// Whether `surface` draws the eye: a poster or a salient object (lit by itself, and what
+    /// the training env's proxy heatmap points at).
+    pub fn is_salient(&self, surface: u16) -> bool {
+        matches!(
+            self.surface_kind(surface),
+            Some(SurfaceKind::Poster | SurfaceKind::Salient)
+        )
+    }
+
     /// Nearest surface along `ray` with t < `t_max`, every object tested (the renderer tests
     /// only its tiles' candidates: [`World::first_surface_among`]).
     pub fn cast(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
