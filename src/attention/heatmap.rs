@@ -15,25 +15,28 @@ pub fn render_heatmap(
     // Beyond 4 sigma a Gaussian adds less than 3.4e-4 of its peak: skip those pixels.
     let reach = (4.0 * sigma).ceil();
     // The Gaussian is separable: a column factor times a row factor, so a point costs one
-    // exponential per row and per column of its reach instead of one per pixel.
-    let mut columns = Vec::new();
+    // exponential per row and per column of its reach instead of one per pixel. The column
+    // factors go in chunks on the stack, so that rendering allocates nothing.
+    const CHUNK: usize = 64;
     for [px, py] in points {
         let x0 = ((px - reach).floor().max(0.0)) as usize;
         let x1 = ((px + reach).ceil().max(0.0) as usize).min(width);
         let y0 = ((py - reach).floor().max(0.0)) as usize;
         let y1 = ((py + reach).ceil().max(0.0) as usize).min(height);
-        let x0 = x0.min(x1); // a point beyond the right edge
-        columns.clear();
-        columns.extend((x0..x1).map(|x| {
-            let dx = x as f32 + 0.5 - px;
-            (dx * dx * inv).exp()
-        }));
-        for y in y0..y1 {
-            let dy = y as f32 + 0.5 - py;
-            let row = (dy * dy * inv).exp();
-            let pixels = &mut out[y * width + x0..y * width + x1];
-            for (value, column) in pixels.iter_mut().zip(&columns) {
-                *value += row * column;
+        for start in (x0..x1).step_by(CHUNK) {
+            let end = (start + CHUNK).min(x1);
+            let mut columns = [0.0f32; CHUNK];
+            for (factor, x) in columns.iter_mut().zip(start..end) {
+                let dx = x as f32 + 0.5 - px;
+                *factor = (dx * dx * inv).exp();
+            }
+            for y in y0..y1 {
+                let dy = y as f32 + 0.5 - py;
+                let row = (dy * dy * inv).exp();
+                let pixels = &mut out[y * width + start..y * width + end];
+                for (value, column) in pixels.iter_mut().zip(&columns) {
+                    *value += row * column;
+                }
             }
         }
     }
@@ -61,6 +64,29 @@ mod tests {
         assert!((map[best] - 1.0).abs() < 1e-6);
         // One sigma away the value is exp(-1/2).
         assert!((map[20 * 96 + 43] - (-0.5f32).exp()).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_gaussian_wider_than_a_chunk_is_the_direct_sum() {
+        // sigma 30 px reaches 120 px each side: two chunks of column factors and a partial one.
+        let (w, h, sigma) = (200, 20, 30.0f32);
+        let mut map = vec![0.0; w * h];
+        render_heatmap([[97.3, 9.5]], w, h, sigma, &mut map);
+        let direct: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (dx, dy) = ((i % w) as f32 + 0.5 - 97.3, (i / w) as f32 + 0.5 - 9.5);
+                (-(dx * dx + dy * dy) / (2.0 * sigma * sigma)).exp()
+            })
+            .collect();
+        // Scaled to peak 1, as the map is.
+        let peak = direct.iter().copied().fold(0.0f32, f32::max);
+        for (i, (&value, &direct)) in map.iter().zip(&direct).enumerate() {
+            let expected = direct / peak;
+            assert!(
+                (value - expected).abs() < 1e-6,
+                "pixel {i}: {value} vs {expected}"
+            );
+        }
     }
 
     #[test]
