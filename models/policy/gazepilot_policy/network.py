@@ -163,26 +163,36 @@ class ActiveCameraNet(nn.Module):
         self.gru = nn.GRUCell(widths[-1], config.gru)
         self.head = nn.Linear(config.gru, out_dim)
 
+    def encode_depth(self, depth: torch.Tensor) -> torch.Tensor:
+        """The frozen depth encoder's features of depth images (B, 54, 96)."""
+        with torch.no_grad():
+            return self.depth(depth.unsqueeze(1))
+
     def features(
         self,
         heatmap: torch.Tensor,
-        depth: torch.Tensor,
+        depth_code: torch.Tensor,
         occupancy: torch.Tensor,
         state: torch.Tensor,
     ) -> torch.Tensor:
-        with torch.no_grad():
-            depth_features = self.depth(depth.unsqueeze(1))
+        """The MLP's output from the observations, depth already encoded (``encode_depth``)."""
         return self.mlp(
             torch.cat(
                 [
                     self.heatmap(heatmap.unsqueeze(1)),
-                    depth_features,
+                    depth_code,
                     self.occupancy(occupancy.unsqueeze(1)),
                     state,
                 ],
                 dim=1,
             )
         )
+
+    def depth_code(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``depth_code`` where the observations carry it (``ppo.DepthCodes``), else encoded."""
+        if "depth_code" in observations:
+            return observations["depth_code"]
+        return self.encode_depth(observations["depth"])
 
     def output(self, hidden: torch.Tensor) -> torch.Tensor:
         out = self.head(hidden)
@@ -196,7 +206,17 @@ class ActiveCameraNet(nn.Module):
         state: torch.Tensor,
         hidden: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        hidden = self.gru(self.features(heatmap, depth, occupancy, state), hidden)
+        observations = {"heatmap": heatmap, "depth": depth, "occupancy": occupancy, "state": state}
+        return self.step(observations, hidden)
+
+    def step(
+        self, observations: dict[str, torch.Tensor], hidden: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of a batch of observations with ``depth`` or its ``depth_code``."""
+        o = observations
+        hidden = self.gru(
+            self.features(o["heatmap"], self.depth_code(o), o["occupancy"], o["state"]), hidden
+        )
         return self.output(hidden), hidden
 
     def unroll(
@@ -205,13 +225,14 @@ class ActiveCameraNet(nn.Module):
         hidden: torch.Tensor,
         starts: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sequences: observations (B, L, ...), hidden (B, gru) before the first step, starts
-        (B, L) true where an episode begins (the hidden state is zeroed there). Returns the
-        outputs (B, L, out) and the hidden state after the last step."""
+        """Sequences: observations (B, L, ...), with ``depth`` or its ``depth_code``, hidden
+        (B, gru) before the first step, starts (B, L) true where an episode begins (the hidden
+        state is zeroed there). Returns the outputs (B, L, out) and the hidden state after the
+        last step."""
         b, length = starts.shape
         flat = {k: v.reshape(b * length, *v.shape[2:]) for k, v in observations.items()}
         # The encoders and the MLP see every step at once; only the GRU runs step by step.
-        x = self.features(flat["heatmap"], flat["depth"], flat["occupancy"], flat["state"])
+        x = self.features(flat["heatmap"], self.depth_code(flat), flat["occupancy"], flat["state"])
         x = x.view(b, length, -1)
         outputs = []
         for t in range(length):

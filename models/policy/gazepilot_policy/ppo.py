@@ -20,13 +20,16 @@ import gymnasium
 import numpy as np
 import torch
 from gazepilot_env import GazepilotVectorEnv
+from gymnasium import spaces
+from gymnasium.vector import VectorEnv, VectorWrapper
+from gymnasium.vector.utils import batch_space
 from skrl.agents.torch.ppo import PPO_CFG, PPO_RNN
 from skrl.envs.wrappers.torch import wrap_env
 from skrl.memories.torch import RandomMemory
 from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from skrl.utils.spaces.torch import unflatten_tensorized_space
 
-from .network import ActiveCameraNet
+from .network import ActiveCameraNet, DepthEncoder
 from .progress import Progress
 
 
@@ -71,9 +74,7 @@ class _Recurrent:
         obs = unflatten_tensorized_space(self.observation_space, inputs["observations"])
         hidden = inputs["rnn"][0]
         if not self.training:
-            out, h = self.net(
-                obs["heatmap"], obs["depth"], obs["occupancy"], obs["state"], hidden[0]
-            )
+            out, h = self.net.step(obs, hidden[0])
             return out, h.unsqueeze(0)
         length = self.sequence_length
         seq = {k: v.reshape(-1, length, *v.shape[1:]) for k, v in obs.items()}
@@ -134,12 +135,48 @@ class Curves:
     value_loss: list[float] = field(default_factory=list)
 
 
+class DepthCodes(VectorWrapper):
+    """Hands out the frozen depth encoder's features (``depth_code``) in place of each depth
+    image, computed once as the env steps: the rollout's actor and critic and every epoch of an
+    update then read 64 numbers instead of encoding a 54x96 image again (measured, a fifth of
+    an update's time). The encoder is frozen, so the code is what the networks computed.
+    (Not gymnasium's VectorObservationWrapper, which refuses same-step autoreset for the final
+    observations in `info`: this env returns none.)"""
+
+    def __init__(self, env: VectorEnv, encoder: DepthEncoder) -> None:
+        super().__init__(env)
+        self.encoder = encoder
+        single = dict(env.single_observation_space.spaces)
+        del single["depth"]
+        single["depth_code"] = spaces.Box(-np.inf, np.inf, (encoder.out.out_features,), np.float32)
+        self.single_observation_space = spaces.Dict(single)
+        self.observation_space = batch_space(self.single_observation_space, env.num_envs)
+
+    def reset(self, **kwargs: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        observations, info = self.env.reset(**kwargs)
+        return self.coded(observations), info
+
+    def step(self, actions: np.ndarray) -> tuple[Any, ...]:
+        observations, *rest = self.env.step(actions)
+        return self.coded(observations), *rest
+
+    def coded(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        with torch.no_grad():
+            code = self.encoder(torch.from_numpy(observations["depth"]).unsqueeze(1))
+        coded = {k: v for k, v in observations.items() if k != "depth"}
+        coded["depth_code"] = code.numpy()
+        return coded
+
+
 def make_agent(
     actor_net: ActiveCameraNet, critic_net: ActiveCameraNet, config: PpoConfig, seed: int
 ) -> tuple[PPO_RNN, Any]:
-    env = wrap_env(
-        GazepilotVectorEnv(config.envs, seed=seed, threads=config.threads), wrapper="gymnasium"
-    )
+    # Channel-last convolutions: an update's forward and backward passes took 0.66 of their
+    # channel-first time on the 2-core host (the maps have 1 to 32 channels).
+    for net in (actor_net, critic_net):
+        net.to(memory_format=torch.channels_last)
+    native = GazepilotVectorEnv(config.envs, seed=seed, threads=config.threads)
+    env = wrap_env(DepthCodes(native, actor_net.depth), wrapper="gymnasium")
     obs_space, act_space = env.observation_space, env.action_space
     actor = Actor(
         actor_net, obs_space, act_space, config.envs, config.sequence_length, config.initial_log_std

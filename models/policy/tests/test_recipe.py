@@ -9,6 +9,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+from gazepilot_env import GazepilotVectorEnv
 
 from gazepilot_policy import bc, expert, ppo
 from gazepilot_policy.export import INPUTS, export
@@ -100,6 +101,30 @@ def test_ppo_runs_updates_and_changes_the_actor() -> None:
     assert all(np.isfinite(curves.policy_loss)) and all(np.isfinite(curves.value_loss))
     after = list(actor.mlp.parameters())
     assert any(not torch.equal(a, b) for a, b in zip(before, after))
+
+
+def test_depth_codes_stand_for_the_depth_images_the_networks_would_encode() -> None:
+    actor, critic = nets()
+    native = GazepilotVectorEnv(3, seed=11, threads=1)
+    env = ppo.DepthCodes(native, actor.depth)
+    coded, _ = env.reset(seed=11)
+    assert "depth" not in coded and coded["depth_code"].shape == (3, 64)
+    assert env.observation_space.contains(coded)
+    images, _ = GazepilotVectorEnv(3, seed=11, threads=1).reset(seed=11)
+    raw = {k: torch.from_numpy(v.copy()) for k, v in images.items()}
+    codes = {k: torch.from_numpy(np.array(v)) for k, v in coded.items()}
+    h = torch.zeros(3, actor.config.gru)
+    with torch.no_grad():
+        for net in (actor, critic):  # the critic's frozen copy gives the same code
+            from_images, _ = net.step(raw, h)
+            from_codes, _ = net.step(codes, h)
+            assert torch.allclose(from_images, from_codes, atol=1e-6)
+    # Steps hand out the new frames' codes, not the first ones again.
+    forward = np.zeros((3, 6), np.float32)
+    forward[:, 0] = 1.0
+    for _ in range(5):
+        stepped, *_ = env.step(forward)
+    assert not np.allclose(stepped["depth_code"], coded["depth_code"])
 
 
 def _parity(path: Path, session: ort.InferenceSession) -> float:
