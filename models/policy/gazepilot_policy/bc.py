@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from .expert import Rollouts
-from .network import ActiveCameraNet
+from .network import ACTION_DIM, ActiveCameraNet, channels_last
 from .progress import Progress
 
 
@@ -24,41 +24,44 @@ class BcFit:
     held_out_actor_mse: float
 
 
-def sequences(rollouts: Rollouts, length: int) -> list[tuple[int, int]]:
-    """(first step, env) of every whole sequence of `length` steps."""
-    steps, envs = rollouts.reward.shape
-    return [(t, n) for t in range(0, steps - length + 1, length) for n in range(envs)]
+def sequences(sets: list[Rollouts], length: int) -> list[tuple[int, int, int]]:
+    """(set, first step, env) of every whole sequence of `length` steps in each set."""
+    return [
+        (k, t, n)
+        for k, r in enumerate(sets)
+        for t in range(0, r.reward.shape[0] - length + 1, length)
+        for n in range(r.reward.shape[1])
+    ]
 
 
 def batch(
-    rollouts: Rollouts, returns: np.ndarray, picks: list[tuple[int, int]], length: int
+    sets: list[Rollouts],
+    returns: list[np.ndarray],
+    picks: list[tuple[int, int, int]],
+    length: int,
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
     """Observations (B, L, ...), starts (B, L), expert actions (B, L, 6), returns (B, L)."""
 
-    def gather(a: np.ndarray) -> np.ndarray:
-        return np.stack([a[t : t + length, n] for t, n in picks])
+    def gather(name: str) -> np.ndarray:
+        arrays = [getattr(r, name) for r in sets] if name != "returns" else returns
+        return np.stack([arrays[k][t : t + length, n] for k, t, n in picks])
 
     obs = {
-        "heatmap": torch.from_numpy(gather(rollouts.heatmap)).float().div_(255.0),
-        "depth": torch.from_numpy(gather(rollouts.depth)).float().div_(255.0),
-        "occupancy": torch.from_numpy(gather(rollouts.occupancy)).float(),
-        "state": torch.from_numpy(gather(rollouts.state)),
+        "heatmap": torch.from_numpy(gather("heatmap")).float().div_(255.0),
+        "depth": torch.from_numpy(gather("depth")).float().div_(255.0),
+        "occupancy": torch.from_numpy(gather("occupancy")).float(),
+        "state": torch.from_numpy(gather("state")),
     }
-    starts = torch.from_numpy(gather(rollouts.starts))
+    starts = torch.from_numpy(gather("starts"))
     # A sequence starts from a zero hidden state, as an episode does.
     starts[:, 0] = True
-    return (
-        obs,
-        starts,
-        torch.from_numpy(gather(rollouts.expert)),
-        torch.from_numpy(gather(returns)),
-    )
+    return obs, starts, torch.from_numpy(gather("expert")), torch.from_numpy(gather("returns"))
 
 
 def train(
     actor: ActiveCameraNet,
     critic: ActiveCameraNet,
-    rollouts: Rollouts,
+    rollouts: Rollouts | list[Rollouts],
     epochs: int,
     gamma: float,
     length: int = 32,
@@ -66,16 +69,20 @@ def train(
     lr: float = 5e-4,
     seed: int = 0,
 ) -> BcFit:
-    picks = sequences(rollouts, length)
+    """Clones the labels of `rollouts` (one set, or several: DAgger's rounds) into the actor and
+    the returns into the critic; a tenth of the sequences is held out."""
+    sets = rollouts if isinstance(rollouts, list) else [rollouts]
+    picks = sequences(sets, length)
     if len(picks) < 10:
         raise ValueError(
             f"{len(picks)} sequences of {length} steps: collect more rollouts (at least 10)"
         )
+    channels_last(actor, critic)
     rng = np.random.default_rng(seed)
     rng.shuffle(picks)
     held = picks[: max(len(picks) // 10, 1)]
     picks = picks[len(held) :]
-    returns = rollouts.returns(gamma)
+    returns = [r.returns(gamma) for r in sets]
     trainable = [p for p in [*actor.parameters(), *critic.parameters()] if p.requires_grad]
     optimiser = torch.optim.Adam(trainable, lr=lr)
     batches = max(len(picks) // batch_size, 1)
@@ -86,7 +93,7 @@ def train(
         actor_total = critic_total = 0.0
         for i in range(batches):
             obs, starts, expert, ret = batch(
-                rollouts, returns, picks[i * batch_size : (i + 1) * batch_size], length
+                sets, returns, picks[i * batch_size : (i + 1) * batch_size], length
             )
             zeros = torch.zeros(starts.shape[0], actor.config.gru)
             means, _ = actor.unroll(obs, zeros, starts)
@@ -103,8 +110,24 @@ def train(
         fit.actor_mse.append(actor_total / batches)
         fit.critic_mse.append(critic_total / batches)
     progress.close()
-    with torch.no_grad():
-        obs, starts, expert, _ = batch(rollouts, returns, held, length)
-        means, _ = actor.unroll(obs, torch.zeros(starts.shape[0], actor.config.gru), starts)
-        fit.held_out_actor_mse = F.mse_loss(means, expert).item()
+    fit.held_out_actor_mse = actor_mse(actor, sets, length, held)
     return fit
+
+
+def actor_mse(
+    actor: ActiveCameraNet,
+    sets: list[Rollouts],
+    length: int,
+    picks: list[tuple[int, int, int]] | None = None,
+) -> float:
+    """The mean squared error of the actor's actions against the labels, over `picks` (default:
+    every whole sequence of `sets`), each sequence from a zero hidden state."""
+    picks = sequences(sets, length) if picks is None else picks
+    returns = [np.zeros_like(r.reward) for r in sets]  # not needed here
+    total = 0.0
+    with torch.no_grad():
+        for i in range(0, len(picks), 64):
+            obs, starts, expert, _ = batch(sets, returns, picks[i : i + 64], length)
+            means, _ = actor.unroll(obs, torch.zeros(starts.shape[0], actor.config.gru), starts)
+            total += F.mse_loss(means, expert, reduction="sum").item()
+    return total / (len(picks) * length * ACTION_DIM)

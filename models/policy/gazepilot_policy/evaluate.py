@@ -3,6 +3,8 @@ training env, next to the reactive expert on the same seeds."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 from gazepilot_env import GazepilotVectorEnv
@@ -11,26 +13,34 @@ from .baseline import fly_episodes
 from .network import ActiveCameraNet
 
 
+def actor_pilot(
+    actor: ActiveCameraNet, envs: int
+) -> Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray]:
+    """`act(observations, starts)` for `envs` environments: the actor's mean action, its GRU
+    state carried from step to step and started over where an episode began."""
+    actor = actor.eval()
+    hidden = torch.zeros(envs, actor.config.gru)
+
+    def act(obs: dict[str, np.ndarray], starts: np.ndarray) -> np.ndarray:
+        nonlocal hidden
+        # A finished episode restarts in the same step: its GRU state starts over too.
+        hidden = torch.where(torch.from_numpy(starts)[:, None], torch.zeros_like(hidden), hidden)
+        t = {k: torch.from_numpy(v) for k, v in obs.items()}
+        with torch.no_grad():
+            action, hidden = actor.step(t, hidden)
+        return action.numpy()
+
+    return act
+
+
 def evaluate(
     actor: ActiveCameraNet, episodes: int, seed: int, threads: int = 2, envs: int = 10
 ) -> dict[str, dict[str, float]]:
     """Success, collision rate, mean return and mean h over `episodes`, learned and expert."""
     if episodes < 1:
         raise ValueError(f"episodes {episodes}: expected at least 1")
-    actor = actor.eval()
-    hidden = torch.zeros(envs, actor.config.gru)
-
-    def learned(obs: dict[str, np.ndarray], starts: np.ndarray) -> np.ndarray:
-        nonlocal hidden
-        # A finished episode restarts in the same step: its GRU state starts over too.
-        hidden = torch.where(torch.from_numpy(starts)[:, None], torch.zeros_like(hidden), hidden)
-        t = {k: torch.from_numpy(v) for k, v in obs.items()}
-        with torch.no_grad():
-            action, hidden = actor(t["heatmap"], t["depth"], t["occupancy"], t["state"], hidden)
-        return action.numpy()
-
     env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
-    result = {"learned": fly_episodes(env, episodes, learned)}
+    result = {"learned": fly_episodes(env, episodes, actor_pilot(actor, envs))}
     expert_env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
     result["expert"] = fly_episodes(
         expert_env, episodes, lambda _obs, _starts: expert_env.expert_actions()

@@ -6,6 +6,7 @@ episodes fit in memory. Arrays are time-major: (steps, envs, ...).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,10 +52,12 @@ def collect(
     threads: int,
     action_noise: float,
     world: str = "random",
+    pilot: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
 ) -> Rollouts:
     """Flies the expert in `envs` environments for `steps` steps each. The flown action is the
     expert's plus Gaussian noise of `action_noise` (so the data shows how to recover from
-    small mistakes); the label is always the clean expert action."""
+    small mistakes), or with `pilot`, what `pilot(observations, starts)` flies (DAgger: the
+    learner's own states); the label is always the clean expert action."""
     if envs < 1 or steps < 1:
         raise ValueError(f"envs {envs} and steps {steps}: expected at least 1 each")
     if action_noise < 0:
@@ -75,7 +78,7 @@ def collect(
         success=np.zeros(shape, np.bool_),
     )
     starts = np.ones(envs, np.bool_)
-    progress = Progress("expert rollouts", steps)
+    progress = Progress("expert rollouts" if pilot is None else "learner rollouts", steps)
     for t in range(steps):
         out.heatmap[t] = _bytes(obs["heatmap"])
         out.depth[t] = _bytes(obs["depth"])
@@ -84,7 +87,10 @@ def collect(
         out.starts[t] = starts
         expert = env.expert_actions()
         out.expert[t] = expert
-        flown = np.clip(expert + rng.normal(0.0, action_noise, expert.shape), -1.0, 1.0)
+        if pilot is None:
+            flown = np.clip(expert + rng.normal(0.0, action_noise, expert.shape), -1.0, 1.0)
+        else:
+            flown = np.clip(pilot(obs, starts), -1.0, 1.0)
         obs, reward, terminated, truncated, info = env.step(flown.astype(np.float32))
         out.reward[t] = reward
         out.done[t] = terminated | truncated

@@ -243,6 +243,14 @@ class ActiveCameraNet(nn.Module):
         return self.output(hiddens), hidden
 
 
+def channels_last(*nets: nn.Module) -> None:
+    """Trains `nets` with channel-last convolutions: a minibatch's forward and backward passes
+    took two thirds of their channel-first time on the 2-core host (the maps have 1 to 32
+    channels). The export returns to the plain layout."""
+    for net in nets:
+        net.to(memory_format=torch.channels_last)
+
+
 def build(config: NetworkConfig, depth: DepthEncoder) -> tuple[ActiveCameraNet, ActiveCameraNet]:
     """The actor and the critic, each with a frozen copy of the trained depth encoder."""
     for p in depth.parameters():

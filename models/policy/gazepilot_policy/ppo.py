@@ -29,7 +29,7 @@ from skrl.memories.torch import RandomMemory
 from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from skrl.utils.spaces.torch import unflatten_tensorized_space
 
-from .network import ActiveCameraNet, DepthEncoder
+from .network import ActiveCameraNet, DepthEncoder, channels_last
 from .progress import Progress
 
 
@@ -171,10 +171,7 @@ class DepthCodes(VectorWrapper):
 def make_agent(
     actor_net: ActiveCameraNet, critic_net: ActiveCameraNet, config: PpoConfig, seed: int
 ) -> tuple[PPO_RNN, Any]:
-    # Channel-last convolutions: an update's forward and backward passes took 0.66 of their
-    # channel-first time on the 2-core host (the maps have 1 to 32 channels).
-    for net in (actor_net, critic_net):
-        net.to(memory_format=torch.channels_last)
+    channels_last(actor_net, critic_net)
     native = GazepilotVectorEnv(config.envs, seed=seed, threads=config.threads)
     env = wrap_env(DepthCodes(native, actor_net.depth), wrapper="gymnasium")
     obs_space, act_space = env.observation_space, env.action_space

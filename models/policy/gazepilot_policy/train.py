@@ -1,11 +1,11 @@
 """Trains the active-camera policy: expert rollouts, the depth autoencoder, behaviour cloning,
-PPO, then the export the runtime embeds.
+DAgger, PPO, then the export the runtime embeds.
 
     python -m gazepilot_policy.train --run runs/main [--ppo-minutes 30] [--init export/weights.pt]
 
 Every stage saves ``<run>/checkpoint.pt``; running the same command again resumes after the
 last finished stage (PPO from its last update). ``--init`` warm-starts from committed weights
-and skips the stages before PPO. ``--export DIR`` writes policy.onnx, manifest.json,
+and skips the stages before DAgger. ``--export DIR`` writes policy.onnx, manifest.json,
 parity.json and weights.pt there; curves go to ``<run>/curves.png``.
 """
 
@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import bc, depth_ae, expert, plots, ppo
+from . import bc, dagger, depth_ae, expert, plots, ppo
 from .evaluate import evaluate
 from .export import export
 from .network import DepthEncoder, NetworkConfig, build
 
-STAGES = ["expert", "depth", "bc", "ppo"]
+STAGES = ["expert", "depth", "bc", "dagger", "ppo"]
 
 
 def _load_config(path: Path) -> dict[str, Any]:
@@ -48,6 +48,14 @@ def _ppo_config(table: dict[str, Any]) -> ppo.PpoConfig:
     if unknown:
         raise SystemExit(f"[ppo] {unknown}: unknown keys; expected some of {sorted(known)}")
     return ppo.PpoConfig(**{k: v for k, v in table.items() if k in known})
+
+
+def _dagger_config(table: dict[str, Any]) -> dagger.DaggerConfig:
+    known = dagger.DaggerConfig.__dataclass_fields__
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise SystemExit(f"[dagger] {unknown}: unknown keys; expected some of {sorted(known)}")
+    return dagger.DaggerConfig(**table)
 
 
 class Run:
@@ -155,11 +163,27 @@ def main() -> None:
         # Kept apart from `weights`, which PPO overwrites: a PPO sitting can start over from it.
         bc_weights = _weights(actor, critic)
         run.save("bc", weights=bc_weights, bc_weights=bc_weights, bc_fit=asdict(fit))
-    del rollouts
 
     weights = run.state["weights"]
     actor.load_state_dict(weights["actor"])
     critic.load_state_dict(weights["critic"])
+
+    dagger_config = _dagger_config(config.get("dagger", {"iterations": 0}))
+    if not run.done("dagger") and dagger_config.iterations > 0:
+        t = stage("dagger")
+        b = config["bc"]
+        rounds = dagger.train(
+            actor,
+            critic,
+            dagger_config,
+            config["ppo"]["gamma"],
+            b,
+            args.threads,
+            [rollouts] if rollouts is not None else None,
+        )
+        timings["dagger"] = time.perf_counter() - t
+        run.save("dagger", weights=_weights(actor, critic), dagger=[asdict(r) for r in rounds])
+    del rollouts
     p = config["ppo"]
     ppo_config = _ppo_config(p)
     if not run.done("ppo") and args.ppo_minutes > 0:

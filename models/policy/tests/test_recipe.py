@@ -11,7 +11,7 @@ import pytest
 import torch
 from gazepilot_env import GazepilotVectorEnv
 
-from gazepilot_policy import bc, expert, ppo
+from gazepilot_policy import bc, dagger, expert, ppo
 from gazepilot_policy.export import INPUTS, export
 from gazepilot_policy.network import DepthEncoder, NetworkConfig, build
 
@@ -72,6 +72,29 @@ def test_expert_rollouts_label_the_clean_expert_and_mark_episode_starts() -> Non
     assert all(r.starts[t + 1, n] for t, n in ends)
     with pytest.raises(ValueError, match="action_noise"):
         expert.collect(envs=1, steps=1, seed=0, threads=1, action_noise=-1.0)
+
+
+def test_learner_rollouts_fly_the_pilot_and_keep_the_experts_labels() -> None:
+    def hover(obs: dict[str, np.ndarray], starts: np.ndarray) -> np.ndarray:
+        return np.zeros((len(starts), 6), np.float32)
+
+    flown = expert.collect(envs=2, steps=40, seed=3, threads=1, action_noise=0.0, pilot=hover)
+    by_expert = expert.collect(envs=2, steps=40, seed=3, threads=1, action_noise=0.0)
+    speed = np.abs(flown.state[:, :, 3:6]).max()
+    assert speed < 0.2 < np.abs(by_expert.state[:, :, 3:6]).max(), "the pilot flew, not the expert"
+    assert np.abs(flown.expert).max() > 0.2, "the labels are still the expert's actions"
+
+
+def test_dagger_clones_the_expert_on_the_states_the_actor_flies_into() -> None:
+    actor, critic = nets()
+    config = dagger.DaggerConfig(iterations=2, envs=4, steps=48, epochs=3, seed=9)
+    settings = {"sequence": 16, "batch": 4, "lr": 1e-3}
+    rounds = dagger.train(actor, critic, config, 0.98, settings, threads=1)
+    assert [r.steps for r in rounds] == [192, 192]
+    assert all(np.isfinite([r.mse_before, r.mse_after]).all() for r in rounds)
+    assert rounds[0].mse_after < rounds[0].mse_before, "cloning learned the round's labels"
+    with pytest.raises(ValueError, match="sequence length 16"):
+        dagger.train(actor, critic, dagger.DaggerConfig(steps=8), 0.98, settings, threads=1)
 
 
 def test_returns_are_discounted_within_an_episode() -> None:
