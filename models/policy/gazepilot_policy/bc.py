@@ -36,26 +36,30 @@ def sequences(sets: list[Rollouts], length: int) -> list[tuple[int, int, int]]:
 
 def batch(
     sets: list[Rollouts],
-    returns: list[np.ndarray],
+    returns: list[np.ndarray] | None,
     picks: list[tuple[int, int, int]],
     length: int,
-) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Observations (B, L, ...), starts (B, L), expert actions (B, L, 6), returns (B, L)."""
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Observations (B, L, ...), starts (B, L), expert actions (B, L, 6), returns (B, L) (None
+    without `returns`)."""
 
-    def gather(name: str) -> np.ndarray:
-        arrays = [getattr(r, name) for r in sets] if name != "returns" else returns
+    def gather(arrays: list[np.ndarray]) -> np.ndarray:
         return np.stack([arrays[k][t : t + length, n] for k, t, n in picks])
 
+    def field(name: str) -> np.ndarray:
+        return gather([getattr(r, name) for r in sets])
+
     obs = {
-        "heatmap": torch.from_numpy(gather("heatmap")).float().div_(255.0),
-        "depth": torch.from_numpy(gather("depth")).float().div_(255.0),
-        "occupancy": torch.from_numpy(gather("occupancy")).float(),
-        "state": torch.from_numpy(gather("state")),
+        "heatmap": torch.from_numpy(field("heatmap")).float().div_(255.0),
+        "depth": torch.from_numpy(field("depth")).float().div_(255.0),
+        "occupancy": torch.from_numpy(field("occupancy")).float(),
+        "state": torch.from_numpy(field("state")),
     }
-    starts = torch.from_numpy(gather("starts"))
+    starts = torch.from_numpy(field("starts"))
     # A sequence starts from a zero hidden state, as an episode does.
     starts[:, 0] = True
-    return obs, starts, torch.from_numpy(gather("expert")), torch.from_numpy(gather("returns"))
+    ret = None if returns is None else torch.from_numpy(gather(returns))
+    return obs, starts, torch.from_numpy(field("expert")), ret
 
 
 def train(
@@ -123,11 +127,10 @@ def actor_mse(
     """The mean squared error of the actor's actions against the labels, over `picks` (default:
     every whole sequence of `sets`), each sequence from a zero hidden state."""
     picks = sequences(sets, length) if picks is None else picks
-    returns = [np.zeros_like(r.reward) for r in sets]  # not needed here
     total = 0.0
     with torch.no_grad():
         for i in range(0, len(picks), 64):
-            obs, starts, expert, _ = batch(sets, returns, picks[i : i + 64], length)
+            obs, starts, expert, _ = batch(sets, None, picks[i : i + 64], length)
             means, _ = actor.unroll(obs, torch.zeros(starts.shape[0], actor.config.gru), starts)
             total += F.mse_loss(means, expert, reduction="sum").item()
     return total / (len(picks) * length * ACTION_DIM)

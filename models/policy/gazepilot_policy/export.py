@@ -82,7 +82,7 @@ def export(
     """Writes policy.onnx, manifest.json and parity.json into `out_dir`; `trained` says how the
     weights were made (stages, steps, wall time), for the manifest."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    # Trained channel-last (ppo.make_agent); the graph is the same, exported from plain layout.
+    # Trained channel-last (network.channels_last); the same graph, exported from plain layout.
     net = net.to(memory_format=torch.contiguous_format).eval()
     path = out_dir / "policy.onnx"
     hidden = torch.zeros(1, net.config.gru)

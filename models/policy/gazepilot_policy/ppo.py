@@ -29,7 +29,7 @@ from skrl.memories.torch import RandomMemory
 from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from skrl.utils.spaces.torch import unflatten_tensorized_space
 
-from .network import ActiveCameraNet, DepthEncoder, channels_last
+from .network import ActiveCameraNet, channels_last
 from .progress import Progress
 
 
@@ -143,12 +143,13 @@ class DepthCodes(VectorWrapper):
     (Not gymnasium's VectorObservationWrapper, which refuses same-step autoreset for the final
     observations in `info`: this env returns none.)"""
 
-    def __init__(self, env: VectorEnv, encoder: DepthEncoder) -> None:
+    def __init__(self, env: VectorEnv, net: ActiveCameraNet) -> None:
         super().__init__(env)
-        self.encoder = encoder
+        self.net = net
         single = dict(env.single_observation_space.spaces)
         del single["depth"]
-        single["depth_code"] = spaces.Box(-np.inf, np.inf, (encoder.out.out_features,), np.float32)
+        width = net.config.depth_features
+        single["depth_code"] = spaces.Box(-np.inf, np.inf, (width,), np.float32)
         self.single_observation_space = spaces.Dict(single)
         self.observation_space = batch_space(self.single_observation_space, env.num_envs)
 
@@ -161,8 +162,7 @@ class DepthCodes(VectorWrapper):
         return self.coded(observations), *rest
 
     def coded(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        with torch.no_grad():
-            code = self.encoder(torch.from_numpy(observations["depth"]).unsqueeze(1))
+        code = self.net.encode_depth(torch.from_numpy(observations["depth"]))
         coded = {k: v for k, v in observations.items() if k != "depth"}
         coded["depth_code"] = code.numpy()
         return coded
@@ -173,7 +173,7 @@ def make_agent(
 ) -> tuple[PPO_RNN, Any]:
     channels_last(actor_net, critic_net)
     native = GazepilotVectorEnv(config.envs, seed=seed, threads=config.threads)
-    env = wrap_env(DepthCodes(native, actor_net.depth), wrapper="gymnasium")
+    env = wrap_env(DepthCodes(native, actor_net), wrapper="gymnasium")
     obs_space, act_space = env.observation_space, env.action_space
     actor = Actor(
         actor_net, obs_space, act_space, config.envs, config.sequence_length, config.initial_log_std

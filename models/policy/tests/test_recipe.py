@@ -129,7 +129,7 @@ def test_ppo_runs_updates_and_changes_the_actor() -> None:
 def test_depth_codes_stand_for_the_depth_images_the_networks_would_encode() -> None:
     actor, critic = nets()
     native = GazepilotVectorEnv(3, seed=11, threads=1)
-    env = ppo.DepthCodes(native, actor.depth)
+    env = ppo.DepthCodes(native, actor)
     coded, _ = env.reset(seed=11)
     assert "depth" not in coded and coded["depth_code"].shape == (3, 64)
     assert env.observation_space.contains(coded)
