@@ -6,9 +6,9 @@
 //! - the runtime's peers: a simulated PX4 ([`px4`]: its rules, and a UDP endpoint that times
 //!   datagrams by their kernel stamps, [`arrival`]) and the SCS
 //!   servos ([`servos`]: their motion, and a pty bus);
-//! - a mission and its outputs ([`runner`], [`sweep`]), flown by one of two executors of the
-//!   flight core: [`lockstep`] (in memory on a manual clock, deterministic) or [`sil`] (the
-//!   threaded runtime over UDP and a pty, in real time);
+//! - a mission along its [`route`] and its outputs ([`runner`], [`sweep`]), flown by one of
+//!   two executors of the flight core: [`lockstep`] (in memory on a manual clock,
+//!   deterministic) or [`sil`] (the threaded runtime over UDP and a pty, in real time);
 //! - the learned policy's [`training`] environment: the same vehicle, servos, camera,
 //!   observation builder and action shaper, stepped at the policy rate without the runtime.
 //!
@@ -33,6 +33,7 @@ pub mod lockstep;
 pub mod px4;
 pub mod render;
 pub mod rng;
+pub mod route;
 pub mod runner;
 pub mod servos;
 pub mod sil;

@@ -32,6 +32,7 @@ use crate::time::Stopwatch;
 use super::camera::TruthFrame;
 use super::px4::Px4Stats;
 use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Renderer};
+use super::route::Route;
 use super::servos::{ServoMotion, ServoParams};
 use super::soak::{RssSampler, SoakFigures, SoakReport};
 use super::topdown::{save_topdown, TopDownLayers};
@@ -41,13 +42,6 @@ use super::world::World;
 
 /// The embedded default config, so `gazepilot sim` works from any directory.
 pub const DEFAULT_CONFIG: &str = include_str!("../../firmware-config/sim.toml");
-
-/// Clearance added to the vehicle radius when planning the route (doors leave little), and
-/// the planner's cell (as the world generator checks it).
-const ROUTE_MARGIN_M: f64 = 0.0;
-const ROUTE_CELL_M: f64 = 0.1;
-/// The policy is given the first route point at least this far ahead.
-const LOOKAHEAD_M: f64 = 2.0;
 
 /// Which executor flies the core.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -480,8 +474,7 @@ pub struct Mission {
     settings: SimSettings,
     intrinsics: Intrinsics,
     mount: GimbalMount,
-    route: Vec<[f64; 2]>,
-    route_index: usize,
+    route: Route,
     /// Patrol: laps flown, and whether the vehicle is on its way back to the start.
     patrol: bool,
     laps: u32,
@@ -510,14 +503,7 @@ impl Mission {
         }
         let world = Arc::new(World::generate(&world_name, seed)?);
         let vehicle = Vehicle::at_start(VehicleParams::default(), &world)?;
-        // The mission: waypoints along a collision-free route (the reactive policy is local; a
-        // drone's mission planner hands it the next waypoint the same way).
-        let route = world
-            .free_path(
-                VehicleParams::default().radius + ROUTE_MARGIN_M,
-                world.start.z,
-                ROUTE_CELL_M,
-            )
+        let route = Route::plan(&world, VehicleParams::default().radius)
             .with_context(|| format!("world {world_name} seed {seed} has no free route"))?;
         let stream_hz = 1000.0 / s.step_ms as f64;
         let steps_per_tick = (stream_hz / s.policy_hz).round() as u64;
@@ -562,7 +548,6 @@ impl Mission {
             intrinsics: Intrinsics::d455(s.camera_width, s.camera_height)?,
             mount: GimbalMount::default(),
             route,
-            route_index: 0,
             patrol: options.patrol,
             laps: 0,
             returning: false,
@@ -619,10 +604,10 @@ impl Mission {
         )
     }
 
-    /// The route point to fly at now (see [`next_waypoint`]).
+    /// The route point to fly at now (see [`Route::waypoint`]).
     pub fn next_waypoint(&mut self) -> Vector3<f32> {
         let target = self.target();
-        next_waypoint(&self.route, &mut self.route_index, &self.vehicle, target)
+        self.route.waypoint(self.vehicle.state().position, target)
     }
 
     /// Where the vehicle is flying: the goal, or on a patrol's way back, the start (at the
@@ -730,7 +715,6 @@ impl Mission {
                 self.laps += 1;
                 self.returning = !self.returning;
                 self.route.reverse();
-                self.route_index = 0;
             }
         }
         let time_up = self.mission_steps >= self.max_mission_steps;
@@ -824,29 +808,6 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         )?;
     }
     Ok(result)
-}
-
-/// The route point to fly at: advances `index` to the route point nearest the vehicle (never
-/// backwards), then looks [`LOOKAHEAD_M`] ahead; the goal itself at the end of the route.
-fn next_waypoint(
-    route: &[[f64; 2]],
-    index: &mut usize,
-    vehicle: &Vehicle,
-    goal: Vector3<f64>,
-) -> Vector3<f32> {
-    let p = vehicle.state().position;
-    let distance = |q: &[f64; 2]| (q[0] - p.x).hypot(q[1] - p.y);
-    // Search a window ahead so a route doubling back past the vehicle is not skipped.
-    let window = (*index..route.len()).take(60);
-    if let Some(nearest) =
-        window.min_by(|&a, &b| distance(&route[a]).total_cmp(&distance(&route[b])))
-    {
-        *index = nearest;
-    }
-    match route[*index..].iter().find(|q| distance(q) >= LOOKAHEAD_M) {
-        Some(q) => Vector3::new(q[0], q[1], goal.z).cast::<f32>(),
-        None => goal.cast::<f32>(),
-    }
 }
 
 /// The calibration's raw-to-angle for a fractional (true) servo position.
