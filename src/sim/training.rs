@@ -12,10 +12,13 @@
 //!    the heatmap, the true state and the servos' readings;
 //! 5. scores it: the paper's R = r + l + p + h ([`RewardWeights`]).
 //!
-//! An episode is a world of the `random` layout drawn from its seed, flown for
-//! `episode_steps` (150 = 15 s); a collision ends it, and it counts as a success when the
-//! vehicle is within `goal_radius_m` of the goal at its end. Everything is a function of the
-//! seed: two environments with one seed step identically.
+//! An episode is a world of the `random` layout drawn from its seed, flown for at most
+//! `episode_steps` (150 = 15 s). As in `gazepilot sim`, the policy's goal is the waypoint of a
+//! planned [`Route`] [`LOOKAHEAD_M`](super::route::LOOKAHEAD_M) ahead, so a learned policy
+//! trains on the goals it is flown with, and the progress reward's d is the route still to fly.
+//! A collision ends an episode, and so does the arrival: within the sim's `goal_radius_m` of the
+//! goal, a success. Everything is a function of the seed: two environments with one seed step
+//! identically.
 
 use std::sync::Arc;
 
@@ -39,6 +42,7 @@ pub use crate::policy::features::{
 use super::camera::camera_model;
 use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, RenderedFrame, Renderer};
 use super::rng::SplitMix64;
+use super::route::Route;
 use super::runner::{raw_to_angle, runtime_config, SimConfig};
 use super::servos::{ServoMotion, ServoParams};
 use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
@@ -47,7 +51,7 @@ use super::world::{World, SURFACE_FIRST_OBJECT};
 /// The reward's weights (the paper's R = r + l + p + h).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardWeights {
-    /// r = w_r (d_{t-1} - d_t): progress toward the goal, per metre.
+    /// r = w_r (d_{t-1} - d_t): progress along the route to the goal, per metre.
     pub progress: f32,
     /// l = -w_l ||a_t - a_{t-1}||^2 over the shaped action (m/s, rad/s, rad).
     pub smoothness: f32,
@@ -106,7 +110,6 @@ pub struct EnvConfig {
     /// downsampling (the sim's flights render 192x108 for GazeLNN).
     pub render_size: (u32, u32),
     pub episode_steps: u32,
-    pub goal_radius_m: f64,
     pub reward: RewardWeights,
     pub proxy: ProxyHeatmap,
 }
@@ -117,7 +120,6 @@ impl Default for EnvConfig {
             world: "random".into(),
             render_size: (96, 54),
             episode_steps: 150,
-            goal_radius_m: 1.0,
             reward: RewardWeights::default(),
             proxy: ProxyHeatmap::default(),
         }
@@ -144,11 +146,11 @@ impl RewardTerms {
 pub struct Transition {
     pub reward: f32,
     pub terms: RewardTerms,
-    /// A collision ended the episode.
+    /// A collision or the arrival ended the episode.
     pub terminated: bool,
     /// The episode's steps are used up.
     pub truncated: bool,
-    /// At the episode's end, within `goal_radius_m` of the goal.
+    /// The vehicle arrived: within the sim's `goal_radius_m` of the goal.
     pub success: bool,
 }
 
@@ -158,6 +160,7 @@ struct Episode {
     world: Arc<World>,
     salient: SalientSurfaces,
     vehicle: Vehicle,
+    route: Route,
     servos: [ServoMotion; 2],
     jitter: SplitMix64,
 }
@@ -181,9 +184,12 @@ impl SalientSurfaces {
 impl Episode {
     fn start(layout: &str, servo: ServoParams, centre: u16, seed: u64) -> Result<Self> {
         let world = Arc::new(World::generate(layout, seed)?);
+        let params = VehicleParams::default();
         Ok(Self {
             salient: SalientSurfaces::of(&world),
-            vehicle: Vehicle::at_start(VehicleParams::default(), &world)?,
+            vehicle: Vehicle::at_start(params, &world)?,
+            route: Route::plan(&world, params.radius)
+                .with_context(|| format!("world {layout} seed {seed} has no free route"))?,
             servos: [
                 ServoMotion::new(centre, servo, seed),
                 ServoMotion::new(centre, servo, !seed),
@@ -210,6 +216,9 @@ pub struct TrainEnv {
     world: Arc<World>,
     salient: SalientSurfaces,
     vehicle: Vehicle,
+    /// The route whose waypoints the policy is given as its goal, as in `gazepilot sim`.
+    route: Route,
+    goal_radius_m: f64,
     servos: [ServoMotion; 2],
     servo_params: ServoParams,
     gimbal: GimbalConfig,
@@ -229,6 +238,7 @@ pub struct TrainEnv {
     physics_dt: f64,
     steps: u32,
     previous_action: [f32; 6],
+    /// The route still to fly at the last step (the progress reward's d).
     previous_distance: f64,
 }
 
@@ -270,12 +280,15 @@ impl TrainEnv {
             world,
             salient,
             vehicle,
+            route,
             servos,
             jitter,
         } = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
         Ok(Self {
             salient,
             vehicle,
+            route,
+            goal_radius_m: s.goal_radius_m,
             servos,
             world,
             env,
@@ -323,12 +336,14 @@ impl TrainEnv {
             self.world,
             self.salient,
             self.vehicle,
+            self.route,
             self.servos,
             self.jitter,
         ) = (
             episode.world,
             episode.salient,
             episode.vehicle,
+            episode.route,
             episode.servos,
             episode.jitter,
         );
@@ -338,7 +353,7 @@ impl TrainEnv {
         self.expert.reset();
         self.steps = 0;
         self.previous_action = [0.0; 6];
-        self.previous_distance = self.distance_to_goal();
+        self.previous_distance = self.route_left();
         self.observe()
     }
 
@@ -390,9 +405,10 @@ impl TrainEnv {
             .map(|(a, b)| (a - b).powi(2))
             .sum();
         self.previous_action = applied;
-        let distance = self.distance_to_goal();
+        let distance = self.route_left();
         let progress = (self.previous_distance - distance) as f32;
         self.previous_distance = distance;
+        let arrived = self.distance_to_goal() < self.goal_radius_m;
 
         let w = self.env.reward;
         let obs = self.observe()?;
@@ -406,13 +422,13 @@ impl TrainEnv {
             proximity: if near { -w.proximity } else { 0.0 },
             heatmap: heatmap_reward(obs, &w),
         };
-        let truncated = !crashed && self.steps >= self.env.episode_steps;
+        let terminated = crashed || arrived;
         Ok(Transition {
             reward: terms.total(),
             terms,
-            terminated: crashed,
-            truncated,
-            success: truncated && distance <= self.env.goal_radius_m,
+            terminated,
+            truncated: !terminated && self.steps >= self.env.episode_steps,
+            success: arrived && !crashed,
         })
     }
 
@@ -442,10 +458,16 @@ impl TrainEnv {
         self.steps
     }
 
+    /// Horizontal, as `gazepilot sim` measures arrival.
     fn distance_to_goal(&self) -> f64 {
         (self.vehicle.state().position - self.world.goal)
             .xy()
             .norm()
+    }
+
+    /// The route still to fly from the vehicle.
+    fn route_left(&mut self) -> f64 {
+        self.route.remaining_m(self.vehicle.state().position)
     }
 
     /// Renders the camera's view, draws the proxy heatmap and builds the observation.
@@ -485,7 +507,7 @@ impl TrainEnv {
                     pitch_rad: pitch as f32,
                 },
             },
-            goal_ned_m: self.world.goal.cast(),
+            goal_ned_m: self.route.waypoint(state.position, self.world.goal),
             camera: CameraAngles {
                 yaw_rad: readings[0].to_radians(),
                 pitch_rad: readings[1].to_radians(),
@@ -867,6 +889,7 @@ fn centred_attention(obs: &Observation, alpha: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::route::LOOKAHEAD_M;
 
     fn env(seed: u64) -> TrainEnv {
         let sim = SimConfig::default_config().unwrap();
@@ -949,7 +972,7 @@ mod tests {
     }
 
     #[test]
-    fn episodes_end_after_their_steps_and_the_reactive_expert_reaches_some_goals() {
+    fn the_expert_follows_the_routes_waypoints_and_arriving_ends_an_episode() {
         let sim = SimConfig::default_config().unwrap();
         let mut expert = sim.policy.reactive_policy().unwrap();
         let mut env = TrainEnv::new(&sim, EnvConfig::default(), 11).unwrap();
@@ -957,11 +980,24 @@ mod tests {
         for _ in 0..4 {
             expert.reset();
             let mut obs = env.reset().unwrap().clone();
+            let goal = env.world().goal;
             loop {
+                // The goal it is given is a waypoint ahead on the route, not the far goal.
+                let given = obs.goal_in_vehicle_frame().xy().norm();
+                let to_goal = (env.vehicle().state().position - goal).xy().norm();
+                assert!(given <= (LOOKAHEAD_M + 0.15) as f32, "{given} m ahead");
+                if to_goal > LOOKAHEAD_M + 0.5 {
+                    assert!(given >= LOOKAHEAD_M as f32 - 0.01, "{given} m ahead");
+                }
                 let t = env.step(&expert.act(&obs)).unwrap();
                 progress += t.terms.progress;
                 obs = env.observation().clone();
+                let to_goal = (env.vehicle().state().position - goal).xy().norm();
+                let arrived = to_goal < sim.sim.goal_radius_m;
+                assert!(!arrived || t.terminated, "arrived but flying on");
+                assert!(!t.success || arrived, "a success {to_goal} m from the goal");
                 if t.terminated || t.truncated {
+                    assert!(t.terminated != t.truncated);
                     assert!(t.terminated || env.steps() == 150);
                     successes += usize::from(t.success);
                     break;
