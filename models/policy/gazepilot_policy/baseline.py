@@ -4,7 +4,8 @@
 
 Flies the reactive policy (`expert_actions()`) through whole episodes (the first episodes of every
 environment, so a fixed set of seeds) and prints the success
-rate (within 1 m of the goal at the end of the 15 s), the crash rate, the mean return and the
+rate (arrivals within the sim's goal radius, which end an episode), the crash rate (the other
+episodes a termination ended), the mean return and the
 environment steps a second. A learned policy has to beat these numbers.
 """
 
@@ -56,9 +57,10 @@ def fly_episodes(
         h_sum += info["heatmap_reward"]
         steps += 1
         for i in np.flatnonzero(terminated | truncated):
-            ended[i].append(
-                (bool(info["success"][i]), bool(terminated[i]), returns[i], h_sum[i] / steps[i])
-            )
+            success = bool(info["success"][i])
+            # An arrival terminates an episode too: a crash is a termination without success.
+            crashed = bool(terminated[i]) and not success
+            ended[i].append((success, crashed, returns[i], h_sum[i] / steps[i]))
             returns[i] = h_sum[i] = steps[i] = 0.0
         if sum(len(e) for e in ended) % 10 == 0 and (terminated | truncated).any():
             print(f"  {sum(len(e) for e in ended)} episodes", flush=True)

@@ -260,9 +260,9 @@ def train(
         n_steps += 1
         for i in np.flatnonzero(term | trunc):
             episodes += 1
-            ended.append(
-                (returns[i], bool(infos["success"][i]), bool(term[i]), h_sum[i] / n_steps[i])
-            )
+            success = bool(infos["success"][i])
+            crashed = bool(term[i]) and not success  # an arrival terminates too
+            ended.append((returns[i], success, crashed, h_sum[i] / n_steps[i]))
             returns[i] = h_sum[i] = n_steps[i] = 0.0
         if timestep % config.rollout == 0:
             steps = done_before + timestep * config.envs

@@ -7,8 +7,10 @@ Stepping releases the GIL and writes into arrays allocated once.
 - ``GazepilotVectorEnv(num_envs, seed=0, threads=1, world="random")``: a ``gymnasium.vector.VectorEnv`` that
   resets an ended episode in the same step (``AutoresetMode.SAME_STEP``): the returned
   observation is then the next episode's first; ``info["success"]`` says whether the ended one
-  reached its goal, ``info["heatmap_reward"]`` is the reward's h term alone. The final observation itself is not returned. The returned arrays are the
-  env's own buffers, overwritten by the next call: copy what you keep.
+  arrived at its goal (an arrival, like a collision, sets ``terminated``),
+  ``info["heatmap_reward"]`` is the reward's h term alone. The final observation itself is not
+  returned. The returned arrays are the env's own buffers, overwritten by the next call: copy
+  what you keep.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
   ``gymnasium.utils.env_checker.check_env`` and for looking at single episodes.
 
@@ -16,8 +18,8 @@ Stepping releases the GIL and writes into arrays allocated once.
 behaviour cloning and as the baseline.
 
 Observations are dicts: ``heatmap`` and ``depth`` (54 x 96, in [0, 1]), ``occupancy`` (64 x 64,
-1 where occupied, rows forward, columns right) and ``state`` (10: the goal and the velocity in
-the yaw-only vehicle frame, roll, pitch, camera pitch and camera yaw). Actions are 6 values in
+1 where occupied, rows forward, columns right) and ``state`` (10: the goal, which is the route's
+waypoint 2 m ahead as in ``gazepilot sim``, and the velocity in the yaw-only vehicle frame, roll, pitch, camera pitch and camera yaw). Actions are 6 values in
 [-1, 1]: velocity forward, right and down, yaw rate, camera pitch, camera yaw, scaled to the
 policy's limits.
 """
