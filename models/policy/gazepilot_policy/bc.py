@@ -72,9 +72,12 @@ def train(
     batch_size: int = 32,
     lr: float = 5e-4,
     seed: int = 0,
+    action_weights: list[float] | None = None,
 ) -> BcFit:
     """Clones the labels of `rollouts` (one set, or several: DAgger's rounds) into the actor and
-    the returns into the critic; a tenth of the sequences is held out."""
+    the returns into the critic; a tenth of the sequences is held out. `action_weights` (one per
+    action value, default all 1) weigh each value's squared error in the actor's loss."""
+    weights = _action_weights(action_weights)
     sets = rollouts if isinstance(rollouts, list) else [rollouts]
     picks = sequences(sets, length)
     if len(picks) < 10:
@@ -102,7 +105,7 @@ def train(
             zeros = torch.zeros(starts.shape[0], actor.config.gru)
             means, _ = actor.unroll(obs, zeros, starts)
             values, _ = critic.unroll(obs, zeros, starts)
-            actor_loss = F.mse_loss(means, expert)
+            actor_loss = ((means - expert).square() * weights).mean()
             critic_loss = F.mse_loss(values.squeeze(-1), ret)
             optimiser.zero_grad()
             (actor_loss + 0.1 * critic_loss).backward()
@@ -116,6 +119,16 @@ def train(
     progress.close()
     fit.held_out_actor_mse = actor_mse(actor, sets, length, held)
     return fit
+
+
+def _action_weights(weights: list[float] | None) -> torch.Tensor:
+    if weights is None:
+        return torch.ones(ACTION_DIM)
+    if len(weights) != ACTION_DIM or not all(w >= 0 for w in weights) or sum(weights) == 0:
+        raise ValueError(
+            f"action_weights {weights}: expected {ACTION_DIM} values of at least 0, not all 0"
+        )
+    return torch.tensor(weights, dtype=torch.float32)
 
 
 def actor_mse(

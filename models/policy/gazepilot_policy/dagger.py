@@ -75,6 +75,7 @@ def train(
             bc_settings["batch"],
             bc_settings["lr"],
             seed=i,
+            action_weights=bc_settings.get("action_weights"),
         )
         rounds.append(
             DaggerRound(

@@ -155,6 +155,7 @@ def main() -> None:
             b["sequence"],
             b["batch"],
             b["lr"],
+            action_weights=b.get("action_weights"),
         )
         print(
             f"bc: action MSE {fit.actor_mse[-1]:.4f} train, {fit.held_out_actor_mse:.4f} held out"

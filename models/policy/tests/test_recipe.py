@@ -114,6 +114,20 @@ def test_cloning_brings_the_actor_towards_the_expert() -> None:
         bc.train(actor, critic, r, epochs=1, gamma=0.98, length=64)
 
 
+def test_action_weights_say_which_values_cloning_fits() -> None:
+    actor, critic = nets()
+    head = actor.head.weight.detach().clone()
+    r = expert.collect(envs=4, steps=64, seed=5, threads=1, action_noise=0.1)
+    only_velocity = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    bc.train(actor, critic, r, 1, 0.98, 16, 4, 1e-3, action_weights=only_velocity)
+    moved = (actor.head.weight.detach() - head).abs().sum(dim=1)
+    # The output rows of the unweighted values get no gradient; the weighted ones learn.
+    assert torch.all(moved[3:] == 0.0) and torch.all(moved[:3] > 0.0), moved
+    for bad in ([1.0] * 5, [1.0, -1.0, 1.0, 1.0, 1.0, 1.0], [0.0] * 6):
+        with pytest.raises(ValueError, match="action_weights"):
+            bc.train(actor, critic, r, 1, 0.98, 16, 4, 1e-3, action_weights=bad)
+
+
 def test_ppo_runs_updates_and_changes_the_actor() -> None:
     actor, critic = nets()
     before = [p.detach().clone() for p in actor.mlp.parameters()]
