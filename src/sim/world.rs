@@ -6,7 +6,8 @@
 //! returns a world with a collision-free path from start to goal for the vehicle radius it was
 //! asked for ([`World::generate`]).
 
-use std::collections::VecDeque;
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 
 use nalgebra::Vector3;
 
@@ -25,6 +26,11 @@ pub const TRAINING_LAYOUTS: &[&str] = &["random"];
 
 /// The vehicle radius layouts are generated for (a ~0.5 m quadrotor with guards).
 pub const DEFAULT_VEHICLE_RADIUS: f64 = 0.5;
+
+/// How far beyond the vehicle's margin a route prefers to keep from obstacles, and how much a
+/// move costs extra, at most, for coming closer (see [`World::free_path`]).
+const ROUTE_PREFERRED_CLEARANCE_M: f64 = 0.6;
+const ROUTE_CLEARANCE_WEIGHT: f64 = 3.0;
 
 /// The altitude (NED z) start and goal are placed at.
 pub const FLIGHT_Z: f64 = -1.5;
@@ -269,9 +275,10 @@ impl World {
     }
 
     /// A collision-free path (cell centres, start to goal) for a sphere of `radius` flying at
-    /// height `z`, found by breadth-first search on a `cell`-metre occupancy grid. Objects that
-    /// overlap the band `z ± radius` block their footprint inflated by `radius` plus half a
-    /// cell diagonal (so that moving between free cell centres is safe).
+    /// height `z`, the cheapest on a `cell`-metre occupancy grid: shortest, but keeping off
+    /// obstacles where there is room (see [`cheapest_path`]). Objects that overlap the band
+    /// `z ± radius` block their footprint inflated by `radius` plus half a cell diagonal (so
+    /// that moving between free cell centres is safe).
     pub fn free_path(&self, radius: f64, z: f64, cell: f64) -> Option<Vec<[f64; 2]>> {
         let b = &self.bounds;
         let nx = ((b.max.x - b.min.x) / cell).ceil() as usize;
@@ -333,53 +340,147 @@ impl World {
         if !free[start] || !free[goal] {
             return None;
         }
-        let mut parent = vec![usize::MAX; nx * ny];
-        parent[start] = start;
-        let mut queue = VecDeque::from([start]);
-        while let Some(c) = queue.pop_front() {
-            if c == goal {
-                let mut path = Vec::new();
-                let mut k = goal;
-                loop {
+        cheapest_path(&free, nx, cell, start, goal).map(|cells| {
+            cells
+                .into_iter()
+                .map(|k| {
                     let (x, y) = centre(k % nx, k / nx);
-                    path.push([x, y]);
-                    if k == start {
-                        break;
-                    }
-                    k = parent[k];
-                }
-                path.reverse();
-                return Some(path);
+                    [x, y]
+                })
+                .collect()
+        })
+    }
+}
+
+/// The cheapest 8-connected path of free cells from `start` to `goal` (Dijkstra), or `None`.
+/// A move costs its length, more where the cells it enters are within
+/// [`ROUTE_PREFERRED_CLEARANCE_M`] of a blocked cell, so a route keeps off walls where there is
+/// room and meets a narrow door square on, as a planner's inflated cost map does.
+fn cheapest_path(
+    free: &[bool],
+    nx: usize,
+    cell: f64,
+    start: usize,
+    goal: usize,
+) -> Option<Vec<usize>> {
+    let clearance = clearance_cells(free, nx);
+    let preferred = ROUTE_PREFERRED_CLEARANCE_M / cell;
+    let toll = |k: usize| 1.0 + ROUTE_CLEARANCE_WEIGHT * (1.0 - clearance[k] / preferred).max(0.0);
+    // Costs in micro-cells, so the heap orders integers.
+    let mut cost = vec![u64::MAX; free.len()];
+    let mut parent = vec![usize::MAX; free.len()];
+    let mut heap = BinaryHeap::from([Reverse((0u64, start))]);
+    cost[start] = 0;
+    parent[start] = start;
+    while let Some(Reverse((c, k))) = heap.pop() {
+        if k == goal {
+            let mut path = vec![goal];
+            while *path.last().expect("not empty") != start {
+                path.push(parent[*path.last().expect("not empty")]);
             }
-            let (ci, cj) = ((c % nx) as isize, (c / nx) as isize);
-            for (di, dj) in [
-                (1, 0),
-                (-1, 0),
-                (0, 1),
-                (0, -1),
-                (1, 1),
-                (1, -1),
-                (-1, 1),
-                (-1, -1),
-            ] {
-                let (ni, nj) = (ci + di, cj + dj);
-                if ni < 0 || nj < 0 || ni as usize >= nx || nj as usize >= ny {
-                    continue;
-                }
-                let n = nj as usize * nx + ni as usize;
-                // Diagonal moves must not cut a blocked corner.
-                let corner_ok = di == 0
-                    || dj == 0
-                    || (free[cj as usize * nx + ni as usize]
-                        && free[nj as usize * nx + ci as usize]);
-                if free[n] && parent[n] == usize::MAX && corner_ok {
-                    parent[n] = c;
-                    queue.push_back(n);
-                }
+            path.reverse();
+            return Some(path);
+        }
+        if c > cost[k] {
+            continue;
+        }
+        for (n, length) in free_neighbours(free, nx, k) {
+            let next = c + (length * toll(n) * 1e6) as u64;
+            if next < cost[n] {
+                cost[n] = next;
+                parent[n] = k;
+                heap.push(Reverse((next, n)));
             }
         }
-        None
     }
+    None
+}
+
+/// The free 8-neighbours of cell `k` and the length of the move there, in cells; a diagonal
+/// move must not cut a blocked corner.
+fn free_neighbours(free: &[bool], nx: usize, k: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+    let ny = free.len() / nx;
+    let (ci, cj) = ((k % nx) as isize, (k / nx) as isize);
+    let at = move |i: isize, j: isize| {
+        (i >= 0 && j >= 0 && (i as usize) < nx && (j as usize) < ny)
+            .then(|| j as usize * nx + i as usize)
+            .filter(|&n| free[n])
+    };
+    [
+        (1, 0),
+        (-1, 0),
+        (0, 1),
+        (0, -1),
+        (1, 1),
+        (1, -1),
+        (-1, 1),
+        (-1, -1),
+    ]
+    .into_iter()
+    .filter_map(move |(di, dj): (isize, isize)| {
+        let n = at(ci + di, cj + dj)?;
+        let diagonal = di != 0 && dj != 0;
+        if diagonal && (at(ci + di, cj).is_none() || at(ci, cj + dj).is_none()) {
+            return None;
+        }
+        Some((
+            n,
+            if diagonal {
+                std::f64::consts::SQRT_2
+            } else {
+                1.0
+            },
+        ))
+    })
+}
+
+/// Each cell's distance (cells, chamfer) to the nearest blocked cell or the grid's edge.
+fn clearance_cells(free: &[bool], nx: usize) -> Vec<f64> {
+    let ny = free.len() / nx;
+    let mut d: Vec<f64> = free
+        .iter()
+        .map(|&f| if f { f64::INFINITY } else { 0.0 })
+        .collect();
+    let diagonal = std::f64::consts::SQRT_2;
+    let edge = |i: usize, j: usize| 1.0 + i.min(j).min(nx - 1 - i).min(ny - 1 - j) as f64;
+    // Two passes: from the top-left neighbours, then from the bottom-right ones.
+    for j in 0..ny {
+        for i in 0..nx {
+            let mut best = d[j * nx + i].min(edge(i, j));
+            if i > 0 {
+                best = best.min(d[j * nx + i - 1] + 1.0);
+            }
+            if j > 0 {
+                best = best.min(d[(j - 1) * nx + i] + 1.0);
+                if i > 0 {
+                    best = best.min(d[(j - 1) * nx + i - 1] + diagonal);
+                }
+                if i + 1 < nx {
+                    best = best.min(d[(j - 1) * nx + i + 1] + diagonal);
+                }
+            }
+            d[j * nx + i] = best;
+        }
+    }
+    for j in (0..ny).rev() {
+        for i in (0..nx).rev() {
+            let mut best = d[j * nx + i];
+            if i + 1 < nx {
+                best = best.min(d[j * nx + i + 1] + 1.0);
+            }
+            if j + 1 < ny {
+                best = best.min(d[(j + 1) * nx + i] + 1.0);
+                if i + 1 < nx {
+                    best = best.min(d[(j + 1) * nx + i + 1] + diagonal);
+                }
+                if i > 0 {
+                    best = best.min(d[(j + 1) * nx + i - 1] + diagonal);
+                }
+            }
+            d[j * nx + i] = best;
+        }
+    }
+    d
 }
 
 /// Builds worlds from walls, obstacles and decorations; public so that tests and tools can
@@ -1131,6 +1232,44 @@ mod tests {
             .finish("wide", 0)
             .free_path(0.5, FLIGHT_Z, 0.1)
             .is_some());
+    }
+
+    #[test]
+    fn a_route_meets_a_narrow_door_square_on_and_keeps_off_walls_where_there_is_room() {
+        // A 1.3 m door (the office's) in a wall across a 10 x 6 m room, start and goal in
+        // opposite corners: the shortest path would cut diagonally at the door's jamb.
+        let mut b = WorldBuilder::room(0.0, 0.0, 10.0, 6.0, 3.0);
+        b.wall_y(5.0, 0.0, 6.0, &[(3.0, 1.3)]);
+        b.start = Vector3::new(1.0, 1.0, FLIGHT_Z);
+        b.goal = Vector3::new(9.0, 5.0, FLIGHT_Z);
+        let world = b.finish("door", 0);
+        let path = world
+            .free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, 0.1)
+            .expect("a way through the door");
+        // Within a metre of the wall the route runs straight through the door's middle.
+        for [x, y] in path.iter().filter(|p| (p[0] - 5.0).abs() < 1.0) {
+            assert!((y - 3.0).abs() < 0.25, "({x}, {y}) is off the door's axis");
+        }
+        // Away from the door it keeps more than the margin from the room's walls.
+        let middle = &path[path.len() / 4];
+        let clearance = world.distance_to_obstacles(&Vector3::new(middle[0], middle[1], FLIGHT_Z));
+        assert!(clearance > 1.0, "{middle:?} only {clearance} m from a wall");
+        for [x, y] in &path {
+            assert!(!world.collides(&Vector3::new(*x, *y, FLIGHT_Z), DEFAULT_VEHICLE_RADIUS));
+        }
+    }
+
+    #[test]
+    fn clearance_counts_cells_to_the_nearest_blocked_one_or_the_edge() {
+        // 7 x 5 cells, one blocked in the middle.
+        let mut free = vec![true; 35];
+        free[2 * 7 + 3] = false;
+        let d = clearance_cells(&free, 7);
+        assert_eq!(d[2 * 7 + 3], 0.0);
+        assert_eq!(d[2 * 7 + 4], 1.0);
+        assert!((d[7 + 4] - std::f64::consts::SQRT_2).abs() < 1e-12);
+        // A corner cell is one cell from the edge.
+        assert_eq!(d[0], 1.0);
     }
 
     #[test]
