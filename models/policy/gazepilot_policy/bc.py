@@ -19,7 +19,7 @@ from .progress import Progress
 
 @dataclass
 class BcFit:
-    actor_mse: list[float]  # per epoch, training sequences
+    actor_mse: list[float]  # per epoch, training sequences (weighted by the action weights)
     critic_mse: list[float]
     held_out_actor_mse: float
 

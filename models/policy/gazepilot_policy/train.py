@@ -158,7 +158,8 @@ def main() -> None:
             action_weights=b.get("action_weights"),
         )
         print(
-            f"bc: action MSE {fit.actor_mse[-1]:.4f} train, {fit.held_out_actor_mse:.4f} held out"
+            f"bc: action loss {fit.actor_mse[-1]:.4f} train (weighted by [bc] action_weights), "
+            f"action MSE {fit.held_out_actor_mse:.4f} held out"
         )
         timings["bc"] = time.perf_counter() - t
         # Kept apart from `weights`, which PPO overwrites: a PPO sitting can start over from it.
