@@ -7,12 +7,10 @@
 
 use nalgebra::Vector3;
 
-use super::world::World;
+use super::world::{World, DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, ROUTE_CELL_M};
 
-/// Clearance added to the vehicle radius when planning (doors leave little), and the planner's
-/// cell (as the world generator checks it).
+/// Clearance added to the vehicle radius when planning (doors leave little).
 const MARGIN_M: f64 = 0.0;
-const CELL_M: f64 = 0.1;
 /// The policy is given the first route point at least this far ahead.
 pub const LOOKAHEAD_M: f64 = 2.0;
 /// How many route points ahead of the last one the vehicle may have overtaken.
@@ -32,7 +30,13 @@ impl Route {
     /// The collision-free route from `world.start` to `world.goal` for a vehicle of `radius`,
     /// or `None` when there is none.
     pub fn plan(world: &World, radius: f64) -> Option<Self> {
-        let points = world.free_path(radius + MARGIN_M, world.start.z, CELL_M)?;
+        let planned = !world.route.is_empty()
+            && radius + MARGIN_M == DEFAULT_VEHICLE_RADIUS
+            && world.start.z == FLIGHT_Z;
+        let points = match planned {
+            true => world.route.clone(),
+            false => world.free_path(radius + MARGIN_M, world.start.z, ROUTE_CELL_M)?,
+        };
         Some(Self::through(points))
     }
 
@@ -127,6 +131,23 @@ mod tests {
         let back = route.remaining_m(Vector3::new(0.0, 0.0, -1.5));
         assert!((back - 6.0).abs() < 1e-9, "{back}");
         assert_eq!(route.index, 6);
+    }
+
+    #[test]
+    fn a_generated_worlds_route_is_planned_once_and_other_vehicles_plan_their_own() {
+        let world = World::generate("office", 3).unwrap();
+        let planned = world
+            .free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, ROUTE_CELL_M)
+            .unwrap();
+        assert_eq!(world.route, planned);
+        let route = Route::plan(&world, DEFAULT_VEHICLE_RADIUS).unwrap();
+        assert_eq!(route.points, planned);
+        let mut by_hand = world.clone();
+        by_hand.route.clear();
+        let route = Route::plan(&by_hand, DEFAULT_VEHICLE_RADIUS).unwrap();
+        assert_eq!(route.points, planned);
+        // A vehicle 1.2 m across does not fit the office's 1.3 m doors on the planner's cells.
+        assert!(Route::plan(&world, 0.6).is_none());
     }
 
     #[test]

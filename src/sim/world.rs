@@ -32,6 +32,9 @@ pub const DEFAULT_VEHICLE_RADIUS: f64 = 0.5;
 const ROUTE_PREFERRED_CLEARANCE_M: f64 = 0.6;
 const ROUTE_CLEARANCE_WEIGHT: f64 = 3.0;
 
+/// The planner's cell (m).
+pub const ROUTE_CELL_M: f64 = 0.1;
+
 /// The altitude (NED z) start and goal are placed at.
 pub const FLIGHT_Z: f64 = -1.5;
 
@@ -105,6 +108,10 @@ pub struct World {
     pub goal: Vector3<f64>,
     pub floor_color: Rgb,
     pub ceiling_color: Rgb,
+    /// The route from start to goal that [`World::generate`] planned for a vehicle of
+    /// [`DEFAULT_VEHICLE_RADIUS`] at [`FLIGHT_Z`] on [`ROUTE_CELL_M`] cells (kept so that a
+    /// mission does not plan it again); empty for a world built by hand.
+    pub route: Vec<[f64; 2]>,
 }
 
 impl World {
@@ -116,11 +123,9 @@ impl World {
         const ATTEMPTS: u64 = 64;
         for attempt in 0..ATTEMPTS {
             let mut rng = SplitMix64::new(seed ^ attempt.wrapping_mul(0xA076_1D64_78BD_642F));
-            let world = build(&mut rng).finish(name, seed);
-            if world
-                .free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, 0.1)
-                .is_some()
-            {
+            let mut world = build(&mut rng).finish(name, seed);
+            if let Some(route) = world.free_path(DEFAULT_VEHICLE_RADIUS, FLIGHT_Z, ROUTE_CELL_M) {
+                world.route = route;
                 return Ok(world);
             }
         }
@@ -694,6 +699,7 @@ impl WorldBuilder {
             goal: self.goal,
             floor_color: [110, 110, 110],
             ceiling_color: [190, 190, 190],
+            route: Vec::new(),
         }
     }
 }
