@@ -43,8 +43,7 @@ impl Route {
     fn through(points: Vec<[f64; 2]>) -> Self {
         let mut remaining_m = vec![0.0; points.len()];
         for i in (0..points.len().saturating_sub(1)).rev() {
-            let [a, b] = [points[i], points[i + 1]];
-            remaining_m[i] = remaining_m[i + 1] + (a[0] - b[0]).hypot(a[1] - b[1]);
+            remaining_m[i] = remaining_m[i + 1] + apart(points[i], points[i + 1]);
         }
         Self {
             points,
@@ -58,10 +57,10 @@ impl Route {
     /// route. The waypoint has the goal's height.
     pub fn waypoint(&mut self, position: Vector3<f64>, goal: Vector3<f64>) -> Vector3<f32> {
         self.advance(position);
-        let distance = |q: &[f64; 2]| (q[0] - position.x).hypot(q[1] - position.y);
+        let here = [position.x, position.y];
         match self.points[self.index..]
             .iter()
-            .find(|q| distance(q) >= LOOKAHEAD_M)
+            .find(|&&q| apart(q, here) >= LOOKAHEAD_M)
         {
             Some(q) => Vector3::new(q[0], q[1], goal.z).cast::<f32>(),
             None => goal.cast::<f32>(),
@@ -72,7 +71,7 @@ impl Route {
     pub fn remaining_m(&mut self, position: Vector3<f64>) -> f64 {
         self.advance(position);
         match self.points.get(self.index) {
-            Some(q) => (q[0] - position.x).hypot(q[1] - position.y) + self.remaining_m[self.index],
+            Some(&q) => apart(q, [position.x, position.y]) + self.remaining_m[self.index],
             None => 0.0,
         }
     }
@@ -84,15 +83,19 @@ impl Route {
     }
 
     fn advance(&mut self, position: Vector3<f64>) {
-        let distance = |q: &[f64; 2]| (q[0] - position.x).hypot(q[1] - position.y);
+        let here = [position.x, position.y];
+        let distance = |k: usize| apart(self.points[k], here);
         // Search a window ahead so a route doubling back past the vehicle is not skipped.
         let window = (self.index..self.points.len()).take(SEARCH_WINDOW);
-        if let Some(nearest) =
-            window.min_by(|&a, &b| distance(&self.points[a]).total_cmp(&distance(&self.points[b])))
-        {
+        if let Some(nearest) = window.min_by(|&a, &b| distance(a).total_cmp(&distance(b))) {
             self.index = nearest;
         }
     }
+}
+
+/// The distance between two horizontal points.
+fn apart(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 #[cfg(test)]

@@ -442,48 +442,39 @@ fn free_neighbours(free: &[bool], nx: usize, k: usize) -> impl Iterator<Item = (
 /// Each cell's distance (cells, chamfer) to the nearest blocked cell or the grid's edge.
 fn clearance_cells(free: &[bool], nx: usize) -> Vec<f64> {
     let ny = free.len() / nx;
-    let mut d: Vec<f64> = free
-        .iter()
-        .map(|&f| if f { f64::INFINITY } else { 0.0 })
-        .collect();
     let diagonal = std::f64::consts::SQRT_2;
-    let edge = |i: usize, j: usize| 1.0 + i.min(j).min(nx - 1 - i).min(ny - 1 - j) as f64;
-    // Two passes: from the top-left neighbours, then from the bottom-right ones.
-    for j in 0..ny {
-        for i in 0..nx {
-            let mut best = d[j * nx + i].min(edge(i, j));
-            if i > 0 {
-                best = best.min(d[j * nx + i - 1] + 1.0);
+    let mut d: Vec<f64> = (0..free.len())
+        .map(|k| {
+            let (i, j) = (k % nx, k / nx);
+            match free[k] {
+                true => 1.0 + i.min(j).min(nx - 1 - i).min(ny - 1 - j) as f64,
+                false => 0.0,
             }
-            if j > 0 {
-                best = best.min(d[(j - 1) * nx + i] + 1.0);
-                if i > 0 {
-                    best = best.min(d[(j - 1) * nx + i - 1] + diagonal);
-                }
-                if i + 1 < nx {
-                    best = best.min(d[(j - 1) * nx + i + 1] + diagonal);
-                }
+        })
+        .collect();
+    // Two passes: each cell takes the nearer of its distance and its already-visited
+    // neighbours' plus the step, first from the top-left, then from the bottom-right.
+    let before = [
+        (-1, 0, 1.0),
+        (0, -1, 1.0),
+        (-1, -1, diagonal),
+        (1, -1, diagonal),
+    ];
+    let after = before.map(|(di, dj, step)| (-di, -dj, step));
+    let mut relax = |i: usize, j: usize, neighbours: &[(isize, isize, f64)]| {
+        for &(di, dj, step) in neighbours {
+            let (ni, nj) = (i as isize + di, j as isize + dj);
+            if ni >= 0 && nj >= 0 && (ni as usize) < nx && (nj as usize) < ny {
+                let through = d[nj as usize * nx + ni as usize] + step;
+                d[j * nx + i] = d[j * nx + i].min(through);
             }
-            d[j * nx + i] = best;
         }
+    };
+    for k in 0..free.len() {
+        relax(k % nx, k / nx, &before);
     }
-    for j in (0..ny).rev() {
-        for i in (0..nx).rev() {
-            let mut best = d[j * nx + i];
-            if i + 1 < nx {
-                best = best.min(d[j * nx + i + 1] + 1.0);
-            }
-            if j + 1 < ny {
-                best = best.min(d[(j + 1) * nx + i] + 1.0);
-                if i + 1 < nx {
-                    best = best.min(d[(j + 1) * nx + i + 1] + diagonal);
-                }
-                if i > 0 {
-                    best = best.min(d[(j + 1) * nx + i - 1] + diagonal);
-                }
-            }
-            d[j * nx + i] = best;
-        }
+    for k in (0..free.len()).rev() {
+        relax(k % nx, k / nx, &after);
     }
     d
 }
