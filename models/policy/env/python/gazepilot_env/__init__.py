@@ -19,9 +19,9 @@ behaviour cloning and as the baseline.
 
 Observations are dicts: ``heatmap`` and ``depth`` (54 x 96, in [0, 1]), ``occupancy`` (64 x 64,
 1 where occupied, rows forward, columns right) and ``state`` (10: the goal, which is the route's
-waypoint 2 m ahead as in ``gazepilot sim``, and the velocity in the yaw-only vehicle frame, roll, pitch, camera pitch and camera yaw). Actions are 6 values in
-[-1, 1]: velocity forward, right and down, yaw rate, camera pitch, camera yaw, scaled to the
-policy's limits.
+waypoint 2 m ahead as in ``gazepilot sim``, and the velocity in the yaw-only vehicle frame,
+roll, pitch, camera pitch and camera yaw). Actions are 6 values in [-1, 1]: velocity forward,
+right and down, yaw rate, camera pitch, camera yaw, scaled to the policy's limits.
 """
 
 from __future__ import annotations
