@@ -24,8 +24,7 @@ use crate::attention::{AttentionConfig, ModelSource};
 /// Where `gazepilot run` and `gazepilot record` look for the flight config by default (the
 /// path the deployment guide installs it to).
 pub const DEFAULT_CONFIG_PATH: &str = "/etc/gazepilot/flight.toml";
-use crate::bus::issue::first_issue;
-use crate::bus::{ConfigIssue, Validate};
+use crate::bus::{Checker, ConfigIssue, Validate};
 use crate::camera::CameraConfig;
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
@@ -217,7 +216,7 @@ impl Config {
         let config = Self::parse(&text, path)?;
         config.validate().map_err(|issues| ConfigError::Invalid {
             path: path.to_path_buf(),
-            issues,
+            issues: issues.0,
         })?;
         Ok(config)
     }
@@ -236,115 +235,92 @@ impl Config {
             }
         })
     }
+}
 
-    /// Checks every table through [`Validate`]; returns every problem found (at most one per
-    /// module table whose own validator stops at the first, every problem of `[flight]` and of
-    /// the runtime's tables).
-    pub fn validate(&self) -> Result<(), Vec<ConfigIssue>> {
-        let mut issues = Vec::new();
-        let tables: [(&str, Option<&dyn Validate>); 7] = [
-            ("camera", Some(&self.camera)),
-            ("perception", Some(&self.perception)),
-            ("policy", Some(&self.policy)),
-            ("flight", Some(&self.flight)),
-            ("gimbal", self.gimbal.as_ref().map(|g| g as &dyn Validate)),
-            ("log.rates", Some(&self.log.rates)),
-            ("log.foxglove", Some(&self.log.foxglove)),
-        ];
-        for (at, table) in tables {
-            if let Some(table) = table {
-                table.check(at, &mut issues);
-            }
+impl Validate for Config {
+    /// Every problem of every table, each with its dotted key path.
+    fn check(&self, check: &mut Checker<'_>) {
+        check.table("camera", &self.camera);
+        check.table("attention", &self.attention);
+        check.table("perception", &self.perception);
+        check.table("policy", &self.policy);
+        check.table("flight", &self.flight);
+        if let Some(gimbal) = &self.gimbal {
+            check.table("gimbal", gimbal);
         }
-        self.check_own(&mut issues);
-        if issues.is_empty() {
-            Ok(())
-        } else {
-            Err(issues)
-        }
+        check.table("failsafe", &self.failsafe);
+        check.table("log.rates", &self.log.rates);
+        check.table("log.foxglove", &self.log.foxglove);
+        check.table("runtime", &self.runtime);
     }
+}
 
-    fn check_own(&self, issues: &mut Vec<ConfigIssue>) {
-        let mut reject = |key: &str, value: String, allowed: &str| {
-            issues.push(ConfigIssue::expected(key, value, allowed))
-        };
-        let a = &self.attention;
-        if !(a.dt.is_finite() && a.dt > 0.0 && a.dt <= 100.0) {
-            reject("attention.dt", a.dt.to_string(), "a time step in (0, 100]");
-        }
-        if !(a.heatmap_sigma.is_finite() && a.heatmap_sigma > 0.0 && a.heatmap_sigma <= 1.0) {
-            reject(
-                "attention.heatmap_sigma",
-                a.heatmap_sigma.to_string(),
-                "a fraction of the heatmap width in (0, 1]",
-            );
-        }
-        for (key, side) in [
-            ("attention.heatmap_width", a.heatmap_width),
-            ("attention.heatmap_height", a.heatmap_height),
-        ] {
-            if !(1..=1024).contains(&side) {
-                reject(key, side.to_string(), "an integer in [1, 1024]");
-            }
-        }
-        let f = &self.failsafe;
+impl Validate for AttentionSection {
+    fn check(&self, check: &mut Checker<'_>) {
+        // Comparisons are false for NaN, and infinity is above every bound.
+        let dt_ok = self.dt > 0.0 && self.dt <= 100.0;
+        check.expect(dt_ok, "dt", self.dt, "a time step in (0, 100]");
+        check.expect(
+            self.heatmap_sigma > 0.0 && self.heatmap_sigma <= 1.0,
+            "heatmap_sigma",
+            self.heatmap_sigma,
+            "a fraction of the heatmap width in (0, 1]",
+        );
+        check.range("heatmap_width", self.heatmap_width, 1, 1024);
+        check.range("heatmap_height", self.heatmap_height, 1, 1024);
+    }
+}
+
+impl Validate for FailsafeConfig {
+    fn check(&self, check: &mut Checker<'_>) {
         for (key, ms) in [
-            ("failsafe.camera_max_age_ms", f.camera_max_age_ms),
-            ("failsafe.attention_max_age_ms", f.attention_max_age_ms),
-            ("failsafe.telemetry_max_age_ms", f.telemetry_max_age_ms),
-            (
-                "failsafe.servo_feedback_max_age_ms",
-                f.servo_feedback_max_age_ms,
-            ),
+            ("camera_max_age_ms", self.camera_max_age_ms),
+            ("attention_max_age_ms", self.attention_max_age_ms),
+            ("telemetry_max_age_ms", self.telemetry_max_age_ms),
+            ("servo_feedback_max_age_ms", self.servo_feedback_max_age_ms),
         ] {
-            if !(10..=10_000).contains(&ms) {
-                reject(
-                    key,
-                    ms.to_string(),
-                    "10..=10000 milliseconds (a pilot needs a bounded reaction)",
-                );
-            }
+            check.expect(
+                (10..=10_000).contains(&ms),
+                key,
+                ms,
+                "10..=10000 milliseconds (a pilot needs a bounded reaction)",
+            );
         }
         for (key, ms) in [
-            ("failsafe.action_hold_ms", f.action_hold_ms),
-            ("failsafe.recover_after_ms", f.recover_after_ms),
+            ("action_hold_ms", self.action_hold_ms),
+            ("recover_after_ms", self.recover_after_ms),
         ] {
-            if ms > 60_000 {
-                reject(key, ms.to_string(), "0..=60000 milliseconds");
-            }
+            check.expect(ms <= 60_000, key, ms, "0..=60000 milliseconds");
         }
-        if !(f.supervisor_rate_hz.is_finite() && (10.0..=1000.0).contains(&f.supervisor_rate_hz)) {
-            reject(
-                "failsafe.supervisor_rate_hz",
-                f.supervisor_rate_hz.to_string(),
-                "10..=1000 Hz",
-            );
-        }
-        let r = &self.runtime;
-        if !(r.policy_rate_hz.is_finite() && (1.0..=100.0).contains(&r.policy_rate_hz)) {
-            reject(
-                "runtime.policy_rate_hz",
-                r.policy_rate_hz.to_string(),
-                "1..=100 Hz (the policy was trained at 10 Hz)",
-            );
-        }
-        if r.goal_ned_m
-            .iter()
-            .any(|v| !v.is_finite() || v.abs() > 10_000.0)
-        {
-            reject(
-                "runtime.goal_ned_m",
-                format!("{:?}", r.goal_ned_m),
-                "three finite metres within +-10000",
-            );
-        }
-        if r.realtime_priority > crate::sched::MAX_PRIORITY {
-            reject(
-                "runtime.realtime_priority",
-                r.realtime_priority.to_string(),
-                "0 (off) ..= 90",
-            );
-        }
+        let rate = self.supervisor_rate_hz;
+        let rate_ok = rate.is_finite() && (10.0..=1000.0).contains(&rate);
+        check.expect(rate_ok, "supervisor_rate_hz", rate, "10..=1000 Hz");
+    }
+}
+
+impl Validate for RuntimeConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        let rate = self.policy_rate_hz;
+        check.expect(
+            rate.is_finite() && (1.0..=100.0).contains(&rate),
+            "policy_rate_hz",
+            rate,
+            "1..=100 Hz (the policy was trained at 10 Hz)",
+        );
+        check.expect(
+            self.goal_ned_m
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= 10_000.0),
+            "goal_ned_m",
+            format!("{:?}", self.goal_ned_m),
+            "three finite metres within +-10000",
+        );
+        check.expect(
+            self.realtime_priority <= crate::sched::MAX_PRIORITY,
+            "realtime_priority",
+            self.realtime_priority,
+            "0 (off) ..= 90",
+        );
     }
 }
 
@@ -384,40 +360,6 @@ fn key_path_at(text: &str, offset: usize) -> String {
     table
 }
 
-impl Validate for crate::camera::CameraConfig {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
-        first_issue(at, self.validate(), issues);
-    }
-}
-
-impl Validate for PerceptionConfig {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
-        first_issue(at, self.validate(), issues);
-    }
-}
-
-impl Validate for PolicyConfig {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
-        first_issue(at, self.validate(), issues);
-    }
-}
-
-impl Validate for FlightConfig {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
-        if let Err(found) = FlightConfig::validate_at(self, at) {
-            issues.extend(found.0);
-        }
-    }
-}
-
-impl Validate for GimbalConfig {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
-        if let Err(issue) = GimbalConfig::validate_at(self, at) {
-            issues.push(issue);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -450,23 +392,43 @@ mod tests {
 
     #[test]
     fn every_out_of_range_value_is_reported_with_path_value_and_allowed() {
+        // Several bad values in each table, nested tables included: one pass lists them all.
         let config = parse(
-            "[failsafe]\ncamera_max_age_ms = 5\nsupervisor_rate_hz = 1.0\n\
-             [runtime]\npolicy_rate_hz = 0.0\n[flight]\nsetpoint_rate_hz = 1.0\n\
-             [policy]\nsmoothing = 3.0\n",
+            "[camera.v4l2]\nfps = 0\ncolour_width = 641\n\
+             [attention]\ndt = 0.0\nheatmap_width = 0\n\
+             [perception.depth]\npercentile = 120.0\nmin_valid_fraction = 0.0\n\
+             [perception.occupancy]\nresolution_m = 0.0\n\
+             [policy]\nsmoothing = 3.0\n[policy.limits]\nmax_speed_m_s = -1.0\n\
+             [policy.reactive]\ncruise_speed_m_s = 0.0\n\
+             [flight]\nsetpoint_rate_hz = 1.0\nsystem_id = 0\n\
+             [gimbal]\nport = \"/dev/ttyUSB0\"\nbaud = 7\n[gimbal.pitch]\ndirection = 2\n\
+             [failsafe]\ncamera_max_age_ms = 5\nsupervisor_rate_hz = 1.0\n\
+             [runtime]\npolicy_rate_hz = 0.0\n",
         )
         .unwrap();
         let issues = config.validate().unwrap_err();
-        let keys: Vec<&str> = issues.iter().map(|i| i.key.as_str()).collect();
-        for key in [
-            "failsafe.camera_max_age_ms",
-            "failsafe.supervisor_rate_hz",
-            "runtime.policy_rate_hz",
-            "flight.setpoint_rate_hz",
-            "policy.smoothing",
-        ] {
-            assert!(keys.contains(&key), "{key} missing from {keys:?}");
-        }
+        assert_eq!(
+            issues.keys(),
+            [
+                "camera.v4l2.colour_width",
+                "camera.v4l2.fps",
+                "attention.dt",
+                "attention.heatmap_width",
+                "perception.depth.percentile",
+                "perception.depth.min_valid_fraction",
+                "perception.occupancy.resolution_m",
+                "policy.limits.max_speed_m_s",
+                "policy.smoothing",
+                "policy.reactive.cruise_speed_m_s",
+                "flight.system_id",
+                "flight.setpoint_rate_hz",
+                "gimbal.baud",
+                "gimbal.pitch.direction",
+                "failsafe.camera_max_age_ms",
+                "failsafe.supervisor_rate_hz",
+                "runtime.policy_rate_hz",
+            ]
+        );
         let camera = issues
             .iter()
             .find(|i| i.key == "failsafe.camera_max_age_ms")

@@ -1,6 +1,7 @@
 //! Recording and replay through the public camera API: bit-exact round trips, interrupted
 //! recordings, broken files named in errors, looping and pacing, and the shipped fixture.
 
+use gazepilot::bus::Validate;
 use std::fs;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};

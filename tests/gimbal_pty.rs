@@ -2,6 +2,7 @@
 //! `serialport` open path, real bytes, injected corruption and silence.
 #![cfg(unix)]
 
+use gazepilot::bus::Validate;
 use std::time::{Duration, Instant};
 
 use gazepilot::bus::{latest, LatestReader, LatestWriter, Stamped};

@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use gazepilot::bus::Validate;
 use gazepilot::config::Config;
 use libfuzzer_sys::fuzz_target;
 
@@ -12,7 +13,7 @@ fuzz_target!(|data: &[u8]| {
     };
     if let Ok(config) = Config::parse(text, Path::new("fuzz.toml")) {
         if let Err(issues) = config.validate() {
-            for issue in issues {
+            for issue in issues.iter() {
                 let _ = issue.to_string();
             }
         }

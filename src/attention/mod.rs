@@ -13,6 +13,7 @@ pub use graphs::{
 pub use heatmap::render_heatmap;
 pub use preprocess::Resampler;
 
+use crate::bus::{Checker, Validate};
 use graphs::{Encoded, Graphs};
 use std::sync::Arc;
 use tract_onnx::prelude::*;
@@ -62,36 +63,29 @@ impl Default for AttentionConfig {
     }
 }
 
-impl AttentionConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 100.0) {
-            return Err(format!(
-                "attention.dt = {}: expected a time step in (0, 100]",
-                self.dt
-            ));
-        }
-        if !(self.heatmap_sigma.is_finite()
-            && self.heatmap_sigma > 0.0
-            && self.heatmap_sigma <= 1.0)
-        {
-            return Err(format!(
-                "attention.heatmap_sigma = {}: expected a fraction of the width in (0, 1]",
-                self.heatmap_sigma
-            ));
-        }
-        if !(self.inhibition_radius.is_finite() && (0.0..=16.0).contains(&self.inhibition_radius)) {
-            return Err(format!(
-                "attention.inhibition_radius = {}: expected map cells in [0, 16]",
-                self.inhibition_radius
-            ));
-        }
-        if !(1..=64).contains(&self.inhibition_memory) {
-            return Err(format!(
-                "attention.inhibition_memory = {}: expected a number of fixations in [1, 64]",
-                self.inhibition_memory
-            ));
-        }
-        Ok(())
+impl Validate for AttentionConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        // Comparisons are false for NaN, and infinity is above every bound.
+        let dt_ok = self.dt > 0.0 && self.dt <= 100.0;
+        check.expect(dt_ok, "dt", self.dt, "a time step in (0, 100]");
+        check.expect(
+            self.heatmap_sigma > 0.0 && self.heatmap_sigma <= 1.0,
+            "heatmap_sigma",
+            self.heatmap_sigma,
+            "a fraction of the width in (0, 1]",
+        );
+        check.expect(
+            (0.0..=16.0).contains(&self.inhibition_radius),
+            "inhibition_radius",
+            self.inhibition_radius,
+            "map cells in [0, 16]",
+        );
+        check.expect(
+            (1..=64).contains(&self.inhibition_memory),
+            "inhibition_memory",
+            self.inhibition_memory,
+            "a number of fixations in [1, 64]",
+        );
     }
 }
 
@@ -137,10 +131,10 @@ pub struct GazeLnn {
 impl GazeLnn {
     pub fn load(source: &ModelSource, config: AttentionConfig) -> Result<Self, AttentionError> {
         config
-            .validate()
-            .map_err(|detail| AttentionError::Mismatch {
+            .validate_at("attention")
+            .map_err(|issues| AttentionError::Mismatch {
                 what: "attention config".into(),
-                detail,
+                detail: issues.to_string(),
             })?;
         let graphs = Graphs::load(source)?;
         let meta = graphs.meta.clone();
@@ -427,20 +421,25 @@ mod tests {
             dt: -1.0,
             ..Default::default()
         };
-        assert!(bad.validate().unwrap_err().contains("attention.dt = -1"));
+        let issues = |config: AttentionConfig| config.validate_at("attention").unwrap_err();
+        assert!(issues(bad).to_string().contains("attention.dt = -1"));
         let bad = AttentionConfig {
             heatmap_sigma: 0.0,
             ..Default::default()
         };
-        assert!(bad.validate().unwrap_err().contains("heatmap_sigma"));
+        assert_eq!(issues(bad).keys(), ["attention.heatmap_sigma"]);
         let bad = AttentionConfig {
             inhibition_memory: 0,
             ..Default::default()
         };
-        assert!(bad
-            .validate()
-            .unwrap_err()
-            .contains("inhibition_memory = 0"));
+        assert!(issues(bad).to_string().contains("inhibition_memory = 0"));
+        let two_bad = AttentionConfig {
+            dt: f32::NAN,
+            inhibition_radius: 17.0,
+            ..Default::default()
+        };
+        let keys = ["attention.dt", "attention.inhibition_radius"];
+        assert_eq!(issues(two_bad).keys(), keys, "every issue, not the first");
         assert!(AttentionConfig::default().validate().is_ok());
     }
 }

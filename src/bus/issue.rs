@@ -38,10 +38,16 @@ impl ConfigIssue {
 
     /// Prefixes the key with the path of the enclosing table, e.g. `fx` -> `depth.fx`.
     pub fn within(mut self, parent: &str) -> Self {
-        if !parent.is_empty() {
-            self.key = format!("{parent}.{}", self.key);
-        }
+        self.key = joined(parent, &self.key);
         self
+    }
+}
+
+/// `parent.key`, or `key` at the top level.
+fn joined(parent: &str, key: &str) -> String {
+    match parent.is_empty() {
+        true => key.to_string(),
+        false => format!("{parent}.{key}"),
     }
 }
 
@@ -63,26 +69,149 @@ impl fmt::Display for ConfigIssues {
 
 impl std::error::Error for ConfigIssues {}
 
-/// A config table that checks its own values.
-pub trait Validate {
-    /// Pushes the problems of this table onto `issues`, keys under `at` (where the table sits
-    /// in the file).
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>);
+impl std::ops::Deref for ConfigIssues {
+    type Target = [ConfigIssue];
 
-    /// Every problem, keys under `at`.
-    fn validate_at(&self, at: &str) -> Result<(), ConfigIssues> {
-        let mut issues = Vec::new();
-        self.check(at, &mut issues);
-        match issues.is_empty() {
-            true => Ok(()),
-            false => Err(ConfigIssues(issues)),
-        }
+    fn deref(&self) -> &[ConfigIssue] {
+        &self.0
     }
 }
 
-/// Adapts a validator that stops at its first problem (most module tables).
-pub fn first_issue(at: &str, result: Result<(), ConfigIssue>, issues: &mut Vec<ConfigIssue>) {
-    if let Err(issue) = result {
-        issues.push(issue.within(at));
+impl From<ConfigIssue> for ConfigIssues {
+    fn from(issue: ConfigIssue) -> Self {
+        Self(vec![issue])
+    }
+}
+
+impl ConfigIssues {
+    /// Prefixes every key with the path of the enclosing table.
+    pub fn within(self, parent: &str) -> Self {
+        Self(
+            self.0
+                .into_iter()
+                .map(|issue| issue.within(parent))
+                .collect(),
+        )
+    }
+
+    /// The keys of the issues, in the order found.
+    pub fn keys(&self) -> Vec<&str> {
+        self.0.iter().map(|issue| issue.key.as_str()).collect()
+    }
+}
+
+/// A config table that checks its own values.
+pub trait Validate {
+    /// Reports every problem of this table to `check`.
+    fn check(&self, check: &mut Checker<'_>);
+
+    /// Every problem, keys relative to this table.
+    fn validate(&self) -> Result<(), ConfigIssues> {
+        self.validate_at("")
+    }
+
+    /// Every problem, keys under `at` (where the table sits in the file).
+    fn validate_at(&self, at: &str) -> Result<(), ConfigIssues> {
+        collect(at, |check| self.check(check))
+    }
+}
+
+/// Runs `checks` on a checker for keys under `at`; every issue it reported, or `Ok`.
+pub fn collect(at: &str, checks: impl FnOnce(&mut Checker<'_>)) -> Result<(), ConfigIssues> {
+    let mut issues = Vec::new();
+    checks(&mut Checker::new(at, &mut issues));
+    match issues.is_empty() {
+        true => Ok(()),
+        false => Err(ConfigIssues(issues)),
+    }
+}
+
+/// A value a range check can bound: floats must also be finite.
+pub trait Bounded: Copy + PartialOrd + fmt::Display {
+    /// How an allowed range names its values: "a finite number" or "an integer".
+    const KIND: &'static str;
+    fn is_finite_value(self) -> bool;
+}
+
+macro_rules! bounded {
+    (float: $($f:ty),*; int: $($i:ty),*) => {
+        $(impl Bounded for $f {
+            const KIND: &'static str = "a finite number";
+            fn is_finite_value(self) -> bool { self.is_finite() }
+        })*
+        $(impl Bounded for $i {
+            const KIND: &'static str = "an integer";
+            fn is_finite_value(self) -> bool { true }
+        })*
+    };
+}
+bounded!(float: f32, f64; int: u8, u16, u32, u64, usize);
+
+/// Collects the issues of one table, each key under the table's path. The range checks return
+/// whether the value passed, for checks that depend on it.
+pub struct Checker<'a> {
+    at: String,
+    issues: &'a mut Vec<ConfigIssue>,
+}
+
+impl<'a> Checker<'a> {
+    pub fn new(at: &str, issues: &'a mut Vec<ConfigIssue>) -> Self {
+        Self {
+            at: at.to_string(),
+            issues,
+        }
+    }
+
+    /// Checks a nested table, its keys under `key`.
+    pub fn table(&mut self, key: &str, table: &dyn Validate) {
+        let at = joined(&self.at, key);
+        table.check(&mut Checker::new(&at, self.issues));
+    }
+
+    pub fn reject(&mut self, key: &str, value: impl fmt::Display, allowed: impl Into<String>) {
+        self.issues
+            .push(ConfigIssue::new(key, value, allowed).within(&self.at));
+    }
+
+    /// Rejects `value` unless `ok`, saying "expected `what`".
+    pub fn expect(
+        &mut self,
+        ok: bool,
+        key: &str,
+        value: impl fmt::Display,
+        what: impl fmt::Display,
+    ) -> bool {
+        if !ok {
+            self.reject(key, value, format!("expected {what}"));
+        }
+        ok
+    }
+
+    /// `value` in `[min, max]` (and finite).
+    pub fn range<T: Bounded>(&mut self, key: &str, value: T, min: T, max: T) -> bool {
+        let ok = value.is_finite_value() && min <= value && value <= max;
+        self.expect(ok, key, value, format!("{} in [{min}, {max}]", T::KIND))
+    }
+
+    /// `value` in `(0, max]` (and finite).
+    pub fn positive<T: Bounded + Default>(&mut self, key: &str, value: T, max: T) -> bool {
+        self.above(key, value, None, T::default(), max)
+    }
+
+    /// `value` in `(floor, max]`, the floor another key's value when `floor_key` names it.
+    pub fn above<T: Bounded>(
+        &mut self,
+        key: &str,
+        value: T,
+        floor_key: Option<&str>,
+        floor: T,
+        max: T,
+    ) -> bool {
+        let ok = value.is_finite_value() && floor < value && value <= max;
+        let floor = match floor_key {
+            Some(name) => format!("{name} = {floor}"),
+            None => floor.to_string(),
+        };
+        self.expect(ok, key, value, format!("{} in ({floor}, {max}]", T::KIND))
     }
 }

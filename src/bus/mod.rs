@@ -7,5 +7,5 @@
 pub mod issue;
 pub mod latest;
 
-pub use issue::{ConfigIssue, ConfigIssues, Validate};
+pub use issue::{collect, Bounded, Checker, ConfigIssue, ConfigIssues, Validate};
 pub use latest::{latest, LatestReader, LatestWriter, Stamped};

@@ -34,7 +34,8 @@ use serde::{Deserialize, Serialize};
 use super::replay::{ReplayOptions, ReplaySource};
 use super::v4l2::{V4l2Options, V4l2Source, V4l2StreamRequest};
 use super::{CameraError, CameraSource, Clock};
-use crate::perception::{check_positive, CameraModelConfig, ConfigIssue};
+use crate::bus::{Checker, Validate};
+use crate::perception::CameraModelConfig;
 
 /// Largest image side accepted (far above any D455 mode, low enough to catch typos).
 const MAX_SIDE: u32 = 8192;
@@ -135,68 +136,46 @@ pub struct ReplayConfig {
     pub pacing: Pacing,
 }
 
-fn check_side(key: &str, value: u32) -> Result<(), ConfigIssue> {
-    if value == 0 || value > MAX_SIDE {
-        return Err(ConfigIssue::expected(
-            key,
-            value,
-            format!("an integer in [1, {MAX_SIDE}]"),
-        ));
-    }
-    Ok(())
-}
-
-impl V4l2Config {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
+impl Validate for V4l2Config {
+    fn check(&self, check: &mut Checker<'_>) {
         for (key, path) in [
             ("colour_device", &self.colour_device),
             ("depth_device", &self.depth_device),
         ] {
-            if path.as_os_str().is_empty() {
-                return Err(ConfigIssue::expected(
-                    key,
-                    "\"\"",
-                    "a V4L2 device path such as /dev/video0",
-                ));
-            }
+            let named = !path.as_os_str().is_empty();
+            check.expect(named, key, "\"\"", "a V4L2 device path such as /dev/video0");
         }
-        if self.colour_device == self.depth_device {
-            return Err(ConfigIssue::expected(
-                "depth_device",
-                format!("{:?}", self.depth_device.display().to_string()),
-                "a different node from colour_device (the D455 streams colour and depth on separate nodes)",
-            ));
-        }
-        check_side("colour_width", self.colour_width)?;
-        if !self.colour_width.is_multiple_of(2) {
-            return Err(ConfigIssue::expected(
+        check.expect(
+            self.colour_device != self.depth_device,
+            "depth_device",
+            format!("{:?}", self.depth_device.display().to_string()),
+            "a different node from colour_device (the D455 streams colour and depth on separate nodes)",
+        );
+        if check.range("colour_width", self.colour_width, 1, MAX_SIDE) {
+            check.expect(
+                self.colour_width.is_multiple_of(2),
                 "colour_width",
                 self.colour_width,
                 "an even width (YUYV packs two pixels in four bytes)",
-            ));
+            );
         }
-        check_side("colour_height", self.colour_height)?;
-        check_side("depth_width", self.depth_width)?;
-        check_side("depth_height", self.depth_height)?;
-        if self.fps == 0 || self.fps > MAX_FPS {
-            return Err(ConfigIssue::expected(
-                "fps",
-                self.fps,
-                format!("an integer in [1, {MAX_FPS}]"),
-            ));
-        }
-        check_positive("depth_unit_mm", self.depth_unit_mm, 100.0)?;
-        let frame_ms = 1000 / u64::from(self.fps);
-        if self.timeout_ms < frame_ms || self.timeout_ms > 60_000 {
-            return Err(ConfigIssue::expected(
+        check.range("colour_height", self.colour_height, 1, MAX_SIDE);
+        check.range("depth_width", self.depth_width, 1, MAX_SIDE);
+        check.range("depth_height", self.depth_height, 1, MAX_SIDE);
+        check.positive("depth_unit_mm", self.depth_unit_mm, 100.0);
+        if check.range("fps", self.fps, 1, MAX_FPS) {
+            let frame_ms = 1000 / u64::from(self.fps);
+            check.expect(
+                (frame_ms..=60_000).contains(&self.timeout_ms),
                 "timeout_ms",
                 self.timeout_ms,
                 format!("an integer in [{frame_ms}, 60000] (at least one frame period)"),
-            ));
+            );
         }
-        Ok(())
     }
+}
 
+impl V4l2Config {
     /// The options [`V4l2Source::open`] takes.
     pub fn options(&self, model: Option<CameraModelConfig>) -> V4l2Options {
         V4l2Options {
@@ -220,11 +199,6 @@ impl V4l2Config {
 }
 
 impl ReplayConfig {
-    /// `dir` may stay empty unless replay is the chosen source (see [`CameraConfig::validate`]).
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        Ok(())
-    }
-
     pub fn options(&self) -> ReplayOptions {
         ReplayOptions {
             looping: self.looping,
@@ -233,23 +207,21 @@ impl ReplayConfig {
     }
 }
 
-impl CameraConfig {
-    /// Checks the table (keys relative to it: `v4l2.fps`, `replay.dir`). Only the chosen
-    /// source's table is checked, so a config may keep an unused table half-filled.
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
+impl Validate for CameraConfig {
+    /// Keys relative to the table (`v4l2.fps`, `replay.dir`). Only the chosen source's table is
+    /// checked, so a config may keep an unused table half-filled.
+    fn check(&self, check: &mut Checker<'_>) {
         match self.source {
-            SourceKind::V4l2 => self.v4l2.validate().map_err(|e| e.within("v4l2")),
+            SourceKind::V4l2 => check.table("v4l2", &self.v4l2),
             SourceKind::Replay => {
-                if self.replay.dir.as_os_str().is_empty() {
-                    return Err(ConfigIssue::expected(
-                        "replay.dir",
-                        "\"\"",
-                        "the directory of a recording (written by `gazepilot record`) when source = \"replay\"",
-                    ));
-                }
-                self.replay.validate().map_err(|e| e.within("replay"))
+                check.expect(
+                    !self.replay.dir.as_os_str().is_empty(),
+                    "replay.dir",
+                    "\"\"",
+                    "the directory of a recording (written by `gazepilot record`) when source = \"replay\"",
+                );
             }
-            SourceKind::Sim => Ok(()),
+            SourceKind::Sim => {}
         }
     }
 }
@@ -322,36 +294,39 @@ mod tests {
     #[test]
     fn out_of_range_values_name_key_value_and_allowed() {
         let err = parse("[v4l2]\nfps = 0\n").validate().unwrap_err();
-        assert_eq!((err.key.as_str(), err.value.as_str()), ("v4l2.fps", "0"));
-        assert!(err.allowed.contains("[1, 300]"), "{err}");
+        assert_eq!(
+            (err[0].key.as_str(), err[0].value.as_str()),
+            ("v4l2.fps", "0")
+        );
+        assert!(err[0].allowed.contains("[1, 300]"), "{err}");
 
         let err = parse("[v4l2]\ncolour_width = 641\n")
             .validate()
             .unwrap_err();
-        assert_eq!(err.key, "v4l2.colour_width");
-        assert!(err.allowed.contains("even"), "{err}");
+        assert_eq!(err[0].key, "v4l2.colour_width");
+        assert!(err[0].allowed.contains("even"), "{err}");
 
         let err = parse("[v4l2]\ndepth_unit_mm = -1.0\n")
             .validate()
             .unwrap_err();
-        assert_eq!(err.key, "v4l2.depth_unit_mm");
+        assert_eq!(err[0].key, "v4l2.depth_unit_mm");
 
         let err = parse("[v4l2]\ndepth_device = \"/dev/video4\"\n")
             .validate()
             .unwrap_err();
-        assert_eq!(err.key, "v4l2.depth_device");
+        assert_eq!(err[0].key, "v4l2.depth_device");
 
         let err = parse("[v4l2]\nfps = 30\ntimeout_ms = 10\n")
             .validate()
             .unwrap_err();
-        assert_eq!(err.key, "v4l2.timeout_ms");
-        assert!(err.allowed.contains("[33, 60000]"), "{err}");
+        assert_eq!(err[0].key, "v4l2.timeout_ms");
+        assert!(err[0].allowed.contains("[33, 60000]"), "{err}");
     }
 
     #[test]
     fn replay_needs_a_directory_only_when_chosen() {
         let err = parse("source = \"replay\"\n").validate().unwrap_err();
-        assert_eq!(err.key, "replay.dir");
+        assert_eq!(err[0].key, "replay.dir");
         // An unused bad v4l2 table does not block a replay.
         parse("source = \"replay\"\n[replay]\ndir = \"x\"\n[v4l2]\nfps = 0\n")
             .validate()

@@ -211,7 +211,7 @@ pub enum CameraError {
     #[error("recording to {}: {message}", path.display())]
     Record { path: PathBuf, message: String },
     #[error("camera config: {0}")]
-    Config(#[from] crate::perception::ConfigIssue),
+    Config(#[from] crate::bus::ConfigIssues),
     #[error("{0}")]
     Unsupported(String),
 }

@@ -31,6 +31,7 @@
 //! recorded sequence number relative to the first frame, continued across passes. See
 //! [`Pacing`] for real-time and lock-step replay.
 
+use crate::bus::Validate;
 use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
@@ -283,8 +284,8 @@ fn read_meta(path: &Path) -> Result<RecordingMeta, CameraError> {
     }
     if let Some(model) = &info.model {
         model
-            .validate()
-            .map_err(|e| meta_error(e.within("source.model").to_string()))?;
+            .validate_at("source.model")
+            .map_err(|e| meta_error(e.to_string()))?;
     }
     Ok(meta)
 }

@@ -146,6 +146,7 @@ impl CameraSource for SyntheticSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bus::Validate;
 
     #[test]
     fn pattern_has_the_documented_content() {

@@ -1,12 +1,11 @@
 //! The `[flight]` section of the config: where PX4 is, who we are, how fast we stream, and what
 //! the companion is allowed to do on its own (by default nothing: the pilot switches).
 
-use std::fmt;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use super::telemetry::px4_mode;
-use crate::bus::{ConfigIssue, ConfigIssues};
+use crate::bus::{Bounded, Checker, ConfigIssue, Validate};
 use serde::{Deserialize, Serialize};
 
 /// The companion link to PX4.
@@ -198,99 +197,76 @@ impl ConnectionSpec {
     }
 }
 
-/// Collects errors under a key prefix.
-struct Checker<'a> {
-    prefix: &'a str,
-    errors: Vec<ConfigIssue>,
+/// `value` in `[min, max]`, the allowed range written as `min..=max` and why.
+fn range_why<T: Bounded>(
+    check: &mut Checker<'_>,
+    key: &str,
+    value: T,
+    [min, max]: [T; 2],
+    why: &str,
+) {
+    let ok = value.is_finite_value() && min <= value && value <= max;
+    check.expect(ok, key, value, format!("{min}..={max} {why}"));
 }
 
-impl Checker<'_> {
-    fn reject(&mut self, key: &str, value: impl fmt::Display, allowed: impl Into<String>) {
-        self.errors.push(ConfigIssue::new(
-            format!("{}.{key}", self.prefix),
-            value,
-            allowed,
-        ));
-    }
-
-    fn range_f64(&mut self, key: &str, value: f64, min: f64, max: f64, why: &str) {
-        if !(value.is_finite() && value >= min && value <= max) {
-            self.reject(key, value, format!("expected {min}..={max} {why}"));
-        }
-    }
-
-    fn range_u64(&mut self, key: &str, value: u64, min: u64, max: u64, why: &str) {
-        if !(min..=max).contains(&value) {
-            self.reject(key, value, format!("expected {min}..={max} {why}"));
-        }
-    }
-
-    fn nonzero_id(&mut self, key: &str, value: u8) {
-        if value == 0 {
-            self.reject(key, value, "expected 1..=255 (0 is MAVLink's broadcast id)");
-        }
-    }
+fn nonzero_id(check: &mut Checker<'_>, key: &str, value: u8) {
+    check.expect(
+        value != 0,
+        key,
+        value,
+        "1..=255 (0 is MAVLink's broadcast id)",
+    );
 }
 
-impl FlightConfig {
-    /// Checks every value; errors name keys under `flight.`.
-    pub fn validate(&self) -> Result<(), ConfigIssues> {
-        self.validate_at("flight")
-    }
-
-    /// Checks every value; errors name keys under `prefix` (where the section sits in the file).
-    pub fn validate_at(&self, prefix: &str) -> Result<(), ConfigIssues> {
-        let mut check = Checker {
-            prefix,
-            errors: Vec::new(),
-        };
+impl Validate for FlightConfig {
+    fn check(&self, check: &mut Checker<'_>) {
         if let Err(why) = ConnectionSpec::parse(&self.connection) {
             check.reject("connection", format!("{:?}", self.connection), why);
         }
-        check.nonzero_id("system_id", self.system_id);
-        check.nonzero_id("component_id", self.component_id);
-        check.nonzero_id("target_system", self.target_system);
-        check.nonzero_id("target_component", self.target_component);
-        check.range_f64(
+        nonzero_id(check, "system_id", self.system_id);
+        nonzero_id(check, "component_id", self.component_id);
+        nonzero_id(check, "target_system", self.target_system);
+        nonzero_id(check, "target_component", self.target_component);
+        range_why(
+            check,
             "setpoint_rate_hz",
             self.setpoint_rate_hz,
-            10.0,
-            100.0,
+            [10.0, 100.0],
             "Hz (PX4 needs a steady stream; below 10 Hz the policy's hand-off gets choppy)",
         );
-        check.range_u64(
+        range_why(
+            check,
             "heartbeat_timeout_ms",
             self.heartbeat_timeout_ms,
-            1100,
-            10_000,
+            [1100, 10_000],
             "ms (PX4 sends heartbeats at 1 Hz, so less than 1.1 s would flap)",
         );
-        check.range_u64(
+        range_why(
+            check,
             "command_timeout_ms",
             self.command_timeout_ms,
-            50,
-            5_000,
+            [50, 5_000],
             "ms (how long a velocity command may be reused before hold)",
         );
-        check.range_u64(
+        range_why(
+            check,
             "engage_after_ms",
             self.engage_after_ms,
-            500,
-            60_000,
+            [500, 60_000],
             "ms (PX4 rejects offboard until setpoints have been streaming)",
         );
-        check.range_u64(
+        range_why(
+            check,
             "command_ack_timeout_ms",
             self.command_ack_timeout_ms,
-            50,
-            5_000,
+            [50, 5_000],
             "ms",
         );
-        check.range_u64(
+        range_why(
+            check,
             "hand_back_timeout_ms",
             self.hand_back_timeout_ms,
-            100,
-            10_000,
+            [100, 10_000],
             "ms (how long a stop waits for PX4 to take the vehicle back)",
         );
         if self.realtime_priority > crate::sched::MAX_PRIORITY {
@@ -335,15 +311,12 @@ impl FlightConfig {
             ),
         ];
         for (key, hz) in rates {
-            check.range_f64(key, hz, 0.0, 250.0, "Hz (0 keeps PX4's own rate)");
-        }
-        if check.errors.is_empty() {
-            Ok(())
-        } else {
-            Err(ConfigIssues(check.errors))
+            range_why(check, key, hz, [0.0, 250.0], "Hz (0 keeps PX4's own rate)");
         }
     }
+}
 
+impl FlightConfig {
     /// The parsed connection string (call after [`validate`](Self::validate)).
     pub fn connection_spec(&self) -> Result<ConnectionSpec, ConfigIssue> {
         ConnectionSpec::parse(&self.connection).map_err(|allowed| ConfigIssue {
@@ -377,7 +350,7 @@ mod tests {
     #[test]
     fn defaults_are_valid_and_do_not_arm_or_engage() {
         let config = FlightConfig::default();
-        config.validate().unwrap();
+        config.validate_at("flight").unwrap();
         assert!(!config.allow_arm && !config.allow_offboard);
     }
 
@@ -415,11 +388,11 @@ mod tests {
             PathBuf::from("/etc/gazepilot/mavlink.key")
         );
         assert_eq!(signing.link_id, 1);
-        assert!(on.validate().is_ok());
+        assert!(on.validate_at("flight").is_ok());
         let error = toml::from_str::<FlightConfig>("[signing]\nlink_id = 2").unwrap_err();
         assert!(error.to_string().contains("key_file"), "{error}");
         let empty: FlightConfig = toml::from_str("[signing]\nkey_file = \"\"").unwrap();
-        let issues = empty.validate().unwrap_err().0;
+        let issues = empty.validate_at("flight").unwrap_err().0;
         assert_eq!(issues[0].key, "flight.signing.key_file");
     }
 
@@ -467,7 +440,7 @@ mod tests {
             ..FlightConfig::default()
         };
         assert_eq!(
-            config.validate().unwrap_err().0[0].key,
+            config.validate_at("flight").unwrap_err().0[0].key,
             "flight.setpoint_rate_hz"
         );
     }
@@ -478,7 +451,7 @@ mod tests {
             allow_arm: true,
             ..FlightConfig::default()
         };
-        let errors = config.validate().unwrap_err().0;
+        let errors = config.validate_at("flight").unwrap_err().0;
         assert_eq!(errors[0].key, "flight.allow_arm");
     }
 
@@ -573,7 +546,7 @@ mod tests {
             connection: "tcp:1.2.3.4:5".into(),
             ..FlightConfig::default()
         };
-        let error = &config.validate().unwrap_err().0[0];
+        let error = &config.validate_at("flight").unwrap_err().0[0];
         assert_eq!(error.key, "flight.connection");
         assert!(error.value.contains("tcp:1.2.3.4:5"));
         assert!(error.allowed.contains("udpin:HOST:PORT"), "{error}");

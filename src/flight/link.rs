@@ -18,6 +18,7 @@
 //! `[flight] on_exit` mode until PX4 has taken the vehicle or `hand_back_timeout_ms` passed, while
 //! the rx thread keeps reading PX4's answer; only then do both threads end.
 
+use crate::bus::Validate;
 use std::io;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -222,7 +223,7 @@ pub struct FlightLink {
 impl FlightLink {
     /// Validates `config`, opens the connection and starts the rx and tx threads.
     pub fn start(config: &FlightConfig, io: LinkIo) -> Result<Self, LinkError> {
-        config.validate()?;
+        config.validate_at("flight")?;
         let spec = config
             .connection_spec()
             .map_err(|e| ConfigIssues(vec![e]))?;

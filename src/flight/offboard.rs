@@ -497,6 +497,7 @@ impl OffboardController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bus::Validate;
     use crate::flight::telemetry::px4_mode;
     use mavlink::dialects::common::COMMAND_LONG_DATA;
 

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use super::scs::{MAX_SERVO_ID, POSITION_MAX};
-use crate::bus::ConfigIssue;
+use crate::bus::{Checker, Validate};
 
 /// SCS servos turn about 300 degrees over their 1024 position counts.
 pub const SCS_COUNTS_PER_DEGREE: f64 = 1024.0 / 300.0;
@@ -92,53 +92,51 @@ impl AxisConfig {
             limit_deg: raw.limit_deg.unwrap_or(limit_deg),
         }
     }
+}
 
-    fn validate(&self, key: &str) -> Result<(), ConfigIssue> {
-        let at = |field: &str| format!("{key}.{field}");
-        if self.servo_id > MAX_SERVO_ID {
-            return Err(ConfigIssue::new(
-                at("servo_id"),
-                self.servo_id,
-                format!("expected a servo id in 0..={MAX_SERVO_ID} (254 is broadcast)"),
-            ));
-        }
-        if self.offset_counts > POSITION_MAX {
-            return Err(ConfigIssue::new(
-                at("offset_counts"),
-                self.offset_counts,
-                format!("expected raw counts in 0..={POSITION_MAX}"),
-            ));
-        }
-        if self.direction != 1 && self.direction != -1 {
-            return Err(ConfigIssue::new(
-                at("direction"),
-                self.direction,
-                "expected 1 or -1 (-1 when the servo is mounted reversed)",
-            ));
-        }
-        if !(self.counts_per_degree.is_finite() && (0.5..=20.0).contains(&self.counts_per_degree)) {
-            return Err(ConfigIssue::new(
-                at("counts_per_degree"),
-                self.counts_per_degree,
-                format!("expected 0.5..=20 (SCS: 1024 counts over 300 deg = {SCS_COUNTS_PER_DEGREE:.4})"),
-            ));
+impl Validate for AxisConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.expect(
+            self.servo_id <= MAX_SERVO_ID,
+            "servo_id",
+            self.servo_id,
+            format!("a servo id in 0..={MAX_SERVO_ID} (254 is broadcast)"),
+        );
+        let offset_ok = check.expect(
+            self.offset_counts <= POSITION_MAX,
+            "offset_counts",
+            self.offset_counts,
+            format!("raw counts in 0..={POSITION_MAX}"),
+        );
+        check.expect(
+            self.direction == 1 || self.direction == -1,
+            "direction",
+            self.direction,
+            "1 or -1 (-1 when the servo is mounted reversed)",
+        );
+        let scale_ok = check.expect(
+            self.counts_per_degree.is_finite() && (0.5..=20.0).contains(&self.counts_per_degree),
+            "counts_per_degree",
+            self.counts_per_degree,
+            format!("0.5..=20 (SCS: 1024 counts over 300 deg = {SCS_COUNTS_PER_DEGREE:.4})"),
+        );
+        if !(offset_ok && scale_ok) {
+            return;
         }
         // The soft limits must map inside the servo's range, or clamping would silently
         // shrink them on one side.
         let headroom = f64::from(self.offset_counts.min(POSITION_MAX - self.offset_counts));
         let max_limit = headroom / self.counts_per_degree;
-        if !(self.limit_deg.is_finite() && self.limit_deg > 0.0 && self.limit_deg <= max_limit) {
-            return Err(ConfigIssue::new(
-                at("limit_deg"),
-                self.limit_deg,
-                format!(
-                    "expected 0 < limit_deg <= {max_limit:.1} (the servo range reachable from \
-                     offset_counts = {} at {} counts/deg)",
-                    self.offset_counts, self.counts_per_degree
-                ),
-            ));
-        }
-        Ok(())
+        check.expect(
+            self.limit_deg.is_finite() && self.limit_deg > 0.0 && self.limit_deg <= max_limit,
+            "limit_deg",
+            self.limit_deg,
+            format!(
+                "0 < limit_deg <= {max_limit:.1} (the servo range reachable from \
+                 offset_counts = {} at {} counts/deg)",
+                self.offset_counts, self.counts_per_degree
+            ),
+        );
     }
 }
 
@@ -185,74 +183,64 @@ impl GimbalConfig {
     pub fn period(&self) -> std::time::Duration {
         std::time::Duration::from_secs_f64(1.0 / self.rate_hz.clamp(MIN_RATE_HZ, MAX_RATE_HZ))
     }
+}
 
-    /// Checks every range, naming keys under `gimbal.`.
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        self.validate_at("gimbal")
-    }
-
-    /// Checks every range, naming keys under `prefix.` (for a section mounted elsewhere).
-    pub fn validate_at(&self, prefix: &str) -> Result<(), ConfigIssue> {
-        let at = |field: &str| format!("{prefix}.{field}");
-        if self.port.as_os_str().is_empty() {
-            return Err(ConfigIssue::new(
-                at("port"),
-                "\"\"",
-                "expected the serial device path, e.g. /dev/ttyUSB0",
-            ));
-        }
-        if !SCS_BAUD_RATES.contains(&self.baud) {
-            return Err(ConfigIssue::new(
-                at("baud"),
-                self.baud,
-                format!("expected a baud rate SCS servos support: {SCS_BAUD_RATES:?}"),
-            ));
-        }
-        if !(self.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz)) {
-            return Err(ConfigIssue::new(
-                at("rate_hz"),
-                self.rate_hz,
-                format!("expected {MIN_RATE_HZ}..={MAX_RATE_HZ} Hz"),
-            ));
-        }
-        // Both reads must fit one cycle even when both servos are silent.
-        let period_ms = 1000.0 / self.rate_hz;
-        let max_read_timeout = (period_ms / 2.0).floor() as u64;
-        if self.read_timeout_ms == 0 || self.read_timeout_ms > max_read_timeout {
-            return Err(ConfigIssue::new(
-                at("read_timeout_ms"),
+impl Validate for GimbalConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.expect(
+            !self.port.as_os_str().is_empty(),
+            "port",
+            "\"\"",
+            "the serial device path, e.g. /dev/ttyUSB0",
+        );
+        check.expect(
+            SCS_BAUD_RATES.contains(&self.baud),
+            "baud",
+            self.baud,
+            format!("a baud rate SCS servos support: {SCS_BAUD_RATES:?}"),
+        );
+        let rate_ok = check.expect(
+            self.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz),
+            "rate_hz",
+            self.rate_hz,
+            format!("{MIN_RATE_HZ}..={MAX_RATE_HZ} Hz"),
+        );
+        if rate_ok {
+            // Both reads must fit one cycle even when both servos are silent.
+            let period_ms = 1000.0 / self.rate_hz;
+            let max_read_timeout = (period_ms / 2.0).floor() as u64;
+            check.expect(
+                (1..=max_read_timeout).contains(&self.read_timeout_ms),
+                "read_timeout_ms",
                 self.read_timeout_ms,
                 format!(
-                    "expected 1..={max_read_timeout} ms (two reads must fit one cycle of \
+                    "1..={max_read_timeout} ms (two reads must fit one cycle of \
                      {period_ms:.1} ms at rate_hz = {})",
                     self.rate_hz
                 ),
-            ));
-        }
-        let min_servo_timeout = (2.0 * period_ms).ceil() as u64;
-        if !(min_servo_timeout..=10_000).contains(&self.servo_timeout_ms) {
-            return Err(ConfigIssue::new(
-                at("servo_timeout_ms"),
+            );
+            let min_servo_timeout = (2.0 * period_ms).ceil() as u64;
+            check.expect(
+                (min_servo_timeout..=10_000).contains(&self.servo_timeout_ms),
+                "servo_timeout_ms",
                 self.servo_timeout_ms,
                 format!(
-                    "expected {min_servo_timeout}..=10000 ms (at least two cycles, so one lost \
+                    "{min_servo_timeout}..=10000 ms (at least two cycles, so one lost \
                      reply is not a fault)"
                 ),
-            ));
+            );
         }
-        self.yaw.validate(&at("yaw"))?;
-        self.pitch.validate(&at("pitch"))?;
-        if self.yaw.servo_id == self.pitch.servo_id {
-            return Err(ConfigIssue::new(
-                at("pitch.servo_id"),
-                self.pitch.servo_id,
-                format!(
-                    "expected an id different from {}.yaw.servo_id = {} (one bus, two servos)",
-                    prefix, self.yaw.servo_id
-                ),
-            ));
-        }
-        Ok(())
+        check.table("yaw", &self.yaw);
+        check.table("pitch", &self.pitch);
+        check.expect(
+            self.yaw.servo_id != self.pitch.servo_id,
+            "pitch.servo_id",
+            self.pitch.servo_id,
+            format!(
+                "an id different from yaw.servo_id = {} (one bus, two servos)",
+                self.yaw.servo_id
+            ),
+        );
     }
 }
 
@@ -354,7 +342,7 @@ mod tests {
         assert_eq!(config.yaw.limit_deg, 45.0);
         assert_eq!(config.pitch.limit_deg, 60.0);
         assert_eq!(config, GimbalConfig::with_port("/dev/ttyUSB0"));
-        config.validate().unwrap();
+        config.validate_at("gimbal").unwrap();
     }
 
     /// The section as `firmware-config/flight.toml` carries it (kept in step with the report
@@ -389,7 +377,7 @@ limit_deg = 60.0
             gimbal: GimbalConfig,
         }
         let flight: Flight = toml::from_str(FLIGHT_SAMPLE).unwrap();
-        flight.gimbal.validate().unwrap();
+        flight.gimbal.validate_at("gimbal").unwrap();
         assert_eq!(flight.gimbal.port, PathBuf::from("/dev/ttyUSB0"));
         assert_eq!(flight.gimbal.pitch.limit_deg, 60.0);
         assert_eq!(flight.gimbal.yaw.servo_id, 1);
@@ -404,7 +392,7 @@ limit_deg = 60.0
         assert_eq!(config.pitch.direction, -1);
         assert_eq!(config.pitch.servo_id, 2);
         assert_eq!(config.pitch.limit_deg, 60.0);
-        config.validate().unwrap();
+        config.validate_at("gimbal").unwrap();
     }
 
     #[test]
@@ -444,10 +432,10 @@ limit_deg = 60.0
         for (snippet, key, value) in cases {
             let text = format!("port = \"/dev/ttyUSB0\"\n{snippet}\n");
             let config = parse(&text).unwrap();
-            let err = config.validate().unwrap_err();
-            assert_eq!(err.key, key, "{snippet}");
-            assert_eq!(err.value, value, "{snippet}");
-            assert!(err.allowed.starts_with("expected"), "{err}");
+            let err = config.validate_at("gimbal").unwrap_err();
+            assert_eq!(err[0].key, key, "{snippet}");
+            assert_eq!(err[0].value, value, "{snippet}");
+            assert!(err[0].allowed.starts_with("expected"), "{err}");
             assert!(err.to_string().starts_with(&format!("{key} = {value}")));
         }
     }
@@ -457,11 +445,11 @@ limit_deg = 60.0
         let mut config = GimbalConfig::with_port("/dev/ttyUSB0");
         // From offset 100 only 100 counts (about 29 deg) remain below.
         config.pitch.offset_counts = 100;
-        let err = config.validate().unwrap_err();
-        assert_eq!(err.key, "gimbal.pitch.limit_deg");
-        assert!(err.allowed.contains("29.3"), "{err}");
+        let err = config.validate_at("gimbal").unwrap_err();
+        assert_eq!(err[0].key, "gimbal.pitch.limit_deg");
+        assert!(err[0].allowed.contains("29.3"), "{err}");
         config.pitch.limit_deg = 29.0;
-        config.validate().unwrap();
+        config.validate_at("gimbal").unwrap();
     }
 
     #[test]

@@ -532,6 +532,7 @@ impl GimbalThread {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bus::Validate;
     use crate::gimbal::emulator::{Fault as BusFault, LoopbackPort, ServoBusEmulator};
 
     fn driver() -> GimbalDriver<LoopbackPort> {

@@ -7,7 +7,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{check_positive, check_range, ConfigIssue};
+use crate::bus::{Checker, Validate};
 
 /// Largest image side accepted from a config: far above any D455 mode, low enough to catch typos.
 const MAX_IMAGE_SIDE: u32 = 8192;
@@ -89,23 +89,19 @@ impl PinholeIntrinsics {
     pub fn horizontal_fov_rad(&self) -> f32 {
         2.0 * (self.width as f32 / (2.0 * self.fx)).atan()
     }
+}
 
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        for (key, side) in [("width", self.width), ("height", self.height)] {
-            if side == 0 || side > MAX_IMAGE_SIDE {
-                return Err(ConfigIssue::expected(
-                    key,
-                    side,
-                    format!("an integer in [1, {MAX_IMAGE_SIDE}]"),
-                ));
-            }
+impl Validate for PinholeIntrinsics {
+    fn check(&self, check: &mut Checker<'_>) {
+        let sides_ok = check.range("width", self.width, 1, MAX_IMAGE_SIDE)
+            & check.range("height", self.height, 1, MAX_IMAGE_SIDE);
+        if sides_ok {
+            let max_focal = 100.0 * self.width.max(self.height) as f32;
+            check.positive("fx", self.fx, max_focal);
+            check.positive("fy", self.fy, max_focal);
+            check.range("cx", self.cx, -0.5, self.width as f32 - 0.5);
+            check.range("cy", self.cy, -0.5, self.height as f32 - 0.5);
         }
-        let max_focal = 100.0 * self.width.max(self.height) as f32;
-        check_positive("fx", self.fx, max_focal)?;
-        check_positive("fy", self.fy, max_focal)?;
-        check_range("cx", self.cx, -0.5, self.width as f32 - 0.5)?;
-        check_range("cy", self.cy, -0.5, self.height as f32 - 0.5)?;
-        Ok(())
     }
 }
 
@@ -148,28 +144,25 @@ impl ExtrinsicsConfig {
             UnitQuaternion::from_rotation_matrix(&rotation),
         )
     }
+}
 
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
+impl Validate for ExtrinsicsConfig {
+    fn check(&self, check: &mut Checker<'_>) {
         let m = self.matrix();
         let orthogonality_error = (m * m.transpose() - Matrix3::identity()).abs().max();
         let determinant = m.determinant();
-        if !orthogonality_error.is_finite() || orthogonality_error > 1e-3 || determinant <= 0.0 {
-            return Err(ConfigIssue::expected(
-                "rotation",
-                format!(
-                    "{:?} (|R R^T - I| = {orthogonality_error:.2e}, det = {determinant:.4})",
-                    self.rotation
-                ),
-                "a proper rotation matrix (R R^T = I within 1e-3, det = +1)",
-            ));
+        check.expect(
+            orthogonality_error.is_finite() && orthogonality_error <= 1e-3 && determinant > 0.0,
+            "rotation",
+            format!(
+                "{:?} (|R R^T - I| = {orthogonality_error:.2e}, det = {determinant:.4})",
+                self.rotation
+            ),
+            "a proper rotation matrix (R R^T = I within 1e-3, det = +1)",
+        );
+        for (axis, value) in self.translation_m.into_iter().enumerate() {
+            check.range(&format!("translation_m[{axis}]"), value, -1.0, 1.0);
         }
-        for (axis, value) in ["translation_m[0]", "translation_m[1]", "translation_m[2]"]
-            .iter()
-            .zip(self.translation_m)
-        {
-            check_range(axis, value, -1.0, 1.0)?;
-        }
-        Ok(())
     }
 }
 
@@ -195,13 +188,11 @@ impl Default for CameraModelConfig {
     }
 }
 
-impl CameraModelConfig {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        self.depth.validate().map_err(|e| e.within("depth"))?;
-        self.colour.validate().map_err(|e| e.within("colour"))?;
-        self.depth_to_colour
-            .validate()
-            .map_err(|e| e.within("depth_to_colour"))
+impl Validate for CameraModelConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.table("depth", &self.depth);
+        check.table("colour", &self.colour);
+        check.table("depth_to_colour", &self.depth_to_colour);
     }
 }
 
@@ -291,25 +282,25 @@ mod tests {
         let mut cam = PinholeIntrinsics::D455_DEPTH_848X480;
         cam.cx = 900.0;
         let err = cam.validate().unwrap_err();
-        assert_eq!((err.key.as_str(), err.value.as_str()), ("cx", "900"));
-        assert!(err.allowed.contains("847.5"), "{}", err.allowed);
+        assert_eq!((err[0].key.as_str(), err[0].value.as_str()), ("cx", "900"));
+        assert!(err[0].allowed.contains("847.5"), "{}", err[0].allowed);
         cam = PinholeIntrinsics::D455_DEPTH_848X480;
         cam.fy = f32::NAN;
-        assert_eq!(cam.validate().unwrap_err().key, "fy");
+        assert_eq!(cam.validate().unwrap_err()[0].key, "fy");
         cam = PinholeIntrinsics::D455_DEPTH_848X480;
         cam.height = 0;
-        assert_eq!(cam.validate().unwrap_err().key, "height");
+        assert_eq!(cam.validate().unwrap_err()[0].key, "height");
     }
 
     #[test]
     fn extrinsics_reject_non_rotations_and_apply_translation() {
         let mut ext = ExtrinsicsConfig::IDENTITY;
         ext.rotation[0][0] = 2.0;
-        assert_eq!(ext.validate().unwrap_err().key, "rotation");
+        assert_eq!(ext.validate().unwrap_err()[0].key, "rotation");
         // A reflection is orthogonal but not a rotation.
         ext = ExtrinsicsConfig::IDENTITY;
         ext.rotation[2][2] = -1.0;
-        assert_eq!(ext.validate().unwrap_err().key, "rotation");
+        assert_eq!(ext.validate().unwrap_err()[0].key, "rotation");
 
         // 90 degrees about z (row-major): x -> y.
         let ext = ExtrinsicsConfig {

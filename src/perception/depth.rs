@@ -12,7 +12,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{check_positive, check_range, ConfigIssue, GridRef, PerceptionError};
+use super::{ConfigIssue, GridRef, PerceptionError};
+use crate::bus::{Checker, ConfigIssues, Validate};
 
 /// Largest output side accepted from a config.
 const MAX_OUTPUT_SIDE: u32 = 1024;
@@ -83,38 +84,22 @@ impl Default for DepthConfig {
     }
 }
 
-impl DepthConfig {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        for (key, side) in [
-            ("output_width", self.output_width),
-            ("output_height", self.output_height),
-        ] {
-            if side == 0 || side > MAX_OUTPUT_SIDE {
-                return Err(ConfigIssue::expected(
-                    key,
-                    side,
-                    format!("an integer in [1, {MAX_OUTPUT_SIDE}]"),
-                ));
-            }
-        }
-        check_positive("min_range_m", self.min_range_m, 100.0)?;
-        if !(self.max_range_m.is_finite()
-            && self.max_range_m > self.min_range_m
-            && self.max_range_m <= 100.0)
-        {
-            return Err(ConfigIssue::expected(
-                "max_range_m",
-                self.max_range_m,
-                format!(
-                    "a finite number in (min_range_m = {}, 100]",
-                    self.min_range_m
-                ),
-            ));
-        }
-        check_positive("depth_unit_m", self.depth_unit_m, 0.01)?;
-        check_range("percentile", self.percentile, 0.0, 100.0)?;
-        check_positive("min_valid_fraction", self.min_valid_fraction, 1.0)?;
-        Ok(())
+impl Validate for DepthConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.range("output_width", self.output_width, 1, MAX_OUTPUT_SIDE);
+        check.range("output_height", self.output_height, 1, MAX_OUTPUT_SIDE);
+        check.positive("min_range_m", self.min_range_m, 100.0);
+        let min = self.min_range_m;
+        check.above(
+            "max_range_m",
+            self.max_range_m,
+            Some("min_range_m"),
+            min,
+            100.0,
+        );
+        check.positive("depth_unit_m", self.depth_unit_m, 0.01);
+        check.range("percentile", self.percentile, 0.0, 100.0);
+        check.positive("min_valid_fraction", self.min_valid_fraction, 1.0);
     }
 }
 
@@ -179,14 +164,15 @@ impl DepthProcessor {
         config: DepthConfig,
         input_width: u32,
         input_height: u32,
-    ) -> Result<Self, ConfigIssue> {
+    ) -> Result<Self, ConfigIssues> {
         config.validate()?;
         if config.output_width > input_width || config.output_height > input_height {
             return Err(ConfigIssue::expected(
                 "output_width x output_height",
                 format!("{}x{}", config.output_width, config.output_height),
                 format!("at most the input size {input_width}x{input_height} (downsampling only)"),
-            ));
+            )
+            .into());
         }
         let bounds = |input: u32, output: u32| -> Vec<usize> {
             (0..=output as usize)
@@ -581,13 +567,17 @@ mod tests {
             ..DepthConfig::default()
         };
         let err = bad.validate().unwrap_err();
-        assert_eq!(err.key, "max_range_m");
-        assert!(err.allowed.contains("min_range_m = 0.4"), "{}", err.allowed);
+        assert_eq!(err[0].key, "max_range_m");
+        assert!(
+            err[0].allowed.contains("min_range_m = 0.4"),
+            "{}",
+            err[0].allowed
+        );
         let bad = DepthConfig {
             percentile: 120.0,
             ..DepthConfig::default()
         };
-        assert_eq!(bad.validate().unwrap_err().key, "percentile");
+        assert_eq!(bad.validate().unwrap_err()[0].key, "percentile");
         assert!(DepthProcessor::new(DepthConfig::default(), 64, 48).is_err());
     }
 }

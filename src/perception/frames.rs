@@ -16,7 +16,7 @@
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{check_range, ConfigIssue};
+use crate::bus::{Checker, Validate};
 
 /// Camera orientation relative to the body: pitch up and yaw right positive, radians.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -108,20 +108,21 @@ impl Default for MountConfig {
     }
 }
 
-impl MountConfig {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
+impl Validate for MountConfig {
+    fn check(&self, check: &mut Checker<'_>) {
         for (name, vector) in [
             ("pivot_in_body_m", self.pivot_in_body_m),
             ("camera_from_pivot_m", self.camera_from_pivot_m),
         ] {
             for (axis, value) in vector.into_iter().enumerate() {
-                check_range(&format!("{name}[{axis}]"), value, -2.0, 2.0)?;
+                check.range(&format!("{name}[{axis}]"), value, -2.0, 2.0);
             }
         }
-        Ok(())
     }
+}
 
-    /// Maps points from the depth camera's optical frame into the yaw-only vehicle frame
+impl MountConfig {
+    /// Maps points from the depth camera    /// Maps points from the depth camera's optical frame into the yaw-only vehicle frame
     /// (origin at the body origin): camera -> gimbal (servo angles) -> body -> vehicle (tilt).
     pub fn camera_to_vehicle(&self, angles: CameraAngles, tilt: BodyTilt) -> Isometry3<f32> {
         let [cx, cy, cz] = self.camera_from_pivot_m;

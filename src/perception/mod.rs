@@ -30,32 +30,7 @@ pub use occupancy::{Obstacle, ObstacleMemory, OccupancyBuilder, OccupancyConfig,
 pub use registration::{HeatmapRef, HeatmapRegistrar};
 
 pub use crate::bus::ConfigIssue;
-
-/// Checks that `value` is finite and within `[min, max]`.
-pub(crate) fn check_range(key: &str, value: f32, min: f32, max: f32) -> Result<(), ConfigIssue> {
-    if value.is_finite() && (min..=max).contains(&value) {
-        Ok(())
-    } else {
-        Err(ConfigIssue::expected(
-            key,
-            value,
-            format!("a finite number in [{min}, {max}]"),
-        ))
-    }
-}
-
-/// Checks that `value` is finite and strictly positive, at most `max`.
-pub(crate) fn check_positive(key: &str, value: f32, max: f32) -> Result<(), ConfigIssue> {
-    if value.is_finite() && value > 0.0 && value <= max {
-        Ok(())
-    } else {
-        Err(ConfigIssue::expected(
-            key,
-            value,
-            format!("a finite number in (0, {max}]"),
-        ))
-    }
-}
+use crate::bus::{Checker, Validate};
 
 /// A frame or buffer that does not match what a stage was built for.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -92,37 +67,35 @@ pub struct PerceptionConfig {
     pub occupancy: OccupancyConfig,
 }
 
-impl PerceptionConfig {
-    /// Validates every table and the constraints between them (keys relative to this table).
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        self.camera.validate().map_err(|e| e.within("camera"))?;
-        self.mount.validate().map_err(|e| e.within("mount"))?;
-        self.depth.validate().map_err(|e| e.within("depth"))?;
-        self.occupancy
-            .validate()
-            .map_err(|e| e.within("occupancy"))?;
+impl Validate for PerceptionConfig {
+    /// Every table, and the constraints between them.
+    fn check(&self, check: &mut Checker<'_>) {
+        check.table("camera", &self.camera);
+        check.table("mount", &self.mount);
+        check.table("depth", &self.depth);
+        check.table("occupancy", &self.occupancy);
         let depth_camera = &self.camera.depth;
-        if self.depth.output_width > depth_camera.width {
-            return Err(ConfigIssue::expected(
-                "depth.output_width",
+        for (key, side, camera_key, camera_side) in [
+            (
+                "output_width",
                 self.depth.output_width,
-                format!(
-                    "at most camera.depth.width = {} (downsampling only)",
-                    depth_camera.width
-                ),
-            ));
-        }
-        if self.depth.output_height > depth_camera.height {
-            return Err(ConfigIssue::expected(
-                "depth.output_height",
+                "width",
+                depth_camera.width,
+            ),
+            (
+                "output_height",
                 self.depth.output_height,
-                format!(
-                    "at most camera.depth.height = {} (downsampling only)",
-                    depth_camera.height
-                ),
-            ));
+                "height",
+                depth_camera.height,
+            ),
+        ] {
+            check.expect(
+                side <= camera_side,
+                &format!("depth.{key}"),
+                side,
+                format!("at most camera.depth.{camera_key} = {camera_side} (downsampling only)"),
+            );
         }
-        Ok(())
     }
 }
 
@@ -145,8 +118,8 @@ mod tests {
         let table = "[camera.depth]\nwidth = 848\nheight = 480\nfx = -3.0\nfy = 426.0\ncx = 424.0\ncy = 240.0\n";
         let config: PerceptionConfig = toml::from_str(table).unwrap();
         let err = config.validate().unwrap_err();
-        assert_eq!(err.key, "camera.depth.fx");
-        assert_eq!(err.value, "-3");
+        assert_eq!(err[0].key, "camera.depth.fx");
+        assert_eq!(err[0].value, "-3");
         assert!(err.to_string().contains("(0,"), "{err}");
     }
 
@@ -166,7 +139,7 @@ mod tests {
     fn upsampling_the_depth_is_rejected() {
         let mut config = PerceptionConfig::default();
         config.depth.output_width = config.camera.depth.width + 1;
-        assert_eq!(config.validate().unwrap_err().key, "depth.output_width");
+        assert_eq!(config.validate().unwrap_err()[0].key, "depth.output_width");
     }
 }
 

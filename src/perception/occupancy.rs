@@ -21,7 +21,8 @@ use serde::{Deserialize, Serialize};
 use super::camera_model::{PinholeIntrinsics, RayTable};
 use super::depth::DepthFrame;
 use super::frames::{wrap_angle, BodyTilt, CameraAngles, MountConfig};
-use super::{check_positive, check_range, ConfigIssue, PerceptionError};
+use super::PerceptionError;
+use crate::bus::{Checker, ConfigIssues, Validate};
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -55,41 +56,27 @@ impl Default for OccupancyConfig {
     }
 }
 
-impl OccupancyConfig {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        for (key, cells) in [
-            ("cells_forward", self.cells_forward),
-            ("cells_lateral", self.cells_lateral),
-        ] {
-            if cells == 0 || cells > 1024 {
-                return Err(ConfigIssue::expected(key, cells, "an integer in [1, 1024]"));
-            }
-        }
-        check_positive("resolution_m", self.resolution_m, 5.0)?;
+impl Validate for OccupancyConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.range("cells_forward", self.cells_forward, 1, 1024);
+        check.range("cells_lateral", self.cells_lateral, 1, 1024);
+        check.positive("resolution_m", self.resolution_m, 5.0);
         let [low, high] = self.height_band_m;
-        check_range("height_band_m[0]", low, -10.0, 10.0)?;
-        if !(high.is_finite() && high > low && high <= 10.0) {
-            return Err(ConfigIssue::expected(
-                "height_band_m[1]",
-                high,
-                format!("a finite number in (height_band_m[0] = {low}, 10]"),
-            ));
-        }
-        if self.memory_frames > 600 {
-            return Err(ConfigIssue::expected(
-                "memory_frames",
-                self.memory_frames,
-                "an integer in [0, 600] (0: memoryless)",
-            ));
-        }
-        if self.min_hits == 0 {
-            return Err(ConfigIssue::expected(
-                "min_hits",
-                self.min_hits,
-                "an integer in [1, 65535]",
-            ));
-        }
-        Ok(())
+        check.range("height_band_m[0]", low, -10.0, 10.0);
+        check.above(
+            "height_band_m[1]",
+            high,
+            Some("height_band_m[0]"),
+            low,
+            10.0,
+        );
+        check.expect(
+            self.memory_frames <= 600,
+            "memory_frames",
+            self.memory_frames,
+            "an integer in [0, 600] (0: memoryless)",
+        );
+        check.range("min_hits", self.min_hits, 1, u16::MAX);
     }
 }
 
@@ -266,9 +253,9 @@ impl OccupancyBuilder {
         config: OccupancyConfig,
         mount: MountConfig,
         depth: &PinholeIntrinsics,
-    ) -> Result<Self, ConfigIssue> {
+    ) -> Result<Self, ConfigIssues> {
         config.validate()?;
-        mount.validate().map_err(|e| e.within("mount"))?;
+        mount.validate_at("mount")?;
         Ok(Self {
             config,
             mount,
@@ -583,11 +570,11 @@ mod tests {
             ..OccupancyConfig::default()
         };
         let err = bad.validate().unwrap_err();
-        assert_eq!(err.key, "height_band_m[1]");
+        assert_eq!(err[0].key, "height_band_m[1]");
         assert!(
-            err.allowed.contains("height_band_m[0] = 0.5"),
+            err[0].allowed.contains("height_band_m[0] = 0.5"),
             "{}",
-            err.allowed
+            err[0].allowed
         );
     }
 

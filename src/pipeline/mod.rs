@@ -20,6 +20,7 @@
 pub mod flightlog;
 pub mod stage;
 
+use crate::bus::Validate;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -322,7 +323,7 @@ impl Runtime {
         options: RuntimeOptions,
     ) -> Result<Runtime> {
         if let Err(issues) = config.validate() {
-            let list: Vec<String> = issues.iter().map(|i| format!("  {i}")).collect();
+            let list: Vec<String> = issues.0.iter().map(|i| format!("  {i}")).collect();
             anyhow::bail!("invalid config:\n{}", list.join("\n"));
         }
         let clock = options.clock.unwrap_or_else(MonotonicClock::shared);

@@ -9,8 +9,9 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::bus::{collect, Checker, ConfigIssues, Validate};
 use crate::perception::frames::vehicle_to_local_ned;
-use crate::perception::{check_positive, CameraAngles, ConfigIssue};
+use crate::perception::CameraAngles;
 
 /// What a policy commands, in the yaw-only vehicle frame (x forward, y right, z down).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -78,14 +79,16 @@ pub enum ActionRejected {
     NonFiniteYaw { value: f32 },
 }
 
-impl ActionLimits {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        check_positive("max_speed_m_s", self.max_speed_m_s, 20.0)?;
-        check_positive("max_yaw_rate_deg_s", self.max_yaw_rate_deg_s, 360.0)?;
-        check_positive("camera_yaw_limit_deg", self.camera_yaw_limit_deg, 180.0)?;
-        check_positive("camera_pitch_limit_deg", self.camera_pitch_limit_deg, 90.0)
+impl Validate for ActionLimits {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.positive("max_speed_m_s", self.max_speed_m_s, 20.0);
+        check.positive("max_yaw_rate_deg_s", self.max_yaw_rate_deg_s, 360.0);
+        check.positive("camera_yaw_limit_deg", self.camera_yaw_limit_deg, 180.0);
+        check.positive("camera_pitch_limit_deg", self.camera_pitch_limit_deg, 90.0);
     }
+}
 
+impl ActionLimits {
     /// Clamps camera angles into the gimbal's range; the flags say which were clamped.
     pub fn clamp_camera(&self, camera: CameraAngles) -> (CameraAngles, bool, bool) {
         let pitch_limit = self.camera_pitch_limit_deg.to_radians();
@@ -149,8 +152,10 @@ pub struct ActionSmoother {
 
 impl ActionSmoother {
     /// `alpha` in (0, 1] is the weight of the newest action; 1 disables smoothing.
-    pub fn new(alpha: f32) -> Result<Self, ConfigIssue> {
-        check_positive("smoothing", alpha, 1.0)?;
+    pub fn new(alpha: f32) -> Result<Self, ConfigIssues> {
+        collect("", |check| {
+            check.positive("smoothing", alpha, 1.0);
+        })?;
         Ok(Self {
             alpha,
             previous: None,
@@ -227,8 +232,8 @@ pub struct ActionShaper {
 }
 
 impl ActionShaper {
-    pub fn new(limits: ActionLimits, smoothing: f32) -> Result<Self, ConfigIssue> {
-        limits.validate().map_err(|e| e.within("limits"))?;
+    pub fn new(limits: ActionLimits, smoothing: f32) -> Result<Self, ConfigIssues> {
+        limits.validate_at("limits")?;
         Ok(Self {
             limits,
             smoother: ActionSmoother::new(smoothing)?,
@@ -420,7 +425,7 @@ mod tests {
         .validate()
         .unwrap_err();
         assert_eq!(
-            (err.key.as_str(), err.value.as_str()),
+            (err[0].key.as_str(), err[0].value.as_str()),
             ("camera_pitch_limit_deg", "95")
         );
         let err = ActionShaper::new(
@@ -431,6 +436,6 @@ mod tests {
             0.5,
         )
         .unwrap_err();
-        assert_eq!(err.key, "limits.max_speed_m_s");
+        assert_eq!(err[0].key, "limits.max_speed_m_s");
     }
 }

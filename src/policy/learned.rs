@@ -335,6 +335,7 @@ pub fn model_source(path: Option<&Path>) -> PolicyModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bus::Validate;
     use crate::sim::runner::SimConfig;
     use crate::sim::training::{EnvConfig, TrainEnv};
 
@@ -492,7 +493,7 @@ mod tests {
             toml::from_str("kind = \"learned\"\nmodel = \"/nonexistent/policy.onnx\"\n").unwrap();
         assert_eq!(config.kind, super::super::PolicyKind::Learned);
         let issue = config.validate().unwrap_err();
-        assert_eq!(issue.key, "model");
+        assert_eq!(issue.keys(), ["model"]);
         assert!(
             issue.to_string().contains("/nonexistent/policy.onnx"),
             "{issue}"

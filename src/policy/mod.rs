@@ -30,7 +30,7 @@ pub use navigator::{Motion, Navigator, PotentialField};
 pub use observation::{Observation, ObservationBuilder, ObservationInputs, RobotState};
 pub use reactive::{CameraMode, ReactiveConfig, SplitPolicy};
 
-use crate::perception::{check_positive, ConfigIssue};
+use crate::bus::{Checker, ConfigIssues, Validate};
 
 /// Anything that turns observations into actions. `act` may return anything, NaN included:
 /// [`ActionShaper`] is what makes an action safe to fly.
@@ -81,23 +81,24 @@ impl Default for PolicyConfig {
     }
 }
 
-impl PolicyConfig {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
+impl Validate for PolicyConfig {
+    fn check(&self, check: &mut Checker<'_>) {
         if let Some(path) = &self.model {
-            if !path.is_file() {
-                return Err(ConfigIssue::expected(
-                    "model",
-                    path.display(),
-                    "an exported policy.onnx (models/policy), or no `model` for the embedded one",
-                ));
-            }
+            check.expect(
+                path.is_file(),
+                "model",
+                path.display(),
+                "an exported policy.onnx (models/policy), or no `model` for the embedded one",
+            );
         }
-        self.limits.validate().map_err(|e| e.within("limits"))?;
-        check_positive("smoothing", self.smoothing, 1.0)?;
-        self.reactive.validate().map_err(|e| e.within("reactive"))
+        check.table("limits", &self.limits);
+        check.positive("smoothing", self.smoothing, 1.0);
+        check.table("reactive", &self.reactive);
     }
+}
 
-    pub fn reactive_policy(&self) -> Result<SplitPolicy, ConfigIssue> {
+impl PolicyConfig {
+    pub fn reactive_policy(&self) -> Result<SplitPolicy, ConfigIssues> {
         SplitPolicy::reactive(self.reactive, self.limits, self.camera_mode)
             .map_err(|e| e.within("reactive"))
     }
@@ -119,7 +120,7 @@ impl PolicyConfig {
         })
     }
 
-    pub fn action_shaper(&self) -> Result<ActionShaper, ConfigIssue> {
+    pub fn action_shaper(&self) -> Result<ActionShaper, ConfigIssues> {
         ActionShaper::new(self.limits, self.smoothing)
     }
 }
@@ -143,7 +144,7 @@ mod tests {
                 .unwrap();
         assert_eq!(config.camera_mode, CameraMode::Static);
         let err = config.validate().unwrap_err();
-        assert_eq!(err.key, "limits.camera_yaw_limit_deg");
+        assert_eq!(err[0].key, "limits.camera_yaw_limit_deg");
         assert!(
             err.to_string().contains("200") && err.to_string().contains("180"),
             "{err}"
@@ -155,6 +156,6 @@ mod tests {
         }
         .validate()
         .unwrap_err();
-        assert_eq!(err.key, "smoothing");
+        assert_eq!(err[0].key, "smoothing");
     }
 }

@@ -1,11 +1,12 @@
 //! The policy's observation and the builder that assembles it from one depth frame, one
 //! heatmap and the latest telemetry and servo feedback, into buffers allocated once.
 
+use crate::bus::{ConfigIssues, Validate};
 use nalgebra::Vector3;
 
 use crate::perception::frames::vehicle_to_local_ned;
 use crate::perception::{
-    BodyTilt, CameraAngles, ConfigIssue, DepthFrame, DepthImageRef, DepthProcessor, HeatmapRef,
+    BodyTilt, CameraAngles, DepthFrame, DepthImageRef, DepthProcessor, HeatmapRef,
     HeatmapRegistrar, ObstacleMemory, OccupancyBuilder, OccupancyGrid, PerceptionConfig,
     PerceptionError, PinholeIntrinsics,
 };
@@ -70,7 +71,7 @@ pub struct ObservationBuilder {
 }
 
 impl ObservationBuilder {
-    pub fn new(config: &PerceptionConfig) -> Result<Self, ConfigIssue> {
+    pub fn new(config: &PerceptionConfig) -> Result<Self, ConfigIssues> {
         config.validate()?;
         let camera = &config.camera;
         let depth = DepthProcessor::new(config.depth, camera.depth.width, camera.depth.height)

@@ -29,7 +29,7 @@ use super::gaze::{ActiveGaze, GazeController, StaticGaze};
 use super::navigator::{Navigator, PotentialField};
 use super::observation::Observation;
 use super::Policy;
-use crate::perception::{check_positive, check_range, ConfigIssue};
+use crate::bus::{Checker, ConfigIssues, Validate};
 
 /// Where the camera looks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -110,70 +110,59 @@ impl Default for ReactiveConfig {
     }
 }
 
-impl ReactiveConfig {
-    pub fn validate(&self) -> Result<(), ConfigIssue> {
-        check_positive("cruise_speed_m_s", self.cruise_speed_m_s, 20.0)?;
-        check_positive("goal_gain_per_s", self.goal_gain_per_s, 10.0)?;
-        check_positive("arrival_radius_m", self.arrival_radius_m, 10.0)?;
-        check_positive("vertical_gain_per_s", self.vertical_gain_per_s, 10.0)?;
-        check_positive("max_vertical_speed_m_s", self.max_vertical_speed_m_s, 10.0)?;
-        check_positive("safety_radius_m", self.safety_radius_m, 10.0)?;
-        if !(self.influence_radius_m.is_finite()
-            && self.influence_radius_m > self.safety_radius_m
-            && self.influence_radius_m <= 20.0)
-        {
-            return Err(ConfigIssue::expected(
-                "influence_radius_m",
-                self.influence_radius_m,
-                format!(
-                    "a finite number in (safety_radius_m = {}, 20]",
-                    self.safety_radius_m
-                ),
-            ));
-        }
-        check_positive("passage_half_width_m", self.passage_half_width_m, 10.0)?;
-        check_range("repulsion_gain", self.repulsion_gain, 0.0, 10.0)?;
-        check_range("tangential_gain", self.tangential_gain, 0.0, 10.0)?;
-        check_range("stop_distance_m", self.stop_distance_m, 0.0, 20.0)?;
-        if !(self.slow_down_distance_m.is_finite()
-            && self.slow_down_distance_m > self.stop_distance_m
-            && self.slow_down_distance_m <= 50.0)
-        {
-            return Err(ConfigIssue::expected(
-                "slow_down_distance_m",
-                self.slow_down_distance_m,
-                format!(
-                    "a finite number in (stop_distance_m = {}, 50]",
-                    self.stop_distance_m
-                ),
-            ));
-        }
-        check_positive("braking_half_angle_deg", self.braking_half_angle_deg, 90.0)?;
-        check_range("yaw_gain_per_s", self.yaw_gain_per_s, 0.0, 10.0)?;
-        check_range(
+impl Validate for ReactiveConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.positive("cruise_speed_m_s", self.cruise_speed_m_s, 20.0);
+        check.positive("goal_gain_per_s", self.goal_gain_per_s, 10.0);
+        check.positive("arrival_radius_m", self.arrival_radius_m, 10.0);
+        check.positive("vertical_gain_per_s", self.vertical_gain_per_s, 10.0);
+        check.positive("max_vertical_speed_m_s", self.max_vertical_speed_m_s, 10.0);
+        check.positive("safety_radius_m", self.safety_radius_m, 10.0);
+        let (safety, stop) = (self.safety_radius_m, self.stop_distance_m);
+        check.above(
+            "influence_radius_m",
+            self.influence_radius_m,
+            Some("safety_radius_m"),
+            safety,
+            20.0,
+        );
+        check.positive("passage_half_width_m", self.passage_half_width_m, 10.0);
+        check.range("repulsion_gain", self.repulsion_gain, 0.0, 10.0);
+        check.range("tangential_gain", self.tangential_gain, 0.0, 10.0);
+        check.range("stop_distance_m", stop, 0.0, 20.0);
+        check.above(
+            "slow_down_distance_m",
+            self.slow_down_distance_m,
+            Some("stop_distance_m"),
+            stop,
+            50.0,
+        );
+        check.positive("braking_half_angle_deg", self.braking_half_angle_deg, 90.0);
+        check.range("yaw_gain_per_s", self.yaw_gain_per_s, 0.0, 10.0);
+        check.range(
             "heatmap_peak_fraction",
             self.heatmap_peak_fraction,
             0.0,
             0.99,
-        )?;
-        check_range(
+        );
+        check.range(
             "inhibition_of_return_deg",
             self.inhibition_of_return_deg,
             0.0,
             90.0,
-        )?;
-        check_range(
+        );
+        check.range(
             "inhibition_memory_steps",
-            self.inhibition_memory_steps as f32,
-            0.0,
-            600.0,
-        )?;
-        check_range(
+            self.inhibition_memory_steps,
+            0,
+            600,
+        );
+        check.range(
             "explore_below_novelty",
             self.explore_below_novelty,
             0.0,
             1.0,
-        )
+        );
     }
 }
 
@@ -196,9 +185,9 @@ impl SplitPolicy {
         config: ReactiveConfig,
         limits: ActionLimits,
         camera_mode: CameraMode,
-    ) -> Result<Self, ConfigIssue> {
+    ) -> Result<Self, ConfigIssues> {
         config.validate()?;
-        limits.validate().map_err(|e| e.within("limits"))?;
+        limits.validate_at("limits")?;
         let gaze: Box<dyn GazeController + Send> = match camera_mode {
             CameraMode::Static => Box::new(StaticGaze),
             CameraMode::Active => Box::new(ActiveGaze::new(config, limits)),
@@ -554,8 +543,8 @@ mod tests {
             ..ReactiveConfig::default()
         };
         let err = bad.validate().unwrap_err();
-        assert_eq!(err.key, "influence_radius_m");
-        assert!(err.allowed.contains("safety_radius_m = 0.6"));
+        assert_eq!(err[0].key, "influence_radius_m");
+        assert!(err[0].allowed.contains("safety_radius_m = 0.6"));
         assert!(SplitPolicy::reactive(
             ReactiveConfig::default(),
             ActionLimits {

@@ -17,7 +17,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{ConfigIssue, Validate};
+use crate::bus::{Checker, Validate};
 
 /// How often each viewing topic is written. Frames, the heatmap, the scanpath, the setpoints,
 /// the gimbal goals, the failsafe events and the ticks default to every message: replay needs
@@ -95,35 +95,27 @@ impl RecordingConfig {
 }
 
 impl Validate for TopicRates {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+    fn check(&self, check: &mut Checker<'_>) {
         for (key, hz) in self.named() {
-            if !(hz.is_finite() && (0.0..=1000.0).contains(&hz)) {
-                issues.push(
-                    ConfigIssue::expected(
-                        key,
-                        hz,
-                        "messages per second in 0..=1000 (0 = every one)",
-                    )
-                    .within(at),
-                );
-            }
+            check.expect(
+                hz.is_finite() && (0.0..=1000.0).contains(&hz),
+                key,
+                hz,
+                "messages per second in 0..=1000 (0 = every one)",
+            );
         }
     }
 }
 
 impl Validate for FoxgloveConfig {
-    fn check(&self, at: &str, issues: &mut Vec<ConfigIssue>) {
+    fn check(&self, check: &mut Checker<'_>) {
         if let Some(listen) = &self.listen {
-            if listen.parse::<SocketAddr>().is_err() {
-                issues.push(
-                    ConfigIssue::expected(
-                        "listen",
-                        format!("{listen:?}"),
-                        "host:port with a numeric host, e.g. \"127.0.0.1:8765\" or \"0.0.0.0:8765\"",
-                    )
-                    .within(at),
-                );
-            }
+            check.expect(
+                listen.parse::<SocketAddr>().is_ok(),
+                "listen",
+                format!("{listen:?}"),
+                "host:port with a numeric host, e.g. \"127.0.0.1:8765\" or \"0.0.0.0:8765\"",
+            );
         }
     }
 }

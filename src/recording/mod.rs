@@ -131,6 +131,7 @@ pub mod topic {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bus::Validate;
 
     #[test]
     fn a_recorded_config_reads_back_as_the_same_config() {

@@ -10,6 +10,7 @@
 //! This module holds what both share: the config, the [`Mission`] (world, vehicle, route, voxel
 //! grids, recording), the summary and its outputs.
 
+use crate::bus::Validate;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -159,10 +160,8 @@ impl SimConfig {
         }
         .validate()?;
         Intrinsics::d455(s.camera_width, s.camera_height)?;
-        self.policy.validate().map_err(|e| e.within("policy"))?;
-        self.perception
-            .validate()
-            .map_err(|e| e.within("perception"))?;
+        self.policy.validate_at("policy")?;
+        self.perception.validate_at("perception")?;
         Ok(())
     }
 }
