@@ -31,7 +31,6 @@
 //! recorded sequence number relative to the first frame, continued across passes. See
 //! [`Pacing`] for real-time and lock-step replay.
 
-use crate::bus::Validate;
 use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
@@ -44,6 +43,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::Pacing;
 use super::{CameraError, CameraSource, Clock, Frame, FrameStatus, SourceInfo};
+use crate::bus::Validate;
 
 /// `camera.json`'s `format` value.
 pub const FORMAT_NAME: &str = "gazepilot-replay";

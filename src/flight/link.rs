@@ -18,7 +18,6 @@
 //! `[flight] on_exit` mode until PX4 has taken the vehicle or `hand_back_timeout_ms` passed, while
 //! the rx thread keeps reading PX4's answer; only then do both threads end.
 
-use crate::bus::Validate;
 use std::io;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -36,8 +35,7 @@ use super::setpoint::{self, Target, VelocityCommand};
 use super::signing::{KeyError, Rejection, Signer, SigningKey, Verifier};
 use super::telemetry::{Applied, CommandAck, Source, Telemetry};
 use super::wire::{Decoder, Encoder, Received};
-use crate::bus::ConfigIssues;
-use crate::bus::{LatestReader, LatestWriter};
+use crate::bus::{ConfigIssues, LatestReader, LatestWriter, Validate};
 use crate::time::ClockRef;
 
 /// How long a blocked read waits before the rx thread looks at the stop flag.

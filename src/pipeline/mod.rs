@@ -20,7 +20,6 @@
 pub mod flightlog;
 pub mod stage;
 
-use crate::bus::Validate;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -30,7 +29,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use crate::attention::GazeLnn;
-use crate::bus::{latest, LatestReader, LatestWriter, Stamped};
+use crate::bus::{latest, LatestReader, LatestWriter, Stamped, Validate};
 use crate::camera::{CameraSource, Frame, FrameStatus};
 use crate::config::Config;
 use crate::flight::{

@@ -1,9 +1,9 @@
 //! The policy's observation and the builder that assembles it from one depth frame, one
 //! heatmap and the latest telemetry and servo feedback, into buffers allocated once.
 
-use crate::bus::{ConfigIssues, Validate};
 use nalgebra::Vector3;
 
+use crate::bus::{ConfigIssues, Validate};
 use crate::perception::frames::vehicle_to_local_ned;
 use crate::perception::{
     BodyTilt, CameraAngles, DepthFrame, DepthImageRef, DepthProcessor, HeatmapRef,

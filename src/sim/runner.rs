@@ -10,7 +10,6 @@
 //! This module holds what both share: the config, the [`Mission`] (world, vehicle, route, voxel
 //! grids, recording), the summary and its outputs.
 
-use crate::bus::Validate;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -21,6 +20,7 @@ use image::{Rgb, RgbImage};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::bus::{Checker, Validate};
 use crate::camera::Frame as CameraFrame;
 use crate::config::{AttentionSection, Config, FailsafeConfig, LogConfig, RuntimeConfig};
 use crate::flight::FlightConfig;
@@ -129,48 +129,59 @@ impl SimConfig {
     pub fn default_config() -> Result<Self> {
         Self::from_toml(DEFAULT_CONFIG, "(embedded firmware-config/sim.toml)")
     }
+}
 
-    pub fn validate(&self) -> Result<()> {
-        let s = &self.sim;
-        if let Err(error) = super::World::check_layout(&s.world) {
-            bail!("sim.world = {:?}: {error}", s.world);
-        }
-        check("sim.seconds", s.seconds, 1.0, 3600.0)?;
-        check("sim.step_ms", s.step_ms as f64, 5.0, 100.0)?;
-        check("sim.policy_hz", s.policy_hz, 1.0, 50.0)?;
-        let step_hz = 1000.0 / s.step_ms as f64;
-        if (step_hz / s.policy_hz).fract().abs() > 1e-9 || s.policy_hz > step_hz {
-            bail!(
-                "sim.policy_hz = {}: expected a divisor of the step rate {step_hz} Hz",
-                s.policy_hz
-            );
-        }
-        check("sim.goal_radius_m", s.goal_radius_m, 0.1, 5.0)?;
-        check("sim.voxel_size_m", s.voxel_size_m, 0.05, 2.0)?;
-        check(
-            "sim.fixation_threshold",
-            f64::from(s.fixation_threshold),
-            0.0,
-            0.99,
-        )?;
-        check("sim.strip_frames", f64::from(s.strip_frames), 0.0, 64.0)?;
-        ServoParams {
-            max_speed_counts_s: s.servo_max_speed_counts_s,
-            noise_std_counts: s.servo_noise_std_counts,
-        }
-        .validate()?;
-        Intrinsics::d455(s.camera_width, s.camera_height)?;
-        self.policy.validate_at("policy")?;
-        self.perception.validate_at("perception")?;
-        Ok(())
+impl Validate for SimConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.table("sim", &self.sim);
+        check.table("policy", &self.policy);
+        check.table("perception", &self.perception);
+        check.table("attention", &self.attention);
+        check.table("failsafe", &self.failsafe);
     }
 }
 
-fn check(key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
-    if !(value.is_finite() && (lo..=hi).contains(&value)) {
-        bail!("{key} = {value}: expected {lo}..={hi}");
+impl Validate for SimSettings {
+    fn check(&self, check: &mut Checker<'_>) {
+        if let Err(error) = super::World::check_layout(&self.world) {
+            check.reject("world", format!("{:?}", self.world), error.to_string());
+        }
+        check.range("seconds", self.seconds, 1.0, 3600.0);
+        if check.range("step_ms", self.step_ms, 5, 100)
+            & check.range("policy_hz", self.policy_hz, 1.0, 50.0)
+        {
+            let step_hz = 1000.0 / self.step_ms as f64;
+            check.expect(
+                (step_hz / self.policy_hz).fract().abs() <= 1e-9 && self.policy_hz <= step_hz,
+                "policy_hz",
+                self.policy_hz,
+                format!("a divisor of the step rate {step_hz} Hz"),
+            );
+        }
+        let (width, height) = (self.camera_width, self.camera_height);
+        if let Err(error) = Intrinsics::d455(width, height) {
+            check.reject(
+                "camera_width x camera_height",
+                format!("{width}x{height}"),
+                error.to_string(),
+            );
+        }
+        check.range("goal_radius_m", self.goal_radius_m, 0.1, 5.0);
+        check.range("voxel_size_m", self.voxel_size_m, 0.05, 2.0);
+        check.range("fixation_threshold", self.fixation_threshold, 0.0, 0.99);
+        check.positive(
+            "servo_max_speed_counts_s",
+            self.servo_max_speed_counts_s,
+            1e6,
+        );
+        check.range(
+            "servo_noise_std_counts",
+            self.servo_noise_std_counts,
+            0.0,
+            50.0,
+        );
+        check.range("strip_frames", self.strip_frames, 0, 64);
     }
-    Ok(())
 }
 
 /// Command-line overrides of one run.
@@ -495,7 +506,9 @@ impl Mission {
         let world_name = options.world.clone().unwrap_or_else(|| s.world.clone());
         let seed = options.seed.unwrap_or(s.seed);
         let seconds = options.seconds.unwrap_or(s.seconds);
-        check("--seconds", seconds, 1.0, 3600.0)?;
+        if !(1.0..=3600.0).contains(&seconds) {
+            bail!("--seconds {seconds}: expected 1..=3600");
+        }
         let mut policy = config.policy.clone();
         if let Some(mode) = options.camera {
             policy.camera_mode = mode;

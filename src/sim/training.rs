@@ -16,8 +16,11 @@
 //! `episode_steps` (150 = 15 s). As in `gazepilot sim`, the policy's goal is the waypoint of a
 //! planned [`Route`] [`LOOKAHEAD_M`](super::route::LOOKAHEAD_M) ahead, so a learned policy
 //! trains on the goals it is flown with, and the progress reward's d is the route still to fly.
-//! A collision ends an episode, and so does the arrival: within the sim's `goal_radius_m` of the
-//! goal, a success. Everything is a function of the seed: two environments with one seed step
+//! The arrival, within the sim's `goal_radius_m` of the goal, ends an episode as a success. A
+//! collision costs [`RewardWeights::collision`] and the flight goes on, the vehicle sliding along
+//! what it touched, as a mission in `gazepilot sim` does; so the policy meets, and learns to
+//! leave, the states after a contact ([`EnvConfig::end_on_collision`] ends the episode there
+//! instead). Everything is a function of the seed: two environments with one seed step
 //! identically.
 
 use std::sync::Arc;
@@ -26,6 +29,7 @@ use anyhow::{Context, Result};
 use nalgebra::Vector3;
 
 use crate::attention::render_heatmap;
+use crate::bus::Validate;
 use crate::config::LogConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef};
@@ -63,6 +67,8 @@ pub struct RewardWeights {
     pub heatmap: f32,
     /// alpha, per square pixel of the observation's heatmap.
     pub heatmap_alpha: f32,
+    /// -w_c for each new collision (a vehicle pressed against a wall counts once).
+    pub collision: f32,
 }
 
 impl Default for RewardWeights {
@@ -75,6 +81,8 @@ impl Default for RewardWeights {
             heatmap: 0.3,
             // exp(-alpha d^2) halves at 10 pixels of the 96x54 heatmap.
             heatmap_alpha: std::f32::consts::LN_2 / 100.0,
+            // Three metres of progress: more than a scrape past a door frame could gain.
+            collision: 3.0,
         }
     }
 }
@@ -112,6 +120,8 @@ pub struct EnvConfig {
     pub episode_steps: u32,
     pub reward: RewardWeights,
     pub proxy: ProxyHeatmap,
+    /// A collision ends the episode (the env before collisions were flown through).
+    pub end_on_collision: bool,
 }
 
 impl Default for EnvConfig {
@@ -122,6 +132,7 @@ impl Default for EnvConfig {
             episode_steps: 150,
             reward: RewardWeights::default(),
             proxy: ProxyHeatmap::default(),
+            end_on_collision: false,
         }
     }
 }
@@ -133,11 +144,12 @@ pub struct RewardTerms {
     pub smoothness: f32,
     pub proximity: f32,
     pub heatmap: f32,
+    pub collision: f32,
 }
 
 impl RewardTerms {
     pub fn total(&self) -> f32 {
-        self.progress + self.smoothness + self.proximity + self.heatmap
+        self.progress + self.smoothness + self.proximity + self.heatmap + self.collision
     }
 }
 
@@ -146,12 +158,14 @@ impl RewardTerms {
 pub struct Transition {
     pub reward: f32,
     pub terms: RewardTerms,
-    /// A collision or the arrival ended the episode.
+    /// The arrival (or, with [`EnvConfig::end_on_collision`], a collision) ended the episode.
     pub terminated: bool,
     /// The episode's steps are used up.
     pub truncated: bool,
     /// The vehicle arrived: within the sim's `goal_radius_m` of the goal.
     pub success: bool,
+    /// The vehicle hit something in this step.
+    pub collided: bool,
 }
 
 /// What an episode's seed draws: the world, the vehicle at its start, the camera servos
@@ -421,14 +435,17 @@ impl TrainEnv {
             smoothness: -w.smoothness * smoothness,
             proximity: if near { -w.proximity } else { 0.0 },
             heatmap: heatmap_reward(obs, &w),
+            collision: if crashed { -w.collision } else { 0.0 },
         };
-        let terminated = crashed || arrived;
+        let crash_ends = crashed && self.env.end_on_collision;
+        let terminated = crash_ends || arrived;
         Ok(Transition {
             reward: terms.total(),
             terms,
             terminated,
             truncated: !terminated && self.steps >= self.env.episode_steps,
-            success: arrived && !crashed,
+            success: arrived && !crash_ends,
+            collided: crashed,
         })
     }
 
@@ -578,6 +595,7 @@ pub struct Batch {
     pub terminated: Vec<bool>,
     pub truncated: Vec<bool>,
     pub success: Vec<bool>,
+    pub collided: Vec<bool>,
 }
 
 impl Batch {
@@ -592,6 +610,7 @@ impl Batch {
             terminated: vec![false; envs],
             truncated: vec![false; envs],
             success: vec![false; envs],
+            collided: vec![false; envs],
         }
     }
 
@@ -606,6 +625,7 @@ impl Batch {
             terminated: &mut self.terminated,
             truncated: &mut self.truncated,
             success: &mut self.success,
+            collided: &mut self.collided,
         }
     }
 }
@@ -621,6 +641,7 @@ pub struct BatchMut<'a> {
     pub terminated: &'a mut [bool],
     pub truncated: &'a mut [bool],
     pub success: &'a mut [bool],
+    pub collided: &'a mut [bool],
 }
 
 /// One environment's share of a [`Batch`].
@@ -634,6 +655,7 @@ struct Slot<'a> {
     terminated: &'a mut bool,
     truncated: &'a mut bool,
     success: &'a mut bool,
+    collided: &'a mut bool,
 }
 
 impl Slot<'_> {
@@ -734,7 +756,8 @@ impl VecEnv {
         self.run(out, |_, env, mut slot| {
             slot.write_observation(env.reset()?);
             (*slot.reward, *slot.heatmap_reward) = (0.0, 0.0);
-            (*slot.terminated, *slot.truncated, *slot.success) = (false, false, false);
+            (*slot.terminated, *slot.truncated) = (false, false);
+            (*slot.success, *slot.collided) = (false, false);
             Ok(())
         })
     }
@@ -754,8 +777,8 @@ impl VecEnv {
             let t = env.step(&actions[index])?;
             *slot.reward = t.reward;
             *slot.heatmap_reward = t.terms.heatmap;
-            (*slot.terminated, *slot.truncated, *slot.success) =
-                (t.terminated, t.truncated, t.success);
+            (*slot.terminated, *slot.truncated) = (t.terminated, t.truncated);
+            (*slot.success, *slot.collided) = (t.success, t.collided);
             if autoreset && (t.terminated || t.truncated) {
                 slot.write_observation(env.reset()?);
             } else {
@@ -786,6 +809,7 @@ impl VecEnv {
             ("terminated", out.terminated.len(), n),
             ("truncated", out.truncated.len(), n),
             ("success", out.success.len(), n),
+            ("collided", out.collided.len(), n),
         ];
         for (name, got, expected) in sizes {
             anyhow::ensure!(
@@ -803,10 +827,11 @@ impl VecEnv {
             .zip(out.heatmap_reward.iter_mut())
             .zip(out.terminated.iter_mut())
             .zip(out.truncated.iter_mut())
-            .zip(out.success.iter_mut());
+            .zip(out.success.iter_mut())
+            .zip(out.collided.iter_mut());
         let mut items = Vec::with_capacity(self.envs.len());
         for (index, env) in self.envs.iter_mut().enumerate() {
-            let ((((reward, heatmap_reward), terminated), truncated), success) =
+            let (((((reward, heatmap_reward), terminated), truncated), success), collided) =
                 ends.next().expect("a batch sized for these environments");
             let slot = Slot {
                 heatmap: heatmap
@@ -822,6 +847,7 @@ impl VecEnv {
                 terminated,
                 truncated,
                 success,
+                collided,
             };
             items.push((index, env, slot));
         }
@@ -956,19 +982,42 @@ mod tests {
     }
 
     #[test]
-    fn flying_at_a_wall_ends_the_episode_with_the_proximity_penalty_first() {
+    fn a_collision_costs_once_and_the_flight_goes_on_unless_collisions_end_episodes() {
         let mut env = env(3);
         let run = rollout(&mut env, &[forward(2.0); 150]);
-        let end = run
+        let hit = run
             .iter()
-            .position(|(t, ..)| t.terminated)
+            .position(|(t, ..)| t.collided)
             .expect("straight ahead at 2 m/s hits something within 15 s");
-        assert!(env.vehicle().collisions() > 0);
-        assert!(!run[end].0.truncated && !run[end].0.success);
+        assert_eq!(
+            run[hit].0.terms.collision,
+            -RewardWeights::default().collision
+        );
+        assert!(!run[hit].0.terminated, "the flight goes on after a contact");
         assert!(
-            run[..=end].iter().any(|(t, ..)| t.terms.proximity < 0.0),
+            run[..=hit].iter().any(|(t, ..)| t.terms.proximity < 0.0),
             "no proximity penalty before the crash"
         );
+        // Pressed against the wall it is one collision, not one a step.
+        let penalised = run.iter().filter(|(t, ..)| t.terms.collision < 0.0).count();
+        assert_eq!(penalised as u32, env.vehicle().collisions());
+        assert!(
+            penalised < run.len() - hit,
+            "{penalised} penalties after step {hit}"
+        );
+
+        let sim = SimConfig::default_config().unwrap();
+        let ending = EnvConfig {
+            end_on_collision: true,
+            ..EnvConfig::default()
+        };
+        let run = rollout(
+            &mut TrainEnv::new(&sim, ending, 3).unwrap(),
+            &[forward(2.0); 150],
+        );
+        let end = run.iter().position(|(t, ..)| t.terminated).unwrap();
+        assert_eq!(end, hit, "the same flight, ended at its first contact");
+        assert!(!run[end].0.truncated && !run[end].0.success);
     }
 
     #[test]
@@ -1155,17 +1204,17 @@ mod tests {
         let mut envs = vec_env(1, 1).with_autoreset(false);
         let mut batch = envs.batch();
         envs.reset(batch.as_mut()).unwrap();
+        let mut collided = false;
         for _ in 0..150 {
             envs.step(&[[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]], batch.as_mut())
                 .unwrap();
+            collided |= batch.collided[0];
             if batch.terminated[0] || batch.truncated[0] {
                 break;
             }
         }
-        assert!(
-            batch.terminated[0],
-            "flying ahead at full speed ends in a collision"
-        );
+        assert!(collided, "flying ahead at full speed hits something");
+        assert!(batch.truncated[0], "and flies on to the episode's end");
         let env = &envs.envs()[0];
         assert!(env.steps() > 0 && env.vehicle().collisions() > 0);
         assert_eq!(batch.depth[..], env.observation().depth.normalised[..]);

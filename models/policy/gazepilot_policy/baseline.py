@@ -47,6 +47,7 @@ def fly_episodes(
     n = env.num_envs
     per_env = -(-episodes // n)
     returns, h_sum, steps = np.zeros(n), np.zeros(n), np.zeros(n)
+    crashed = np.zeros(n, np.bool_)
     ended: list[list[tuple[bool, bool, float, float]]] = [[] for _ in range(n)]
     calls, starts = 0, np.ones(n, np.bool_)
     while min(len(e) for e in ended) < per_env:
@@ -56,12 +57,12 @@ def fly_episodes(
         returns += reward
         h_sum += info["heatmap_reward"]
         steps += 1
+        crashed |= info["collision"]
         for i in np.flatnonzero(terminated | truncated):
             success = bool(info["success"][i])
-            # An arrival terminates an episode too: a crash is a termination without success.
-            crashed = bool(terminated[i]) and not success
-            ended[i].append((success, crashed, returns[i], h_sum[i] / steps[i]))
+            ended[i].append((success, bool(crashed[i]), returns[i], h_sum[i] / steps[i]))
             returns[i] = h_sum[i] = steps[i] = 0.0
+            crashed[i] = False
         if sum(len(e) for e in ended) % 10 == 0 and (terminated | truncated).any():
             print(f"  {sum(len(e) for e in ended)} episodes", flush=True)
     # Every env's first episode, then every env's second, ...: `episodes` of them.

@@ -229,6 +229,7 @@ def train(
     episodes = curves.episodes[-1] if curves.episodes else 0
     h_sum = np.zeros(config.envs)
     n_steps = np.zeros(config.envs)
+    crashed = np.zeros(config.envs, np.bool_)
     observations, _ = env.reset()
     agent.enable_training_mode(True)
     progress = Progress("ppo", max_steps)
@@ -258,12 +259,13 @@ def train(
         returns += r
         h_sum += infos["heatmap_reward"]
         n_steps += 1
+        crashed |= infos["collision"]
         for i in np.flatnonzero(term | trunc):
             episodes += 1
             success = bool(infos["success"][i])
-            crashed = bool(term[i]) and not success  # an arrival terminates too
-            ended.append((returns[i], success, crashed, h_sum[i] / n_steps[i]))
+            ended.append((returns[i], success, bool(crashed[i]), h_sum[i] / n_steps[i]))
             returns[i] = h_sum[i] = n_steps[i] = 0.0
+            crashed[i] = False
         if timestep % config.rollout == 0:
             steps = done_before + timestep * config.envs
             curves.steps.append(steps)

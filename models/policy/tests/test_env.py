@@ -48,7 +48,7 @@ def test_one_seed_gives_one_rollout_whatever_the_threads() -> None:
 
 
 def test_an_ended_episode_restarts_in_the_same_step() -> None:
-    env = GazepilotVectorEnv(1, seed=3)
+    env = GazepilotVectorEnv(1, seed=3, end_on_collision=True)
     obs, _ = env.reset()
     first_goal = obs["state"][0, :3].copy()
     for step in range(150):
@@ -57,9 +57,22 @@ def test_an_ended_episode_restarts_in_the_same_step() -> None:
             break
     else:
         pytest.fail("flying straight ahead at full speed ended no episode in 150 steps")
-    assert step < 149 and terminated[0] and not info["success"][0]
+    assert step < 149 and terminated[0] and info["collision"][0] and not info["success"][0]
     # A new room: the goal, seen from the new start, is somewhere else.
     assert not np.allclose(obs["state"][0, :3], first_goal)
+
+
+def test_a_collision_is_flown_through_by_default() -> None:
+    env = GazepilotVectorEnv(1, seed=3)
+    env.reset()
+    hits = 0
+    for step in range(150):
+        _, _, terminated, truncated, info = env.step(FORWARD[None, :])
+        hits += int(info["collision"][0])
+        if terminated[0] or truncated[0]:
+            break
+    assert hits >= 1, "flying straight ahead at full speed hit nothing"
+    assert truncated[0] and not terminated[0] and step == 149
 
 
 def test_bad_actions_are_errors_that_say_what_was_expected() -> None:

@@ -28,6 +28,7 @@ struct Buffers<'py> {
     terminated: PyReadwriteArray1<'py, bool>,
     truncated: PyReadwriteArray1<'py, bool>,
     success: PyReadwriteArray1<'py, bool>,
+    collided: PyReadwriteArray1<'py, bool>,
 }
 
 /// Runs `work` on the buffers' memory with the GIL released.
@@ -46,11 +47,14 @@ fn with_buffers(
         terminated: buffers.terminated.as_slice_mut().map_err(value_error)?,
         truncated: buffers.truncated.as_slice_mut().map_err(value_error)?,
         success: buffers.success.as_slice_mut().map_err(value_error)?,
+        collided: buffers.collided.as_slice_mut().map_err(value_error)?,
     };
     py.detach(move || work(out)).map_err(value_error)
 }
 
-/// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True)`
+/// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
+/// end_on_collision=None)`; `None` keeps the env's default (a collision does not end an
+/// episode).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
 struct PyVecEnv {
     // A pyclass must be shareable between threads; the reactive expert inside is not, so the
@@ -71,7 +75,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None))]
     fn new(
         num_envs: usize,
         seed: u64,
@@ -79,12 +83,15 @@ impl PyVecEnv {
         episode_steps: u32,
         world: &str,
         autoreset: bool,
+        end_on_collision: Option<bool>,
     ) -> PyResult<Self> {
         let sim = SimConfig::default_config().map_err(value_error)?;
+        let defaults = EnvConfig::default();
         let env = EnvConfig {
             world: world.to_string(),
             episode_steps,
-            ..EnvConfig::default()
+            end_on_collision: end_on_collision.unwrap_or(defaults.end_on_collision),
+            ..defaults
         };
         let inner = VecEnv::new(&sim, &env, num_envs, seed, threads)
             .map_err(value_error)?
@@ -122,7 +129,8 @@ impl PyVecEnv {
     }
 
     /// Starts a new episode everywhere, filling `buffers` (an object with the arrays
-    /// `heatmap`, `depth`, `occupancy`, `state`, `reward`, `terminated`, `truncated`, `success`).
+    /// `heatmap`, `depth`, `occupancy`, `state`, `reward`, `terminated`, `truncated`, `success`,
+    /// `collided`).
     fn reset(&mut self, py: Python<'_>, buffers: Buffers<'_>) -> PyResult<()> {
         let inner = self.env();
         with_buffers(py, buffers, move |out| inner.reset(out))

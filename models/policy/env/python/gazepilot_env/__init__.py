@@ -7,8 +7,9 @@ Stepping releases the GIL and writes into arrays allocated once.
 - ``GazepilotVectorEnv(num_envs, seed=0, threads=1, world="random")``: a ``gymnasium.vector.VectorEnv`` that
   resets an ended episode in the same step (``AutoresetMode.SAME_STEP``): the returned
   observation is then the next episode's first; ``info["success"]`` says whether the ended one
-  arrived at its goal (an arrival, like a collision, sets ``terminated``),
-  ``info["heatmap_reward"]`` is the reward's h term alone. The final observation itself is not
+  arrived at its goal (an arrival sets ``terminated``), ``info["collision"]`` whether the
+  vehicle hit something in this step (the flight goes on, as in ``gazepilot sim``, unless
+  ``end_on_collision=True``), ``info["heatmap_reward"]`` is the reward's h term alone. The final observation itself is not
   returned. The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
@@ -74,6 +75,7 @@ class _Buffers:
         self.terminated = np.zeros(n, np.bool_)
         self.truncated = np.zeros(n, np.bool_)
         self.success = np.zeros(n, np.bool_)
+        self.collided = np.zeros(n, np.bool_)
 
     def observation(self) -> dict[str, np.ndarray]:
         return {
@@ -94,9 +96,15 @@ class GazepilotVectorEnv(VectorEnv):
         threads: int = 1,
         episode_steps: int = EPISODE_STEPS,
         world: str = "random",
+        end_on_collision: bool | None = None,
     ) -> None:
-        self._settings = (threads, episode_steps, world)
-        self._native = VecEnv(num_envs, seed, threads, episode_steps, world)
+        self._settings = {
+            "threads": threads,
+            "episode_steps": episode_steps,
+            "world": world,
+            "end_on_collision": end_on_collision,
+        }
+        self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = _single_spaces(self._native)
@@ -107,8 +115,7 @@ class GazepilotVectorEnv(VectorEnv):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if seed is not None:
-            threads, episode_steps, world = self._settings
-            self._native = VecEnv(self.num_envs, seed, threads, episode_steps, world)
+            self._native = VecEnv(self.num_envs, seed, **self._settings)
         self._native.reset(self._buffers)
         return self._buffers.observation(), {}
 
@@ -118,7 +125,7 @@ class GazepilotVectorEnv(VectorEnv):
         actions = np.ascontiguousarray(actions, dtype=np.float32)
         self._native.step(actions, self._buffers)
         b = self._buffers
-        info = {"success": b.success, "heatmap_reward": b.heatmap_reward}
+        info = {"success": b.success, "collision": b.collided, "heatmap_reward": b.heatmap_reward}
         return b.observation(), b.reward, b.terminated, b.truncated, info
 
     def expert_actions(self) -> np.ndarray:
@@ -162,5 +169,9 @@ class GazepilotEnv(gym.Env):
             float(b.reward[0]),
             bool(b.terminated[0]),
             bool(b.truncated[0]),
-            {"success": bool(b.success[0]), "heatmap_reward": float(b.heatmap_reward[0])},
+            {
+                "success": bool(b.success[0]),
+                "collision": bool(b.collided[0]),
+                "heatmap_reward": float(b.heatmap_reward[0]),
+            },
         )
