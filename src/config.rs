@@ -257,15 +257,8 @@ impl Validate for Config {
 
 impl Validate for AttentionSection {
     fn check(&self, check: &mut Checker<'_>) {
-        // Comparisons are false for NaN, and infinity is above every bound.
-        let dt_ok = self.dt > 0.0 && self.dt <= 100.0;
-        check.expect(dt_ok, "dt", self.dt, "a time step in (0, 100]");
-        check.expect(
-            self.heatmap_sigma > 0.0 && self.heatmap_sigma <= 1.0,
-            "heatmap_sigma",
-            self.heatmap_sigma,
-            "a fraction of the heatmap width in (0, 1]",
-        );
+        // dt and heatmap_sigma, as the model checks them.
+        self.model_config().check(check);
         check.range("heatmap_width", self.heatmap_width, 1, 1024);
         check.range("heatmap_height", self.heatmap_height, 1, 1024);
     }

@@ -512,11 +512,6 @@ impl GimbalThread {
         Ok(Self { stop, handle })
     }
 
-    /// A flag that stops the loop (for a supervisor that stops every thread at once).
-    pub fn stop_flag(&self) -> StopFlag {
-        self.stop.clone()
-    }
-
     pub fn is_finished(&self) -> bool {
         self.handle.is_finished()
     }

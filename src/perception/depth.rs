@@ -139,10 +139,6 @@ impl DepthFrame {
     pub fn height(&self) -> u32 {
         self.height
     }
-
-    pub fn range_m(&self) -> (f32, f32) {
-        (self.min_range_m, self.max_range_m)
-    }
 }
 
 /// Turns full-resolution Z16 frames into [`DepthFrame`]s; all buffers are allocated in `new`.

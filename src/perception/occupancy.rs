@@ -193,10 +193,6 @@ impl OccupancyGrid {
         }
     }
 
-    pub fn is_occupied(&self, row: u32, column: u32) -> bool {
-        self.hit_count(row, column) >= self.min_hits
-    }
-
     /// Whether each cell is occupied, row-major.
     pub fn occupied_flags(&self) -> impl Iterator<Item = bool> + '_ {
         self.hits.iter().map(|&hits| hits >= self.min_hits)

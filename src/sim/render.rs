@@ -8,9 +8,7 @@
 //! is the z coordinate of the hit point in that frame, 0 where there is no valid return
 //! (closer than `min_depth` or farther than `max_depth`), as the D455 reports it.
 
-use std::path::Path;
-
-use image::{ImageBuffer, Luma, RgbImage};
+use image::{ImageBuffer, Luma};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -169,35 +167,10 @@ impl RenderedFrame {
         }
     }
 
-    pub fn rgb_image(&self) -> RgbImage {
-        let i = &self.intrinsics;
-        RgbImage::from_raw(i.width, i.height, self.rgb.clone())
-            .expect("rgb buffer matches the intrinsics")
-    }
-
     pub fn depth_image(&self) -> ImageBuffer<Luma<u16>, Vec<u16>> {
         let i = &self.intrinsics;
         ImageBuffer::from_raw(i.width, i.height, self.depth_mm.clone())
             .expect("depth buffer matches the intrinsics")
-    }
-
-    pub fn save_rgb_png(&self, path: &Path) -> Result<(), SimError> {
-        self.rgb_image()
-            .save(path)
-            .map_err(|source| SimError::Image {
-                path: path.to_path_buf(),
-                source,
-            })
-    }
-
-    /// 16-bit grey PNG holding the millimetres (as `record` frames do).
-    pub fn save_depth_png(&self, path: &Path) -> Result<(), SimError> {
-        self.depth_image()
-            .save(path)
-            .map_err(|source| SimError::Image {
-                path: path.to_path_buf(),
-                source,
-            })
     }
 }
 

@@ -17,9 +17,6 @@ use super::render::{CameraPose, Intrinsics, RenderedFrame};
 use super::world::{SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
 use super::SimError;
 
-/// Default voxel edge, metres.
-pub const DEFAULT_VOXEL_SIZE: f64 = 0.2;
-
 /// Back-projected points are moved this far along the ray, into the surface, so that a
 /// surface lying exactly on a voxel boundary marks the voxel of the solid behind it and not
 /// the empty one in front (depth is quantised to 1 mm).

@@ -4,9 +4,9 @@
 
 Flies the reactive policy (`expert_actions()`) through whole episodes (the first episodes of every
 environment, so a fixed set of seeds) and prints the success
-rate (arrivals within the sim's goal radius, which end an episode), the crash rate (the other
-episodes a termination ended), the mean return and the
-environment steps a second. A learned policy has to beat these numbers.
+rate (arrivals within the sim's goal radius, which end an episode), the crash rate (episodes with
+a collision, which the flight goes on after), the mean return and the environment steps a
+second. A learned policy has to beat these numbers.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def fly_episodes(
 ) -> dict[str, float]:
     """Flies `act` through the first episodes of every env (`episodes` in all, as evenly as
     they divide): a fixed set of seeds, not the first episodes to end (those would be the short
-    ones, the crashes).
+    ones, the arrivals).
     `act(observations, starts)` gets, beside the observations, which envs began a new episode
     with them (a recurrent policy starts its state over there). Returns the success and
     collision rates, the mean return, the mean h per step and the env
