@@ -215,3 +215,68 @@ impl<'a> Checker<'a> {
         self.expect(ok, key, value, format!("{} in ({floor}, {max}]", T::KIND))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Inner {
+        rate_hz: f64,
+    }
+
+    impl Validate for Inner {
+        fn check(&self, check: &mut Checker<'_>) {
+            check.positive("rate_hz", self.rate_hz, 100.0);
+        }
+    }
+
+    struct Outer {
+        cells: u32,
+        low: f32,
+        high: f32,
+        inner: Inner,
+    }
+
+    impl Validate for Outer {
+        fn check(&self, check: &mut Checker<'_>) {
+            check.range("cells", self.cells, 1, 1024);
+            check.range("low", self.low, -1.0, 1.0);
+            check.above("high", self.high, Some("low"), self.low, 2.0);
+            check.table("inner", &self.inner);
+        }
+    }
+
+    #[test]
+    fn every_issue_is_collected_with_its_path_and_allowed_range() {
+        let good = Outer {
+            cells: 8,
+            low: 0.0,
+            high: 1.0,
+            inner: Inner { rate_hz: 10.0 },
+        };
+        assert_eq!(good.validate_at("grid"), Ok(()));
+        let bad = Outer {
+            cells: 0,
+            low: f32::NAN,
+            high: 0.5,
+            inner: Inner { rate_hz: 0.0 },
+        };
+        let issues = bad.validate_at("grid").unwrap_err();
+        assert_eq!(
+            issues.keys(),
+            ["grid.cells", "grid.low", "grid.high", "grid.inner.rate_hz"]
+        );
+        let text: Vec<String> = issues.iter().map(ToString::to_string).collect();
+        assert_eq!(
+            text,
+            [
+                "grid.cells = 0: expected an integer in [1, 1024]",
+                "grid.low = NaN: expected a finite number in [-1, 1]",
+                "grid.high = 0.5: expected a finite number in (low = NaN, 2]",
+                "grid.inner.rate_hz = 0: expected a finite number in (0, 100]",
+            ]
+        );
+        // At the top level the keys stand alone.
+        assert_eq!(bad.inner.validate().unwrap_err().keys(), ["rate_hz"]);
+    }
+}
