@@ -17,11 +17,11 @@
 //! planned [`Route`] [`LOOKAHEAD_M`](super::route::LOOKAHEAD_M) ahead, so a learned policy
 //! trains on the goals it is flown with, and the progress reward's d is the route still to fly.
 //! The arrival, within the sim's `goal_radius_m` of the goal, ends an episode as a success. A
-//! collision costs [`RewardWeights::collision`] and the flight goes on, the vehicle sliding along
-//! what it touched, as a mission in `gazepilot sim` does; so the policy meets, and learns to
-//! leave, the states after a contact ([`EnvConfig::end_on_collision`] ends the episode there
-//! instead). Everything is a function of the seed: two environments with one seed step
-//! identically.
+//! collision costs [`RewardWeights::collision`] and the flight goes on from where the vehicle
+//! was last free (it moves again once commanded away), as a mission in `gazepilot sim` does; so
+//! the policy meets the states after a contact ([`EnvConfig::end_on_collision`] ends the
+//! episode there instead). Everything is a function of the seed: two environments with one
+//! seed step identically.
 
 use std::sync::Arc;
 
