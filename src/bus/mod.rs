@@ -2,7 +2,8 @@
 //!
 //! - [`latest`]: the latest-value hand-off slot and [`Stamped`] values, which the executors, the
 //!   MAVLink link, the gimbal's serial thread and the simulator pass data through.
-//! - [`issue`]: the one config-issue type and the [`Validate`] trait of every config table.
+//! - [`issue`]: the one config-issue type, the [`Validate`] trait of every config table and the
+//!   [`Checker`] that collects every issue of a table.
 
 pub mod issue;
 pub mod latest;
