@@ -46,16 +46,8 @@ fn ratio(a: f64, b: f64) -> f64 {
 
 /// The median (mean of the middle two for an even count); `None` for no values.
 pub fn median(values: &mut [f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
     values.sort_by(f64::total_cmp);
-    let n = values.len();
-    Some(if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        (values[n / 2 - 1] + values[n / 2]) / 2.0
-    })
+    (!values.is_empty()).then(|| crate::stats::percentile(values, 50.0))
 }
 
 /// Comma-separated items, trimmed, none empty: `"1, 2,3"` -> `["1", "2", "3"]`.
@@ -139,6 +131,9 @@ mod tests {
         assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
         assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
         assert_eq!(median(&mut []), None);
+        // A static camera that saw nothing gives an infinite ratio.
+        assert_eq!(median(&mut [f64::INFINITY, 1.0, 3.0]), Some(3.0));
+        assert_eq!(median(&mut [f64::INFINITY, 1.0]), Some(f64::INFINITY));
     }
 
     #[test]
