@@ -272,34 +272,24 @@ impl Validate for FailsafeConfig {
             ("telemetry_max_age_ms", self.telemetry_max_age_ms),
             ("servo_feedback_max_age_ms", self.servo_feedback_max_age_ms),
         ] {
-            check.expect(
-                (10..=10_000).contains(&ms),
-                key,
-                ms,
-                "10..=10000 milliseconds (a pilot needs a bounded reaction)",
-            );
+            let why = "milliseconds (a pilot needs a bounded reaction)";
+            check.range_in(key, ms, [10, 10_000], why);
         }
         for (key, ms) in [
             ("action_hold_ms", self.action_hold_ms),
             ("recover_after_ms", self.recover_after_ms),
         ] {
-            check.expect(ms <= 60_000, key, ms, "0..=60000 milliseconds");
+            check.range_in(key, ms, [0, 60_000], "milliseconds");
         }
         let rate = self.supervisor_rate_hz;
-        let rate_ok = rate.is_finite() && (10.0..=1000.0).contains(&rate);
-        check.expect(rate_ok, "supervisor_rate_hz", rate, "10..=1000 Hz");
+        check.range_in("supervisor_rate_hz", rate, [10.0, 1000.0], "Hz");
     }
 }
 
 impl Validate for RuntimeConfig {
     fn check(&self, check: &mut Checker<'_>) {
-        let rate = self.policy_rate_hz;
-        check.expect(
-            rate.is_finite() && (1.0..=100.0).contains(&rate),
-            "policy_rate_hz",
-            rate,
-            "1..=100 Hz (the policy was trained at 10 Hz)",
-        );
+        let why = "Hz (the policy was trained at 10 Hz)";
+        check.range_in("policy_rate_hz", self.policy_rate_hz, [1.0, 100.0], why);
         check.expect(
             self.goal_ned_m
                 .iter()

@@ -193,6 +193,19 @@ impl<'a> Checker<'a> {
         self.expect(ok, key, value, format!("{} in [{min}, {max}]", T::KIND))
     }
 
+    /// `value` in `[min, max]` (and finite), the allowed range written `min..=max` and then
+    /// `unit` (a unit, and why the bounds are what they are).
+    pub fn range_in<T: Bounded>(
+        &mut self,
+        key: &str,
+        value: T,
+        [min, max]: [T; 2],
+        unit: impl fmt::Display,
+    ) -> bool {
+        let ok = value.is_finite_value() && min <= value && value <= max;
+        self.expect(ok, key, value, format!("{min}..={max} {unit}"))
+    }
+
     /// `value` in `(0, max]` (and finite).
     pub fn positive<T: Bounded + Default>(&mut self, key: &str, value: T, max: T) -> bool {
         self.above(key, value, None, T::default(), max)

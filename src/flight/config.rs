@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use super::telemetry::px4_mode;
-use crate::bus::{Bounded, Checker, ConfigIssue, Validate};
+use crate::bus::{Checker, ConfigIssue, Validate};
 use serde::{Deserialize, Serialize};
 
 /// The companion link to PX4.
@@ -197,18 +197,6 @@ impl ConnectionSpec {
     }
 }
 
-/// `value` in `[min, max]`, the allowed range written as `min..=max` and why.
-fn range_why<T: Bounded>(
-    check: &mut Checker<'_>,
-    key: &str,
-    value: T,
-    [min, max]: [T; 2],
-    why: &str,
-) {
-    let ok = value.is_finite_value() && min <= value && value <= max;
-    check.expect(ok, key, value, format!("{min}..={max} {why}"));
-}
-
 fn nonzero_id(check: &mut Checker<'_>, key: &str, value: u8) {
     check.expect(
         value != 0,
@@ -227,43 +215,37 @@ impl Validate for FlightConfig {
         nonzero_id(check, "component_id", self.component_id);
         nonzero_id(check, "target_system", self.target_system);
         nonzero_id(check, "target_component", self.target_component);
-        range_why(
-            check,
+        check.range_in(
             "setpoint_rate_hz",
             self.setpoint_rate_hz,
             [10.0, 100.0],
             "Hz (PX4 needs a steady stream; below 10 Hz the policy's hand-off gets choppy)",
         );
-        range_why(
-            check,
+        check.range_in(
             "heartbeat_timeout_ms",
             self.heartbeat_timeout_ms,
             [1100, 10_000],
             "ms (PX4 sends heartbeats at 1 Hz, so less than 1.1 s would flap)",
         );
-        range_why(
-            check,
+        check.range_in(
             "command_timeout_ms",
             self.command_timeout_ms,
             [50, 5_000],
             "ms (how long a velocity command may be reused before hold)",
         );
-        range_why(
-            check,
+        check.range_in(
             "engage_after_ms",
             self.engage_after_ms,
             [500, 60_000],
             "ms (PX4 rejects offboard until setpoints have been streaming)",
         );
-        range_why(
-            check,
+        check.range_in(
             "command_ack_timeout_ms",
             self.command_ack_timeout_ms,
             [50, 5_000],
             "ms",
         );
-        range_why(
-            check,
+        check.range_in(
             "hand_back_timeout_ms",
             self.hand_back_timeout_ms,
             [100, 10_000],
@@ -311,7 +293,7 @@ impl Validate for FlightConfig {
             ),
         ];
         for (key, hz) in rates {
-            range_why(check, key, hz, [0.0, 250.0], "Hz (0 keeps PX4's own rate)");
+            check.range_in(key, hz, [0.0, 250.0], "Hz (0 keeps PX4's own rate)");
         }
     }
 }

@@ -114,11 +114,11 @@ impl Validate for AxisConfig {
             self.direction,
             "1 or -1 (-1 when the servo is mounted reversed)",
         );
-        let scale_ok = check.expect(
-            self.counts_per_degree.is_finite() && (0.5..=20.0).contains(&self.counts_per_degree),
+        let scale_ok = check.range_in(
             "counts_per_degree",
             self.counts_per_degree,
-            format!("0.5..=20 (SCS: 1024 counts over 300 deg = {SCS_COUNTS_PER_DEGREE:.4})"),
+            [0.5, 20.0],
+            format!("(SCS: 1024 counts over 300 deg = {SCS_COUNTS_PER_DEGREE:.4})"),
         );
         if !(offset_ok && scale_ok) {
             return;
@@ -199,35 +199,26 @@ impl Validate for GimbalConfig {
             self.baud,
             format!("a baud rate SCS servos support: {SCS_BAUD_RATES:?}"),
         );
-        let rate_ok = check.expect(
-            self.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz),
-            "rate_hz",
-            self.rate_hz,
-            format!("{MIN_RATE_HZ}..={MAX_RATE_HZ} Hz"),
-        );
+        let rate_ok = check.range_in("rate_hz", self.rate_hz, [MIN_RATE_HZ, MAX_RATE_HZ], "Hz");
         if rate_ok {
             // Both reads must fit one cycle even when both servos are silent.
             let period_ms = 1000.0 / self.rate_hz;
             let max_read_timeout = (period_ms / 2.0).floor() as u64;
-            check.expect(
-                (1..=max_read_timeout).contains(&self.read_timeout_ms),
+            check.range_in(
                 "read_timeout_ms",
                 self.read_timeout_ms,
+                [1, max_read_timeout],
                 format!(
-                    "1..={max_read_timeout} ms (two reads must fit one cycle of \
-                     {period_ms:.1} ms at rate_hz = {})",
+                    "ms (two reads must fit one cycle of {period_ms:.1} ms at rate_hz = {})",
                     self.rate_hz
                 ),
             );
             let min_servo_timeout = (2.0 * period_ms).ceil() as u64;
-            check.expect(
-                (min_servo_timeout..=10_000).contains(&self.servo_timeout_ms),
+            check.range_in(
                 "servo_timeout_ms",
                 self.servo_timeout_ms,
-                format!(
-                    "{min_servo_timeout}..=10000 ms (at least two cycles, so one lost \
-                     reply is not a fault)"
-                ),
+                [min_servo_timeout, 10_000],
+                "ms (at least two cycles, so one lost reply is not a fault)",
             );
         }
         check.table("yaw", &self.yaw);
