@@ -80,6 +80,16 @@ pub struct SimSettings {
     pub strip_frames: u32,
 }
 
+impl SimSettings {
+    /// The camera servos' physics these settings give.
+    pub fn servo_params(&self) -> ServoParams {
+        ServoParams {
+            max_speed_counts_s: self.servo_max_speed_counts_s,
+            noise_std_counts: self.servo_noise_std_counts,
+        }
+    }
+}
+
 impl Default for SimSettings {
     fn default() -> Self {
         Self {
@@ -169,17 +179,16 @@ impl Validate for SimSettings {
         check.range("goal_radius_m", self.goal_radius_m, 0.1, 5.0);
         check.range("voxel_size_m", self.voxel_size_m, 0.05, 2.0);
         check.range("fixation_threshold", self.fixation_threshold, 0.0, 0.99);
-        check.positive(
-            "servo_max_speed_counts_s",
-            self.servo_max_speed_counts_s,
-            1e6,
-        );
-        check.range(
-            "servo_noise_std_counts",
-            self.servo_noise_std_counts,
-            0.0,
-            50.0,
-        );
+        // The servo model checks its own parameters; it names them by these keys.
+        match self.servo_params().validate() {
+            Ok(()) => {}
+            Err(super::SimError::BadParameter {
+                name,
+                value,
+                expected,
+            }) => check.reject(name, value, format!("expected {expected}")),
+            Err(other) => check.reject("servo", "", other.to_string()),
+        }
         check.range("strip_frames", self.strip_frames, 0, 64);
     }
 }
@@ -594,10 +603,7 @@ impl Mission {
 
     /// The servos' physics, both at `centre` counts, with this flight's noise seed.
     pub fn servo_motion(&self, centre: u16) -> [ServoMotion; 2] {
-        let params = ServoParams {
-            max_speed_counts_s: self.settings.servo_max_speed_counts_s,
-            noise_std_counts: self.settings.servo_noise_std_counts,
-        };
+        let params = self.settings.servo_params();
         [
             ServoMotion::new(centre, params, self.seed),
             ServoMotion::new(centre, params, self.seed ^ 0x9e37_79b9_7f4a_7c15),

@@ -37,14 +37,14 @@ impl ServoParams {
     pub fn validate(&self) -> Result<(), SimError> {
         if !(self.max_speed_counts_s.is_finite() && self.max_speed_counts_s > 0.0) {
             return Err(SimError::BadParameter {
-                name: "servo max_speed_counts_s",
+                name: "servo_max_speed_counts_s",
                 value: self.max_speed_counts_s,
                 expected: "a positive number of counts per second",
             });
         }
         if !(self.noise_std_counts.is_finite() && (0.0..=50.0).contains(&self.noise_std_counts)) {
             return Err(SimError::BadParameter {
-                name: "servo noise_std_counts",
+                name: "servo_noise_std_counts",
                 value: self.noise_std_counts,
                 expected: "0..=50 counts",
             });

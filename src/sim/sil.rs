@@ -22,7 +22,7 @@ use crate::time::MonotonicClock;
 use super::camera::{PoseSlot, Shutter, SimCamera, StampedPose};
 use super::px4::{Px4Endpoint, Px4Rules};
 use super::runner::{Flown, Latency, Mission, RuntimeFigures, SimConfig};
-use super::servos::{ServoParams, SimServos};
+use super::servos::SimServos;
 
 /// Flies `mission` through the threaded runtime in real time.
 pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
@@ -57,10 +57,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         defaults.yaw.servo_id,
         defaults.pitch.servo_id,
         centre,
-        ServoParams {
-            max_speed_counts_s: s.servo_max_speed_counts_s,
-            noise_std_counts: s.servo_noise_std_counts,
-        },
+        s.servo_params(),
         mission.seed,
     )?;
 

@@ -285,10 +285,7 @@ impl TrainEnv {
             .reactive_policy()
             .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
         let steps_per_tick = ((1000.0 / s.step_ms as f64) / s.policy_hz).round() as u32;
-        let servo_params = ServoParams {
-            max_speed_counts_s: s.servo_max_speed_counts_s,
-            noise_std_counts: s.servo_noise_std_counts,
-        };
+        let servo_params = s.servo_params();
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
         let Episode {
             world,
