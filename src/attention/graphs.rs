@@ -71,7 +71,8 @@ pub(super) struct Encoded {
 
 pub(super) struct Graphs {
     pub meta: ModelMeta,
-    frame_units: usize,
+    /// Width of the frame term the encoder hands the step.
+    pub frame_units: usize,
     encoder: TypedSimpleState,
     step: TypedSimpleState,
 }
@@ -115,11 +116,6 @@ impl Graphs {
             encoder: encoder.spawn().map_err(AttentionError::Tract)?,
             step: step.spawn().map_err(AttentionError::Tract)?,
         })
-    }
-
-    /// Width of the frame term the encoder hands the step.
-    pub fn frame_units(&self) -> usize {
-        self.frame_units
     }
 
     /// image [1,3,H,W] -> the frame's encoding: features [1,1,map_h,map_w] and the step's

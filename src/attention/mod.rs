@@ -263,7 +263,7 @@ impl GazeLnn {
     fn zero_encoding(&self) -> Result<Encoded, AttentionError> {
         let (h, w) = (self.graphs.meta.map_height, self.graphs.meta.map_width);
         let features = Tensor::zero::<f32>(&[1, 1, h, w])?;
-        let frame = Tensor::zero::<f32>(&[1, self.graphs.frame_units()])?;
+        let frame = Tensor::zero::<f32>(&[1, self.graphs.frame_units])?;
         Ok(Encoded {
             features: features.into(),
             frame: frame.into(),
@@ -321,7 +321,7 @@ fn write_floats<R>(
 }
 
 /// Index of the largest value; the first one on ties, like numpy and torch.
-fn argmax(values: &[f32]) -> usize {
+pub(crate) fn argmax(values: &[f32]) -> usize {
     let mut best = 0;
     for (i, &v) in values.iter().enumerate() {
         if v > values[best] {

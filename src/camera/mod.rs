@@ -152,16 +152,6 @@ pub trait CameraSource: Send {
     fn next_frame(&mut self, into: &mut Frame) -> Result<FrameStatus, CameraError>;
 }
 
-impl<S: CameraSource + ?Sized> CameraSource for Box<S> {
-    fn info(&self) -> &SourceInfo {
-        (**self).info()
-    }
-
-    fn next_frame(&mut self, into: &mut Frame) -> Result<FrameStatus, CameraError> {
-        (**self).next_frame(into)
-    }
-}
-
 pub use crate::time::{Clock, ManualClock, MonotonicClock};
 
 /// Everything that can go wrong with a camera source, naming the device or file involved.

@@ -87,10 +87,6 @@ impl Recorder {
         })
     }
 
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
     /// Frames written so far.
     pub fn frames(&self) -> u64 {
         self.frames
@@ -193,7 +189,6 @@ fn write_png(
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RecordProgress {
     pub frames: u64,
-    pub max_frames: Option<u64>,
     /// The last frame's stamp minus the first's.
     pub recorded_ns: u64,
     /// Frames the source dropped so far (gaps in `seq`).
@@ -241,7 +236,6 @@ pub fn record(
         let first = *first_seq.get_or_insert(frame.seq);
         let report = RecordProgress {
             frames: recorder.frames(),
-            max_frames,
             recorded_ns: recorder.last_stamp_ns - recorder.first_stamp_ns.unwrap_or(0),
             dropped: (frame.seq.saturating_sub(first) + 1).saturating_sub(recorder.frames()),
         };

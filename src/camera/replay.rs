@@ -97,7 +97,6 @@ struct IndexedFrame {
 
 /// A recording directory as a camera.
 pub struct ReplaySource {
-    dir: PathBuf,
     frames: Vec<IndexedFrame>,
     info: SourceInfo,
     options: ReplayOptions,
@@ -153,7 +152,6 @@ impl ReplaySource {
         };
         let depth_bytes = vec![0; info.depth_width as usize * info.depth_height as usize * 2];
         Ok(Self {
-            dir: dir.to_path_buf(),
             frames,
             info,
             options,
@@ -166,10 +164,6 @@ impl ReplaySource {
         })
     }
 
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
     /// Frames in one pass of the recording.
     pub fn len(&self) -> usize {
         self.frames.len()
@@ -177,11 +171,6 @@ impl ReplaySource {
 
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
-    }
-
-    /// The recorded (not replayed) stamps and sequence numbers, in order.
-    pub fn recorded(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
-        self.frames.iter().map(|f| (f.seq, f.stamp_ns))
     }
 
     fn count(&self) -> u64 {

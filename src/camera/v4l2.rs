@@ -228,17 +228,12 @@ impl CaptureStream {
             device: path.clone(),
             message,
         };
+        let io = |action| device_io(&path, action);
         let device = Device::open(&path).map_err(|source| CameraError::OpenDevice {
             device: path.clone(),
             source,
         })?;
-        let caps = device
-            .capabilities()
-            .map_err(|source| CameraError::DeviceIo {
-                device: path.clone(),
-                action: "VIDIOC_QUERYCAP",
-                source,
-            })?;
+        let caps = device.capabilities().map_err(io("VIDIOC_QUERYCAP"))?;
         let needed = CapabilityFlags::VIDEO_CAPTURE | CapabilityFlags::STREAMING;
         if !caps.device_capabilities().contains(needed) {
             return Err(device_error(format!(
@@ -259,11 +254,7 @@ impl CaptureStream {
         }
         let capture = device
             .video_capture(PixFormat::new(request.width, request.height, format))
-            .map_err(|source| CameraError::DeviceIo {
-                device: path.clone(),
-                action: "VIDIOC_S_FMT",
-                source,
-            })?;
+            .map_err(io("VIDIOC_S_FMT"))?;
         let negotiated = capture.format();
         if negotiated.pixel_format() != format
             || negotiated.width() != request.width
@@ -287,11 +278,7 @@ impl CaptureStream {
         };
         let interval = capture
             .set_frame_interval(Fract::new(1, request.fps))
-            .map_err(|source| CameraError::DeviceIo {
-                device: path.clone(),
-                action: "VIDIOC_S_PARM",
-                source,
-            })?;
+            .map_err(io("VIDIOC_S_PARM"))?;
         tracing::info!(
             device = %path.display(),
             role,
@@ -303,11 +290,7 @@ impl CaptureStream {
         );
         let stream = capture
             .into_stream()
-            .map_err(|source| CameraError::DeviceIo {
-                device: path.clone(),
-                action: "VIDIOC_REQBUFS/STREAMON",
-                source,
-            })?;
+            .map_err(io("VIDIOC_REQBUFS/STREAMON"))?;
         Ok(Self {
             device: path,
             stream,
@@ -318,11 +301,7 @@ impl CaptureStream {
     }
 
     fn io_error(&self, action: &'static str, source: std::io::Error) -> CameraError {
-        CameraError::DeviceIo {
-            device: self.device.clone(),
-            action,
-            source,
-        }
+        device_io(&self.device, action)(source)
     }
 
     /// Waits for a filled buffer, then hands the newest one to `decode` (older ones that were
@@ -468,10 +447,15 @@ impl V4l2Source {
             info,
         })
     }
+}
 
-    /// The colour and depth device paths.
-    pub fn devices(&self) -> (&Path, &Path) {
-        (&self.colour.device, &self.depth.device)
+/// A failed ioctl or read on `device`, as a [`CameraError`].
+fn device_io(device: &Path, action: &'static str) -> impl FnOnce(std::io::Error) -> CameraError {
+    let device = device.to_path_buf();
+    move |source| CameraError::DeviceIo {
+        device,
+        action,
+        source,
     }
 }
 

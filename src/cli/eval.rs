@@ -53,49 +53,43 @@ pub struct EvalArgs {
     /// Evaluate only the split's first N images.
     #[arg(long, value_name = "N")]
     pub max_images: Option<usize>,
-    /// GazeLNN's inhibition of return in map cells (0 = plain argmax); the flight default if unset.
-    #[arg(long, value_name = "CELLS")]
-    pub inhibition_radius: Option<f32>,
-    /// How many of the latest fixations inhibit the next; the flight default if unset.
-    #[arg(long, value_name = "N")]
-    pub inhibition_memory: Option<usize>,
+    /// GazeLNN's inhibition of return in map cells (0 = plain argmax).
+    #[arg(long, value_name = "CELLS", default_value_t = AttentionConfig::default().inhibition_radius)]
+    pub inhibition_radius: f32,
+    /// How many of the latest fixations inhibit the next.
+    #[arg(long, value_name = "N", default_value_t = AttentionConfig::default().inhibition_memory)]
+    pub inhibition_memory: usize,
 }
 
 /// GazeLNN behind the evaluation trait: reads the stimulus, predicts, and rescales the
 /// fixations from the file's pixels to the dataset's declared image size.
 struct GazeLnnSource {
     model: GazeLnn,
-    name: String,
 }
 
 impl GazeLnnSource {
     fn load(
         dir: Option<&Path>,
-        inhibition_radius: Option<f32>,
-        inhibition_memory: Option<usize>,
+        inhibition_radius: f32,
+        inhibition_memory: usize,
     ) -> anyhow::Result<Self> {
-        let source = match dir {
-            Some(dir) => ModelSource::Dir(dir.to_path_buf()),
-            None => ModelSource::Embedded,
-        };
-        let defaults = AttentionConfig::default();
+        let source = dir.map_or(ModelSource::Embedded, |dir| {
+            ModelSource::Dir(dir.to_path_buf())
+        });
         let config = AttentionConfig {
-            inhibition_radius: inhibition_radius.unwrap_or(defaults.inhibition_radius),
-            inhibition_memory: inhibition_memory.unwrap_or(defaults.inhibition_memory),
-            ..defaults
+            inhibition_radius,
+            inhibition_memory,
+            ..AttentionConfig::default()
         };
         let model = GazeLnn::load(&source, config)
             .with_context(|| format!("loading GazeLNN from {source:?}"))?;
-        Ok(Self {
-            model,
-            name: "GazeLNN".to_string(),
-        })
+        Ok(Self { model })
     }
 }
 
 impl ScanpathSource for GazeLnnSource {
     fn name(&self) -> String {
-        self.name.clone()
+        "GazeLNN".to_string()
     }
 
     fn predict(

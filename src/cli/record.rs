@@ -1,12 +1,10 @@
 //! `gazepilot record`: writes the configured camera's frames in the replay layout.
 use std::ops::ControlFlow;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::Context;
 use clap::Args;
-use gazepilot::camera::{open_source, record, MonotonicClock};
+use gazepilot::camera::record;
 use gazepilot::config::Config;
 
 #[derive(Args)]
@@ -33,12 +31,7 @@ pub struct RecordArgs {
 
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let config = Config::load(&args.config)?;
-    let mut camera = open_source(
-        &config.camera,
-        Some(config.perception.camera),
-        Arc::new(MonotonicClock::new()),
-    )
-    .context("cannot open the camera")?;
+    let mut camera = super::open_camera(&config)?;
     let limit = args.seconds.map(Duration::from_secs_f64);
     let summary = record(
         camera.as_mut(),

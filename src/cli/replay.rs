@@ -11,8 +11,6 @@ use clap::Args;
 use gazepilot::policy::CameraMode;
 use gazepilot::recording::{self, ReplayOptions, ReplayReport};
 
-use super::sim::CameraArg;
-
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
     /// A recording from `gazepilot run --record` or `gazepilot sim --record`.
@@ -22,7 +20,7 @@ pub struct ReplayArgs {
     pub until: Option<f64>,
     /// Fly this camera policy instead of the recorded one.
     #[arg(long, value_enum)]
-    pub policy: Option<CameraArg>,
+    pub policy: Option<CameraMode>,
     /// Use the GazeLNN graphs in DIR instead of the recorded config's model.
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
@@ -44,10 +42,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     };
     let options = ReplayOptions {
         until,
-        camera_mode: args.policy.map(|p| match p {
-            CameraArg::Active => CameraMode::Active,
-            CameraArg::Static => CameraMode::Static,
-        }),
+        camera_mode: args.policy,
         model_dir: args.model,
         commands_out: args.commands,
     };

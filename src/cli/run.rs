@@ -6,12 +6,9 @@
 //! (AUTO.LOITER by default; see `flight::link`), so the autopilot sees no offboard loss.
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::Context;
 use clap::Args;
-use gazepilot::camera::{open_source, MonotonicClock};
 use gazepilot::config::Config;
 use gazepilot::gimbal::GimbalConfig;
 use gazepilot::pipeline::Runtime;
@@ -46,32 +43,22 @@ pub struct RunArgs {
     pub json: bool,
 }
 
-fn install_stop_handler() -> Arc<AtomicBool> {
+/// Sets the returned flag on SIGINT or SIGTERM.
+fn install_stop_handler() -> &'static AtomicBool {
     static STOP: AtomicBool = AtomicBool::new(false);
     extern "C" fn on_signal(_: libc::c_int) {
         STOP.store(true, Ordering::SeqCst);
     }
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(
-            libc::SIGINT,
-            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
-        );
-        libc::signal(
-            libc::SIGTERM,
-            on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
-        );
+    for signal in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe {
+            libc::signal(
+                signal,
+                on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+            )
+        };
     }
-    let flag = Arc::new(AtomicBool::new(false));
-    let out = flag.clone();
-    std::thread::spawn(move || loop {
-        if STOP.load(Ordering::SeqCst) {
-            flag.store(true, Ordering::SeqCst);
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    });
-    out
+    &STOP
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -88,12 +75,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(path) = args.flight_log {
         config.log.flight_log = Some(path);
     }
-    let camera = open_source(
-        &config.camera,
-        Some(config.perception.camera),
-        Arc::new(MonotonicClock::new()),
-    )
-    .context("cannot open the camera")?;
+    let camera = super::open_camera(&config)?;
     let stop = install_stop_handler();
     let runtime = Runtime::start(config, camera)?;
     let started = gazepilot::time::Stopwatch::start();

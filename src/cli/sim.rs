@@ -3,27 +3,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use gazepilot::policy::{CameraMode, PolicyKind};
 use gazepilot::sim::runner::{self, Executor, RunOptions, SimConfig};
 use gazepilot::sim::sweep::{self, ComparedPair};
 use gazepilot::sim::{World, LAYOUTS};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum CameraArg {
-    /// Aimed at GazeLNN's predicted fixations.
-    Active,
-    /// Fixed forward, the paper's baseline.
-    Static,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ExecutorArg {
-    /// The simulator calls the flight core on a manual clock: deterministic, as fast as it can.
-    LockStep,
-    /// Software in the loop: the threaded runtime over UDP and a pty, in real time.
-    Sil,
-}
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -36,7 +20,7 @@ pub struct SimArgs {
     pub world: Option<String>,
     /// Camera mode (default: the config's policy.camera_mode).
     #[arg(long, value_enum)]
-    pub camera: Option<CameraArg>,
+    pub camera: Option<CameraMode>,
     /// Which policy flies: reactive, or learned (models/policy, with the reactive one as its
     /// fallback) (default: the config's policy.kind).
     #[arg(long, value_enum)]
@@ -65,7 +49,7 @@ pub struct SimArgs {
     pub compare: bool,
     /// lock-step or sil (default: the config's sim.executor).
     #[arg(long, value_enum)]
-    pub executor: Option<ExecutorArg>,
+    pub executor: Option<Executor>,
     /// World and noise seed (default: the config's).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -89,7 +73,7 @@ pub struct SimArgs {
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading sim config {}", path.display()))?;
@@ -97,22 +81,15 @@ pub fn run(args: SimArgs) -> Result<()> {
         }
         None => SimConfig::default_config()?,
     };
-    let mut config = config;
     if let Some(kind) = args.policy {
         config.policy.kind = kind;
     }
     let mut options = RunOptions {
         world: args.world.clone(),
-        camera: args.camera.map(|c| match c {
-            CameraArg::Active => CameraMode::Active,
-            CameraArg::Static => CameraMode::Static,
-        }),
+        camera: args.camera,
         seconds: args.seconds,
         seed: args.seed,
-        executor: args.executor.map(|e| match e {
-            ExecutorArg::LockStep => Executor::LockStep,
-            ExecutorArg::Sil => Executor::Sil,
-        }),
+        executor: args.executor,
         out_dir: args.out.clone(),
         progress: !args.json,
         record: args.record.clone(),

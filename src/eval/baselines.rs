@@ -151,36 +151,8 @@ impl Map {
     }
 }
 
-/// Separable 2-D convolution with clamped borders.
-fn convolve_separable(map: &Map, kx: &[f32], ky: &[f32]) -> Map {
-    let (w, h) = (map.width, map.height);
-    let (rx, ry) = (kx.len() / 2, ky.len() / 2);
-    let mut tmp = Map::zeros(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (k, &c) in kx.iter().enumerate() {
-                let sx = (x + k).saturating_sub(rx).min(w - 1);
-                acc += c * map.at(sx, y);
-            }
-            tmp.data[y * w + x] = acc;
-        }
-    }
-    let mut out = Map::zeros(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (k, &c) in ky.iter().enumerate() {
-                let sy = (y + k).saturating_sub(ry).min(h - 1);
-                acc += c * tmp.at(x, sy);
-            }
-            out.data[y * w + x] = acc;
-        }
-    }
-    out
-}
-
-/// Full 2-D convolution with clamped borders (for the small Gabor kernels).
+/// Full 2-D convolution with clamped borders (the Gabor kernels, and the binomial one as a row
+/// then a column).
 fn convolve(map: &Map, kernel: &Map) -> Map {
     let (w, h) = (map.width, map.height);
     let (rx, ry) = (kernel.width / 2, kernel.height / 2);
@@ -206,10 +178,20 @@ const LEVELS: usize = 9;
 
 /// A 9-level Gaussian pyramid: blur with the 5-tap binomial filter, keep every other sample.
 fn gaussian_pyramid(base: Map) -> Vec<Map> {
+    let row = Map {
+        width: 5,
+        height: 1,
+        data: BINOMIAL5.to_vec(),
+    };
+    let column = Map {
+        width: 1,
+        height: 5,
+        data: BINOMIAL5.to_vec(),
+    };
     let mut levels = vec![base];
     while levels.len() < LEVELS {
         let prev = levels.last().expect("the pyramid starts with its base");
-        let blurred = convolve_separable(prev, &BINOMIAL5, &BINOMIAL5);
+        let blurred = convolve(&convolve(prev, &row), &column);
         let (w, h) = ((prev.width / 2).max(1), (prev.height / 2).max(1));
         let mut next = Map::zeros(w, h);
         for y in 0..h {
@@ -389,17 +371,7 @@ pub fn winner_take_all(
     let sy = height as f32 / map.height as f32;
     let mut out = Vec::with_capacity(fixations);
     for _ in 0..fixations {
-        let (best, _) =
-            map.data
-                .iter()
-                .enumerate()
-                .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
-                    if v > bv {
-                        (i, v)
-                    } else {
-                        (bi, bv)
-                    }
-                });
+        let best = crate::attention::argmax(&map.data);
         let (mx, my) = (best % map.width, best / map.width);
         let (fx, fy) = ((mx as f32 + 0.5) * sx, (my as f32 + 0.5) * sy);
         out.push([fx, fy]);

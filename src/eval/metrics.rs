@@ -11,7 +11,6 @@
 //!   [`score_pair`] turns that into an error instead.
 
 use serde::Serialize;
-use std::fmt;
 
 /// One fixation: position in pixels and duration in milliseconds (`NaN` when unknown, as for a
 /// model's predictions; ScanMatch's temporal binning then counts it once).
@@ -60,40 +59,29 @@ impl Metric {
         Metric::Tde,
     ];
 
+    /// Each metric's JSON key and table column title, in the order of [`Metric::ALL`].
+    const NAMES: [(&'static str, &'static str); 7] = [
+        ("scanmatch", "ScanMatch"),
+        ("levenshtein", "Levenshtein"),
+        ("hausdorff", "Hausdorff"),
+        ("frechet", "Fréchet"),
+        ("dtw", "DTW"),
+        ("fastdtw", "FastDTW"),
+        ("tde", "TDE"),
+    ];
+
     /// The key used in JSON output.
     pub fn key(self) -> &'static str {
-        match self {
-            Metric::ScanMatch => "scanmatch",
-            Metric::Levenshtein => "levenshtein",
-            Metric::Hausdorff => "hausdorff",
-            Metric::Frechet => "frechet",
-            Metric::Dtw => "dtw",
-            Metric::FastDtw => "fastdtw",
-            Metric::Tde => "tde",
-        }
+        Self::NAMES[self as usize].0
     }
 
     /// The column title used in tables.
     pub fn label(self) -> &'static str {
-        match self {
-            Metric::ScanMatch => "ScanMatch",
-            Metric::Levenshtein => "Levenshtein",
-            Metric::Hausdorff => "Hausdorff",
-            Metric::Frechet => "Fréchet",
-            Metric::Dtw => "DTW",
-            Metric::FastDtw => "FastDTW",
-            Metric::Tde => "TDE",
-        }
+        Self::NAMES[self as usize].1
     }
 
     pub fn higher_is_better(self) -> bool {
         matches!(self, Metric::ScanMatch)
-    }
-}
-
-impl fmt::Display for Metric {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.label())
     }
 }
 
@@ -545,6 +533,15 @@ pub fn tde(a: &[[f64; 2]], b: &[[f64; 2]], k: usize) -> f64 {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn metrics_are_listed_in_declaration_order_with_their_names() {
+        for (index, metric) in Metric::ALL.into_iter().enumerate() {
+            assert_eq!(metric as usize, index);
+        }
+        assert_eq!(Metric::Frechet.key(), "frechet");
+        assert_eq!(Metric::Frechet.label(), "Fréchet");
+    }
 
     fn pts(v: &[(f64, f64)]) -> Vec<[f64; 2]> {
         v.iter().map(|&(x, y)| [x, y]).collect()

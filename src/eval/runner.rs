@@ -86,24 +86,15 @@ impl MetricStats {
     }
 
     pub fn summary(&self, metric: Metric) -> Summary {
-        let index = Metric::ALL
-            .iter()
-            .position(|&m| m == metric)
-            .expect("Metric::ALL lists every metric");
-        self.stats[index].summary()
+        // Metric::ALL lists the metrics in declaration order.
+        self.stats[metric as usize].summary()
     }
 
     /// The JSON object `{"scanmatch": {"mean", "std"}, "levenshtein": ..., ...}`.
     pub fn to_json(&self) -> serde_json::Value {
         let object: serde_json::Map<String, serde_json::Value> = Metric::ALL
             .iter()
-            .map(|&m| {
-                let s = self.summary(m);
-                (
-                    m.key().to_string(),
-                    serde_json::json!({"mean": s.mean, "std": s.std}),
-                )
-            })
+            .map(|&m| (m.key().to_string(), serde_json::json!(self.summary(m))))
             .collect();
         serde_json::Value::Object(object)
     }

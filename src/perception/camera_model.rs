@@ -4,7 +4,7 @@
 //! `[-0.5, w - 0.5]`. Camera (optical) frame: x right, y down, z forward along the optical axis,
 //! as librealsense and OpenCV use it.
 
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::bus::{Checker, Validate};
@@ -129,20 +129,13 @@ impl ExtrinsicsConfig {
     };
 
     fn matrix(&self) -> Matrix3<f32> {
-        let r = &self.rotation;
-        Matrix3::new(
-            r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
-        )
+        Matrix3::from_row_slice(self.rotation.as_flattened())
     }
 
     /// The transform as an isometry (the matrix re-orthonormalised, which `validate` bounds).
     pub fn to_isometry(&self) -> Isometry3<f32> {
         let rotation = Rotation3::from_matrix(&self.matrix());
-        let [x, y, z] = self.translation_m;
-        Isometry3::from_parts(
-            Translation3::new(x, y, z),
-            UnitQuaternion::from_rotation_matrix(&rotation),
-        )
+        Isometry3::from_parts(self.translation_m.into(), rotation.into())
     }
 }
 

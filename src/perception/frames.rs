@@ -13,7 +13,7 @@
 //!
 //! Angles are in radians; Euler angles are PX4's ZYX (yaw, then pitch, then roll).
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::bus::{Checker, Validate};
@@ -122,24 +122,13 @@ impl Validate for MountConfig {
 }
 
 impl MountConfig {
-    /// Maps points from the depth camera    /// Maps points from the depth camera's optical frame into the yaw-only vehicle frame
+    /// Maps points from the depth camera's optical frame into the yaw-only vehicle frame
     /// (origin at the body origin): camera -> gimbal (servo angles) -> body -> vehicle (tilt).
     pub fn camera_to_vehicle(&self, angles: CameraAngles, tilt: BodyTilt) -> Isometry3<f32> {
-        let [cx, cy, cz] = self.camera_from_pivot_m;
-        let [px, py, pz] = self.pivot_in_body_m;
-        let camera_in_gimbal = Isometry3::from_parts(
-            Translation3::new(cx, cy, cz),
-            UnitQuaternion::from_rotation_matrix(&optical_to_gimbal()),
-        );
-        let gimbal_in_body = Isometry3::from_parts(
-            Translation3::new(px, py, pz),
-            UnitQuaternion::from_rotation_matrix(&gimbal_rotation(angles)),
-        );
-        let body_in_vehicle = Isometry3::from_parts(
-            Translation3::identity(),
-            UnitQuaternion::from_rotation_matrix(&body_to_vehicle(tilt)),
-        );
-        body_in_vehicle * gimbal_in_body * camera_in_gimbal
+        let part = |t: [f32; 3], r: Rotation3<f32>| Isometry3::from_parts(t.into(), r.into());
+        let body_in_vehicle = part([0.0; 3], body_to_vehicle(tilt));
+        let gimbal_in_body = part(self.pivot_in_body_m, gimbal_rotation(angles));
+        body_in_vehicle * gimbal_in_body * part(self.camera_from_pivot_m, optical_to_gimbal())
     }
 }
 

@@ -63,8 +63,6 @@ pub struct HeatmapRegistrar {
     /// does (the simulator's camera): a heatmap at the same intrinsics is then copied.
     depth: PinholeIntrinsics,
     coincident: bool,
-    width: u32,
-    height: u32,
 }
 
 impl HeatmapRegistrar {
@@ -87,14 +85,7 @@ impl HeatmapRegistrar {
             rays_in_colour,
             depth: *depth,
             coincident: *depth_to_colour == Isometry3::identity(),
-            width: depth.width,
-            height: depth.height,
         }
-    }
-
-    /// Output size (the depth observation's).
-    pub fn size(&self) -> (u32, u32) {
-        (self.width, self.height)
     }
 
     /// Writes the heatmap seen from each depth cell into `out` (row-major, the depth frame's size).
@@ -106,13 +97,13 @@ impl HeatmapRegistrar {
         heatmap: HeatmapRef<'_>,
         out: &mut [f32],
     ) -> Result<(), PerceptionError> {
-        if (depth.width(), depth.height()) != (self.width, self.height) {
+        if (depth.width(), depth.height()) != (self.depth.width, self.depth.height) {
             return Err(PerceptionError::FrameSize {
                 what: "depth frame for heatmap registration",
                 got_width: depth.width(),
                 got_height: depth.height(),
-                expected_width: self.width,
-                expected_height: self.height,
+                expected_width: self.depth.width,
+                expected_height: self.depth.height,
             });
         }
         let cells = self.rays_in_colour.len();

@@ -1,7 +1,7 @@
 //! Actions, their limits, smoothing, and the hand-over to PX4's LOCAL_NED frame.
 //!
 //! A policy's raw action goes through [`ActionShaper::shape`]: rejected if any value is NaN or
-//! infinite (the supervisor then holds), clamped to [`ActionLimits`] (flagged), exponentially
+//! infinite (the supervisor then holds), clamped to [`ActionLimits`], exponentially
 //! smoothed, and rotated into LOCAL_NED with the current yaw. Clamping comes before smoothing so
 //! the smoothed action stays within the limits: the limits are convex sets, and a blend of two
 //! actions inside them stays inside.
@@ -55,21 +55,6 @@ impl Default for ActionLimits {
     }
 }
 
-/// Which values [`ActionLimits::apply`] had to clamp (the supervisor may log or count them).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct ClampFlags {
-    pub speed: bool,
-    pub yaw_rate: bool,
-    pub camera_pitch: bool,
-    pub camera_yaw: bool,
-}
-
-impl ClampFlags {
-    pub fn any(&self) -> bool {
-        self.speed || self.yaw_rate || self.camera_pitch || self.camera_yaw
-    }
-}
-
 /// An action the runtime must not execute; the supervisor answers with the hold failsafe.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum ActionRejected {
@@ -107,7 +92,7 @@ impl ActionLimits {
 
     /// Rejects non-finite actions and clamps the rest: the velocity is scaled down to the speed
     /// limit (keeping its direction), the yaw rate and the camera angles are clamped.
-    pub fn apply(&self, action: &Action) -> Result<(Action, ClampFlags), ActionRejected> {
+    pub fn apply(&self, action: &Action) -> Result<Action, ActionRejected> {
         let fields = [
             ("velocity_m_s.x", action.velocity_m_s.x),
             ("velocity_m_s.y", action.velocity_m_s.y),
@@ -119,27 +104,17 @@ impl ActionLimits {
         if let Some(&(field, value)) = fields.iter().find(|(_, value)| !value.is_finite()) {
             return Err(ActionRejected::NonFinite { field, value });
         }
-        let mut flags = ClampFlags::default();
         let mut velocity = action.velocity_m_s;
         let speed = velocity.norm();
         if speed > self.max_speed_m_s {
             velocity *= self.max_speed_m_s / speed;
-            flags.speed = true;
         }
         let max_yaw_rate = self.max_yaw_rate_deg_s.to_radians();
-        let yaw_rate = action.yaw_rate_rad_s.clamp(-max_yaw_rate, max_yaw_rate);
-        flags.yaw_rate = yaw_rate != action.yaw_rate_rad_s;
-        let (camera, pitch_clamped, yaw_clamped) = self.clamp_camera(action.camera);
-        flags.camera_pitch = pitch_clamped;
-        flags.camera_yaw = yaw_clamped;
-        Ok((
-            Action {
-                velocity_m_s: velocity,
-                yaw_rate_rad_s: yaw_rate,
-                camera,
-            },
-            flags,
-        ))
+        Ok(Action {
+            velocity_m_s: velocity,
+            yaw_rate_rad_s: action.yaw_rate_rad_s.clamp(-max_yaw_rate, max_yaw_rate),
+            camera: self.clamp_camera(action.camera).0,
+        })
     }
 }
 
@@ -193,11 +168,6 @@ pub struct VelocitySetpointNed {
 }
 
 impl VelocitySetpointNed {
-    pub const ZERO: Self = Self {
-        velocity_ned_m_s: Vector3::new(0.0, 0.0, 0.0),
-        yaw_rate_rad_s: 0.0,
-    };
-
     /// Rotates a vehicle-frame action into LOCAL_NED with the vehicle's current yaw.
     ///
     /// Why not send it as MAV_FRAME_BODY_NED and let PX4 rotate it: PX4 rotates BODY_NED
@@ -219,9 +189,6 @@ impl VelocitySetpointNed {
 pub struct ShapedAction {
     pub setpoint: VelocitySetpointNed,
     pub camera: CameraAngles,
-    /// The limited and smoothed action in the vehicle frame (for the flight log).
-    pub vehicle_frame: Action,
-    pub clamped: ClampFlags,
 }
 
 /// Limits, smoothing and the rotation to LOCAL_NED, in that order.
@@ -240,22 +207,16 @@ impl ActionShaper {
         })
     }
 
-    pub fn limits(&self) -> &ActionLimits {
-        &self.limits
-    }
-
     /// Shapes `raw`; a rejected action leaves the smoother untouched.
     pub fn shape(&mut self, raw: &Action, yaw_rad: f32) -> Result<ShapedAction, ActionRejected> {
         if !yaw_rad.is_finite() {
             return Err(ActionRejected::NonFiniteYaw { value: yaw_rad });
         }
-        let (limited, clamped) = self.limits.apply(raw)?;
+        let limited = self.limits.apply(raw)?;
         let smoothed = self.smoother.smooth(&limited);
         Ok(ShapedAction {
             setpoint: VelocitySetpointNed::from_vehicle_frame(&smoothed, yaw_rad),
             camera: smoothed.camera,
-            vehicle_frame: smoothed,
-            clamped,
         })
     }
 
@@ -284,7 +245,7 @@ mod tests {
     #[test]
     fn limits_clamp_each_field_and_keep_the_velocity_direction() {
         let limits = ActionLimits::default();
-        let (out, flags) = limits
+        let out = limits
             .apply(&action([3.0, 4.0, 0.0], -2.0, 1.5, -1.0))
             .unwrap();
         // |(3, 4)| = 5 scaled to 2 m/s: (1.2, 1.6).
@@ -292,20 +253,9 @@ mod tests {
         assert!((out.yaw_rate_rad_s + 60f32.to_radians()).abs() < 1e-6);
         assert!((out.camera.pitch_rad - 60f32.to_radians()).abs() < 1e-6);
         assert!((out.camera.yaw_rad + 45f32.to_radians()).abs() < 1e-6);
-        assert_eq!(
-            flags,
-            ClampFlags {
-                speed: true,
-                yaw_rate: true,
-                camera_pitch: true,
-                camera_yaw: true
-            }
-        );
 
         let within = action([0.5, 0.0, -0.2], 0.1, 0.2, 0.3);
-        let (out, flags) = limits.apply(&within).unwrap();
-        assert_eq!(out, within);
-        assert!(!flags.any());
+        assert_eq!(limits.apply(&within).unwrap(), within);
     }
 
     #[test]
@@ -351,7 +301,8 @@ mod tests {
             Err(ActionRejected::NonFiniteYaw { .. })
         ));
         let next = shaper.shape(&action([0.0; 3], 0.0, 0.0, 0.0), 0.0).unwrap();
-        assert!((next.vehicle_frame.velocity_m_s.x - 0.5).abs() < 1e-6);
+        // At yaw 0 the vehicle's forward is north.
+        assert!((next.setpoint.velocity_ned_m_s.x - 0.5).abs() < 1e-6);
     }
 
     #[test]
@@ -385,7 +336,6 @@ mod tests {
                     0.4,
                 )
                 .unwrap();
-            assert!(out.vehicle_frame.velocity_m_s.norm() <= limits.max_speed_m_s + 1e-5);
             assert!(out.setpoint.velocity_ned_m_s.norm() <= limits.max_speed_m_s + 1e-5);
             assert!(
                 out.setpoint.yaw_rate_rad_s.abs() <= limits.max_yaw_rate_deg_s.to_radians() + 1e-6

@@ -22,11 +22,6 @@ mod embedded {
 /// The recipe this runtime can fly (models/policy/gazepilot_policy/export.py: RECIPE_VERSION).
 const SUPPORTED_RECIPE: &str = "policy-recipe 1";
 
-/// SHA-256 of the embedded policy.onnx, as build.rs checked it against the manifest.
-pub fn embedded_sha256() -> &'static str {
-    embedded::POLICY_SHA256
-}
-
 /// Where the learned model comes from.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum PolicyModel {

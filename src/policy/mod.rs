@@ -22,7 +22,7 @@ pub mod reactive;
 use serde::{Deserialize, Serialize};
 
 pub use action::{
-    Action, ActionLimits, ActionRejected, ActionShaper, ActionSmoother, ClampFlags, ShapedAction,
+    Action, ActionLimits, ActionRejected, ActionShaper, ActionSmoother, ShapedAction,
     VelocitySetpointNed,
 };
 pub use gaze::{ActiveGaze, GazeController, StaticGaze};

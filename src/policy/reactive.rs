@@ -32,7 +32,7 @@ use super::Policy;
 use crate::bus::{Checker, ConfigIssues, Validate};
 
 /// Where the camera looks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum CameraMode {
     /// Forward-facing, pitch = yaw = 0: the paper's baseline.
