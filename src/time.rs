@@ -113,12 +113,6 @@ pub struct ManualClock {
     now_ns: Arc<AtomicU64>,
 }
 
-impl Default for ManualClock {
-    fn default() -> Self {
-        Self::new(0)
-    }
-}
-
 impl ManualClock {
     /// A clock at `start_ns` nanoseconds past its zero.
     pub fn new(start_ns: u64) -> Self {

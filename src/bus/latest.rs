@@ -8,6 +8,7 @@
 //! took, so a slow consumer only ever skips stale values and never stalls the producer.
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
+use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 /// A value with the monotonic time it was produced.
@@ -18,11 +19,10 @@ pub struct Stamped<T> {
     pub at: Instant,
 }
 
-impl<T> Stamped<T> {
-    /// How old the value is at `now`; zero if `now` is earlier than the stamp.
-    pub fn age_at(&self, now: Instant) -> Duration {
-        now.saturating_duration_since(self.at)
-    }
+/// Locks `mutex`, whether or not a thread panicked while holding it: every value the crate
+/// keeps behind a mutex stays usable after a panic mid-update (a port, a counter, a list).
+pub fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A new slot with its first reader; make the other readers with [`LatestWriter::reader`]
@@ -143,19 +143,6 @@ mod tests {
         );
         producer.join().unwrap();
         assert_eq!(reader.updates(), 1);
-    }
-
-    #[test]
-    fn a_stamp_ages_with_time_and_never_goes_negative() {
-        let clock = crate::time::ManualClock::new(1_000_000_000);
-        let stamped = Stamped {
-            value: 1u8,
-            at: crate::time::Clock::now(&clock),
-        };
-        let later = stamped.at + Duration::from_millis(30);
-        assert_eq!(stamped.age_at(later), Duration::from_millis(30));
-        let earlier = stamped.at - Duration::from_millis(5);
-        assert_eq!(stamped.age_at(earlier), Duration::ZERO);
     }
 
     #[test]

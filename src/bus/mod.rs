@@ -9,4 +9,4 @@ pub mod issue;
 pub mod latest;
 
 pub use issue::{collect, Bounded, Checker, ConfigIssue, ConfigIssues, Validate};
-pub use latest::{latest, LatestReader, LatestWriter, Stamped};
+pub use latest::{latest, lock, LatestReader, LatestWriter, Stamped};

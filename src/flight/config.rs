@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use super::setpoint::Target;
 use super::telemetry::px4_mode;
 use crate::bus::{Checker, ConfigIssue, Validate};
 use serde::{Deserialize, Serialize};
@@ -306,6 +307,14 @@ impl FlightConfig {
             value: format!("{:?}", self.connection),
             allowed,
         })
+    }
+
+    /// The autopilot: the system and component we address and listen to.
+    pub fn target(&self) -> Target {
+        Target {
+            system_id: self.target_system,
+            component_id: self.target_component,
+        }
     }
 
     pub fn setpoint_period(&self) -> Duration {

@@ -35,7 +35,7 @@ use super::setpoint::{self, Target, VelocityCommand};
 use super::signing::{KeyError, Rejection, Signer, SigningKey, Verifier};
 use super::telemetry::{Applied, CommandAck, Source, Telemetry};
 use super::wire::{Decoder, Encoder, Received};
-use crate::bus::{ConfigIssues, LatestReader, LatestWriter, Validate};
+use crate::bus::{lock, ConfigIssues, LatestReader, LatestWriter, Validate};
 use crate::time::ClockRef;
 
 /// How long a blocked read waits before the rx thread looks at the stop flag.
@@ -50,23 +50,7 @@ pub const REOPEN_BACKOFF_MAX: Duration = Duration::from_secs(2);
 
 /// The write half the tx thread sends on; the rx thread swaps in a new one when the port was
 /// lost and reopened.
-struct SharedWriter {
-    current: Mutex<PortWriter>,
-}
-
-impl SharedWriter {
-    fn write_frame(&self, frame: &[u8]) -> io::Result<bool> {
-        // A panic mid-write leaves the port as it was: still usable.
-        self.current
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .write_frame(frame)
-    }
-
-    fn replace(&self, writer: PortWriter) {
-        *self.current.lock().unwrap_or_else(|e| e.into_inner()) = writer;
-    }
-}
+type SharedWriter = Mutex<PortWriter>;
 
 /// Why the link could not start or did not stop cleanly.
 #[derive(Debug, thiserror::Error)]
@@ -234,9 +218,7 @@ impl FlightLink {
             connection: config.connection.clone(),
             source,
         })?;
-        let writer = Arc::new(SharedWriter {
-            current: Mutex::new(writer),
-        });
+        let writer = Arc::new(Mutex::new(writer));
         let stop = Arc::new(AtomicBool::new(false));
         let rx_stop = Arc::new(AtomicBool::new(false));
         let counters = Arc::new(Counters::default());
@@ -249,10 +231,7 @@ impl FlightLink {
             setpoint_log,
         } = io;
         let telemetry_in = telemetry_out.reader();
-        let source = Source {
-            system_id: config.target_system,
-            component_id: config.target_component,
-        };
+        let source = config.target();
 
         let priority = config.realtime_priority;
         let rx = RxLoop {
@@ -288,10 +267,7 @@ impl FlightLink {
                 config.component_id,
                 key.map(|key| Signer::new(key, link_id)),
             ),
-            target: Target {
-                system_id: config.target_system,
-                component_id: config.target_component,
-            },
+            target: config.target(),
             period: config.setpoint_period(),
             hand_back_timeout: config.hand_back_timeout(),
             controller: OffboardController::new(config, started),
@@ -412,7 +388,7 @@ impl RxLoop {
             match port::open(&self.spec, RX_POLL) {
                 Ok((reader, writer)) => {
                     self.decoder.replace_source(reader);
-                    self.writer.replace(writer);
+                    *lock(&self.writer) = writer;
                     bump(&self.counters.reopens);
                     tracing::info!(connection = %self.name, attempt, "MAVLink link reopened");
                     return;
@@ -523,7 +499,7 @@ struct TxLoop {
 impl TxLoop {
     fn send(&mut self, message: &MavMessage) -> bool {
         let frame = self.encoder.encode(message, self.clock.unix_now());
-        match self.writer.write_frame(frame.raw_bytes()) {
+        match lock(&self.writer).write_frame(frame.raw_bytes()) {
             Ok(sent) => sent,
             Err(error) => {
                 let count = bump(&self.counters.send_errors);

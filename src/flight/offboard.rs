@@ -208,10 +208,7 @@ impl OffboardController {
         })
         .collect();
         Self {
-            target: Target {
-                system_id: config.target_system,
-                component_id: config.target_component,
-            },
+            target: config.target(),
             allow_offboard: config.allow_offboard,
             allow_arm: config.allow_arm,
             started: now,

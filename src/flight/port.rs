@@ -89,7 +89,7 @@ impl Read for PortReader {
             Self::Udp { socket, learn } => {
                 let (len, from) = socket.recv_from(buf)?;
                 if let Some(peer) = learn {
-                    *peer.lock().unwrap_or_else(|e| e.into_inner()) = Some(from);
+                    *crate::bus::lock(peer) = Some(from);
                 }
                 Ok(len)
             }
@@ -104,7 +104,7 @@ impl PortWriter {
     pub fn write_frame(&mut self, frame: &[u8]) -> io::Result<bool> {
         match self {
             Self::Udp { socket, peer } => {
-                let Some(to) = *peer.lock().unwrap_or_else(|e| e.into_inner()) else {
+                let Some(to) = *crate::bus::lock(peer) else {
                     return Ok(false);
                 };
                 let sent = socket.send_to(frame, to)?;

@@ -51,7 +51,7 @@ impl VelocityCommand {
     }
 }
 
-/// Who a message is addressed to.
+/// A MAVLink system and component: who a message is addressed to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Target {
     pub system_id: u8,
@@ -83,17 +83,12 @@ pub fn velocity_setpoint(
         target_component: target.component_id,
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
         type_mask: velocity_yaw_rate_mask(),
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
         vx: command.vn,
         vy: command.ve,
         vz: command.vd,
-        afx: 0.0,
-        afy: 0.0,
-        afz: 0.0,
-        yaw: 0.0,
         yaw_rate: command.yaw_rate,
+        // Position, acceleration and yaw 0: the type mask tells PX4 to ignore them.
+        ..Default::default()
     })
 }
 
@@ -142,13 +137,14 @@ pub fn companion_heartbeat() -> MavMessage {
     })
 }
 
-/// A COMMAND_LONG with up to seven parameters (unused ones 0).
+/// A COMMAND_LONG with up to seven parameters (the missing ones 0).
 pub fn command_long(
     target: Target,
     command: MavCmd,
     confirmation: u8,
-    params: [f32; 7],
+    params: &[f32],
 ) -> MavMessage {
+    let params: [f32; 7] = std::array::from_fn(|i| params.get(i).copied().unwrap_or(0.0));
     MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         target_system: target.system_id,
         target_component: target.component_id,
@@ -182,15 +178,7 @@ pub fn set_message_interval(
         target,
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
         confirmation,
-        [
-            message_id as f32,
-            interval_us(rate_hz),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ],
+        &[message_id as f32, interval_us(rate_hz)],
     )
 }
 
@@ -201,14 +189,10 @@ fn set_mode(target: Target, main_mode: u8, sub_mode: u8, confirmation: u8) -> Ma
         target,
         MavCmd::MAV_CMD_DO_SET_MODE,
         confirmation,
-        [
+        &[
             MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
             f32::from(main_mode),
             f32::from(sub_mode),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
         ],
     )
 }
@@ -229,7 +213,7 @@ pub fn arm_disarm(target: Target, arm: bool, confirmation: u8) -> MavMessage {
         target,
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         confirmation,
-        [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        &[if arm { 1.0 } else { 0.0 }],
     )
 }
 

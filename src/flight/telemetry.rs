@@ -55,11 +55,6 @@ pub mod px4_mode {
             _ => main.into(),
         }
     }
-
-    /// HEARTBEAT.custom_mode for a main mode (sub mode 0), as PX4 sends it.
-    pub fn custom_mode(main_mode: u8) -> u32 {
-        u32::from(main_mode) << 16
-    }
 }
 
 /// Where the vehicle is with respect to the ground (EXTENDED_SYS_STATE.landed_state).
@@ -105,8 +100,8 @@ pub struct LastSeen {
 /// Everything we know about the vehicle, newest value of each quantity.
 ///
 /// Position and velocity are in PX4's LOCAL_NED frame (metres, m/s); the attitude rotates the
-/// body FRD frame into LOCAL_NED.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+/// body FRD frame into LOCAL_NED. The default is all zeros with the identity attitude.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Telemetry {
     pub position_ned: Vector3<f32>,
     pub velocity_ned: Vector3<f32>,
@@ -128,32 +123,9 @@ pub struct Telemetry {
     pub rejected: u32,
 }
 
-impl Default for Telemetry {
-    fn default() -> Self {
-        Self {
-            position_ned: Vector3::zeros(),
-            velocity_ned: Vector3::zeros(),
-            attitude: UnitQuaternion::identity(),
-            yaw: 0.0,
-            body_rates: Vector3::zeros(),
-            armed: false,
-            offboard: false,
-            px4_main_mode: 0,
-            px4_sub_mode: 0,
-            landed_state: LandedState::Unknown,
-            autopilot_time_us: 0,
-            last: LastSeen::default(),
-            rejected: 0,
-        }
-    }
-}
-
-/// The autopilot we listen to; everything else on the link (a GCS, a camera) is ignored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Source {
-    pub system_id: u8,
-    pub component_id: u8,
-}
+/// The autopilot we listen to (the one we address); everything else on the link (a GCS, a
+/// camera) is ignored.
+pub use super::setpoint::Target as Source;
 
 /// A reply to one of our commands.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -226,16 +198,9 @@ impl Telemetry {
         let custom = hb
             .base_mode
             .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED);
-        self.px4_main_mode = if custom {
-            px4_mode::main_mode(hb.custom_mode)
-        } else {
-            0
-        };
-        self.px4_sub_mode = if custom {
-            px4_mode::sub_mode(hb.custom_mode)
-        } else {
-            0
-        };
+        let mode = if custom { hb.custom_mode } else { 0 };
+        self.px4_main_mode = px4_mode::main_mode(mode);
+        self.px4_sub_mode = px4_mode::sub_mode(mode);
         self.offboard = self.px4_main_mode == px4_mode::OFFBOARD;
         self.last.heartbeat = Some(now);
         Applied::Updated
@@ -265,11 +230,7 @@ impl Telemetry {
         }
         self.position_ned = position;
         self.velocity_ned = velocity;
-        self.set_attitude(attitude);
-        let rates = Vector3::new(odom.rollspeed, odom.pitchspeed, odom.yawspeed);
-        if all_finite(&rates) {
-            self.body_rates = rates;
-        }
+        self.set_attitude(attitude, [odom.rollspeed, odom.pitchspeed, odom.yawspeed]);
         self.autopilot_time_us = odom.time_usec;
         self.last.odometry = Some(now);
         Applied::Updated
@@ -292,11 +253,7 @@ impl Telemetry {
         let Some(attitude) = unit_quaternion([att.q1, att.q2, att.q3, att.q4]) else {
             return Applied::Rejected;
         };
-        self.set_attitude(attitude);
-        let rates = Vector3::new(att.rollspeed, att.pitchspeed, att.yawspeed);
-        if all_finite(&rates) {
-            self.body_rates = rates;
-        }
+        self.set_attitude(attitude, [att.rollspeed, att.pitchspeed, att.yawspeed]);
         self.last.attitude = Some(now);
         Applied::Updated
     }
@@ -311,9 +268,14 @@ impl Telemetry {
         Applied::Updated
     }
 
-    fn set_attitude(&mut self, attitude: UnitQuaternion<f32>) {
+    /// The attitude, its yaw, and the body rates if they are all finite.
+    fn set_attitude(&mut self, attitude: UnitQuaternion<f32>, rates: [f32; 3]) {
         self.attitude = attitude;
         self.yaw = attitude.euler_angles().2;
+        let rates = Vector3::from(rates);
+        if all_finite(&rates) {
+            self.body_rates = rates;
+        }
     }
 
     /// When the freshest pose (ODOMETRY or LOCAL_POSITION_NED) arrived.
@@ -361,7 +323,8 @@ mod tests {
             base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: px4_mode::custom_mode(main_mode),
+            // PX4's custom_mode: the main mode in bits 16-23, sub mode 0.
+            custom_mode: u32::from(main_mode) << 16,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
             base_mode,
@@ -376,7 +339,6 @@ mod tests {
         let custom = (3u32 << 24) | (4 << 16);
         assert_eq!(px4_mode::main_mode(custom), px4_mode::AUTO);
         assert_eq!(px4_mode::sub_mode(custom), 3);
-        assert_eq!(px4_mode::custom_mode(6), 0x0006_0000);
     }
 
     #[test]

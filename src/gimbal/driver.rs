@@ -30,30 +30,17 @@ pub trait ServoPort: Read + Write + Send {
     fn discard_input(&mut self) -> io::Result<usize>;
 }
 
-fn discard_serial_input(port: &mut dyn serialport::SerialPort) -> io::Result<usize> {
-    let pending = port.bytes_to_read().map_err(io::Error::from)?;
-    port.clear(serialport::ClearBuffer::Input)
-        .map_err(io::Error::from)?;
-    Ok(pending as usize)
-}
-
 impl ServoPort for serialport::TTYPort {
     fn set_read_timeout(&mut self, timeout: Duration) -> io::Result<()> {
         serialport::SerialPort::set_timeout(self, timeout).map_err(io::Error::from)
     }
 
     fn discard_input(&mut self) -> io::Result<usize> {
-        discard_serial_input(self)
-    }
-}
-
-impl ServoPort for Box<dyn serialport::SerialPort> {
-    fn set_read_timeout(&mut self, timeout: Duration) -> io::Result<()> {
-        self.set_timeout(timeout).map_err(io::Error::from)
-    }
-
-    fn discard_input(&mut self) -> io::Result<usize> {
-        discard_serial_input(self.as_mut())
+        use serialport::SerialPort;
+        let pending = self.bytes_to_read().map_err(io::Error::from)?;
+        self.clear(serialport::ClearBuffer::Input)
+            .map_err(io::Error::from)?;
+        Ok(pending as usize)
     }
 }
 
@@ -153,22 +140,6 @@ impl GimbalFeedback {
     }
 }
 
-/// A stop request shared between the owner and the serial thread.
-#[derive(Debug, Clone, Default)]
-pub struct StopFlag(Arc<AtomicBool>);
-
-impl StopFlag {
-    pub fn new() -> Self {
-        Self::default()
-    }
-    pub fn request(&self) {
-        self.0.store(true, Ordering::Relaxed);
-    }
-    pub fn is_requested(&self) -> bool {
-        self.0.load(Ordering::Relaxed)
-    }
-}
-
 struct Axis {
     name: &'static str,
     servo_id: u8,
@@ -231,15 +202,8 @@ impl<P: ServoPort> GimbalDriver<P> {
             period: config.period(),
             read_timeout: Duration::from_millis(config.read_timeout_ms),
             servo_timeout: Duration::from_millis(config.servo_timeout_ms),
-            axes: [
-                Axis::new("yaw", config.yaw.servo_id, config.yaw.calibration(), now),
-                Axis::new(
-                    "pitch",
-                    config.pitch.servo_id,
-                    config.pitch.calibration(),
-                    now,
-                ),
-            ],
+            axes: [("yaw", &config.yaw), ("pitch", &config.pitch)]
+                .map(|(name, c)| Axis::new(name, c.servo_id, c.calibration(), now)),
             parser: PacketParser::new(),
             tx: [0; 32],
             rx: [0; RX_CHUNK],
@@ -267,10 +231,7 @@ impl<P: ServoPort> GimbalDriver<P> {
     /// One bus round: write both goals, read both positions, update the health flags.
     pub fn cycle(&mut self, command: GimbalCommand) -> GimbalFeedback {
         self.counters.cycles += 1;
-        self.axes[YAW].feedback.goal_raw = self.axes[YAW].calibration.angle_to_raw(command.yaw_deg);
-        self.axes[PITCH].feedback.goal_raw =
-            self.axes[PITCH].calibration.angle_to_raw(command.pitch_deg);
-        self.write_goals();
+        self.write_goals(command);
         for axis in [YAW, PITCH] {
             let outcome = self.read_position(axis);
             let now = self.clock.now();
@@ -306,14 +267,19 @@ impl<P: ServoPort> GimbalDriver<P> {
         self.feedback()
     }
 
-    fn write_goals(&mut self) {
-        let targets = [
-            (self.axes[YAW].servo_id, self.axes[YAW].feedback.goal_raw),
-            (
-                self.axes[PITCH].servo_id,
-                self.axes[PITCH].feedback.goal_raw,
-            ),
-        ];
+    /// Writes both axes' goals for `command` (one SYNC_WRITE).
+    fn write_goals(&mut self, command: GimbalCommand) {
+        for (axis, angle_deg) in self
+            .axes
+            .iter_mut()
+            .zip([command.yaw_deg, command.pitch_deg])
+        {
+            axis.feedback.goal_raw = axis.calibration.angle_to_raw(angle_deg);
+        }
+        let targets = self
+            .axes
+            .each_ref()
+            .map(|a| (a.servo_id, a.feedback.goal_raw));
         match scs::encode_sync_write_goal_positions(&mut self.tx, &targets) {
             Ok(n) => {
                 if let Err(e) = self.port.write_all(&self.tx[..n]) {
@@ -429,7 +395,7 @@ impl<P: ServoPort> GimbalDriver<P> {
         mut self,
         mut commands: LatestReader<Stamped<GimbalCommand>>,
         feedback: LatestWriter<Stamped<GimbalFeedback>>,
-        stop: &StopFlag,
+        stop: &AtomicBool,
     ) -> BusCounters {
         tracing::info!(
             period_ms = self.period.as_secs_f64() * 1e3,
@@ -438,7 +404,7 @@ impl<P: ServoPort> GimbalDriver<P> {
             "gimbal serial loop started"
         );
         let mut next = self.clock.now();
-        while !stop.is_requested() {
+        while !stop.load(Ordering::Relaxed) {
             let command = commands.latest().map(|c| c.value).unwrap_or_default();
             let out = self.cycle(command);
             feedback.publish(Stamped {
@@ -455,33 +421,24 @@ impl<P: ServoPort> GimbalDriver<P> {
                 self.clock.sleep_until(next);
             }
         }
-        self.axes[YAW].feedback.goal_raw = self.axes[YAW].calibration.angle_to_raw(0.0);
-        self.axes[PITCH].feedback.goal_raw = self.axes[PITCH].calibration.angle_to_raw(0.0);
-        self.write_goals();
+        self.write_goals(GimbalCommand::default());
         let _ = self.port.flush();
         tracing::info!(counters = ?self.counters, "gimbal serial loop stopped (gimbal centred)");
         self.counters
     }
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Error)]
 enum Fault {
+    #[error(transparent)]
     Packet(PacketError),
+    #[error(transparent)]
     Reply(ReplyError),
-}
-
-impl std::fmt::Display for Fault {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Fault::Packet(e) => e.fmt(f),
-            Fault::Reply(e) => e.fmt(f),
-        }
-    }
 }
 
 /// The running serial thread.
 pub struct GimbalThread {
-    stop: StopFlag,
+    stop: Arc<AtomicBool>,
     handle: JoinHandle<BusCounters>,
 }
 
@@ -493,17 +450,8 @@ impl GimbalThread {
         commands: LatestReader<Stamped<GimbalCommand>>,
         feedback: LatestWriter<Stamped<GimbalFeedback>>,
     ) -> Result<Self, GimbalError> {
-        let port = open_port(config)?;
-        Self::spawn_on(GimbalDriver::new(port, config, clock), commands, feedback)
-    }
-
-    /// Starts the loop of an existing driver (any [`ServoPort`]).
-    pub fn spawn_on<P: ServoPort + 'static>(
-        driver: GimbalDriver<P>,
-        commands: LatestReader<Stamped<GimbalCommand>>,
-        feedback: LatestWriter<Stamped<GimbalFeedback>>,
-    ) -> Result<Self, GimbalError> {
-        let stop = StopFlag::new();
+        let driver = GimbalDriver::new(open_port(config)?, config, clock);
+        let stop = Arc::new(AtomicBool::new(false));
         let thread_stop = stop.clone();
         let handle = std::thread::Builder::new()
             .name("gimbal-serial".into())
@@ -519,7 +467,7 @@ impl GimbalThread {
     /// Requests a stop and waits for the loop (at most about one cycle). A panic in the
     /// thread comes back as `Err` with its payload, for the supervisor to report.
     pub fn stop(self) -> std::thread::Result<BusCounters> {
-        self.stop.request();
+        self.stop.store(true, Ordering::Relaxed);
         self.handle.join()
     }
 }

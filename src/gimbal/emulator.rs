@@ -347,7 +347,7 @@ mod pty {
         /// Locks the emulator to inspect it or inject faults.
         pub fn bus(&self) -> MutexGuard<'_, ServoBusEmulator> {
             // A panic in the serving thread poisons the lock; the state is still usable.
-            self.bus.lock().unwrap_or_else(|e| e.into_inner())
+            crate::bus::lock(&self.bus)
         }
     }
 
@@ -377,7 +377,7 @@ mod pty {
                 Ok(n) => {
                     output.clear();
                     {
-                        let mut bus = bus.lock().unwrap_or_else(|e| e.into_inner());
+                        let mut bus = crate::bus::lock(bus);
                         stream.feed(&mut bus, &input[..n], &mut output);
                     }
                     if !output.is_empty() {

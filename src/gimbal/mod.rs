@@ -13,6 +13,6 @@ pub mod scs;
 pub use calibration::{AxisCalibration, AxisConfig, GimbalConfig};
 pub use driver::{
     open_port, AxisFeedback, AxisReading, BusCounters, GimbalCommand, GimbalDriver, GimbalError,
-    GimbalFeedback, GimbalThread, ServoPort, StopFlag,
+    GimbalFeedback, GimbalThread, ServoPort,
 };
 // The serial thread hands off through the crate's one latest-value slot.

@@ -29,7 +29,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use crate::attention::GazeLnn;
-use crate::bus::{latest, LatestReader, LatestWriter, Stamped, Validate};
+use crate::bus::{latest, lock, LatestReader, LatestWriter, Stamped, Validate};
 use crate::camera::{CameraSource, Frame, FrameStatus};
 use crate::config::Config;
 use crate::flight::{
@@ -62,16 +62,12 @@ pub struct RuntimeOptions {
 }
 
 /// Readers of the pipeline's own hand-off slots, for whoever watches the flight (the
-/// simulator, a ground-station bridge). They are extra readers of latest-value slots, so a
+/// software-in-the-loop simulator). They are extra readers of latest-value slots, so a
 /// watcher that falls behind only skips values and never slows a thread.
 pub struct Observers {
     pub attention: Option<LatestReader<AttentionOut>>,
-    pub commands: LatestReader<VelocityCommand>,
-    pub telemetry: LatestReader<Telemetry>,
     /// The MAVLink link's view of PX4 (heartbeat, offboard, engaged).
     pub health: LatestReader<FlightHealth>,
-    pub gimbal_commands: Option<LatestReader<Stamped<GimbalCommand>>>,
-    pub gimbal_feedback: Option<LatestReader<Stamped<GimbalFeedback>>>,
 }
 
 /// One camera frame as handed on, stamped when it arrived.
@@ -129,11 +125,6 @@ impl AttentionOut {
     pub fn fixations(&self) -> &[[f32; 2]] {
         &self.maps.fixations
     }
-
-    /// When the prediction was published.
-    pub fn at(&self) -> Instant {
-        self.at
-    }
 }
 
 /// Reuses `Arc`s that readers have let go of, so the steady state allocates nothing.
@@ -162,8 +153,8 @@ impl<T> Ring<T> {
 }
 
 /// State every thread can see, updated with atomics (events and errors only on transitions).
+#[derive(Default)]
 struct Shared {
-    started: Instant,
     stop: Arc<AtomicBool>,
     /// The failsafe's reason bits; the hold flag is [`HOLD_BIT`].
     failsafe: AtomicU32,
@@ -191,10 +182,6 @@ impl Shared {
         log.send(Record::Error(at, message.clone()));
         lock(&self.errors).push(message);
     }
-}
-
-fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    mutex.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A snapshot of the running pipeline.
@@ -298,6 +285,7 @@ impl Summary {
 
 /// The running pipeline.
 pub struct Runtime {
+    started: Instant,
     shared: Arc<Shared>,
     clock: ClockRef,
     stages: Vec<(&'static str, JoinHandle<()>)>,
@@ -336,34 +324,23 @@ impl Runtime {
             clock.zero(),
             started,
         )?;
-        let model = if config.attention.enabled {
-            Some(
+        let model = config
+            .attention
+            .enabled
+            .then(|| {
                 GazeLnn::load(
                     &config.attention.model_source(),
                     config.attention.model_config(),
                 )
-                .context("cannot load GazeLNN")?,
-            )
-        } else {
-            None
-        };
+            })
+            .transpose()
+            .context("cannot load GazeLNN")?;
 
         let log_dropped = Arc::new(AtomicU64::new(0));
         let shared = Arc::new(Shared {
-            started,
-            stop: Arc::new(AtomicBool::new(false)),
             failsafe: AtomicU32::new(HOLD_BIT),
-            frames: AtomicU64::new(0),
-            dropped_frames: AtomicU64::new(0),
-            attended_frames: AtomicU64::new(0),
-            policy_steps: AtomicU64::new(0),
-            held_steps: AtomicU64::new(0),
-            rejected_actions: AtomicU64::new(0),
-            camera_ended: AtomicBool::new(false),
-            thread_failed: AtomicBool::new(false),
-            errors: Mutex::new(Vec::new()),
-            events: Mutex::new(Vec::new()),
             log_dropped: log_dropped.clone(),
+            ..Shared::default()
         });
         // Until the Runtime exists, an early return must stop the threads already started.
         let abort = StopOnDrop(Some(shared.clone()));
@@ -390,10 +367,8 @@ impl Runtime {
         let attention_for_observer = options.observe.then(|| attention.reader());
         let mut commands = LatestWriter::<VelocityCommand>::new();
         let commands_for_link = commands.reader();
-        let commands_for_observer = options.observe.then(|| commands.reader());
         let mut telemetry = LatestWriter::<Telemetry>::new();
         let telemetry_for_core = telemetry.reader();
-        let telemetry_for_observer = options.observe.then(|| telemetry.reader());
         let mut health = LatestWriter::<FlightHealth>::new();
         let health_for_core = health.reader();
         let health_for_observer = options.observe.then(|| health.reader());
@@ -411,40 +386,26 @@ impl Runtime {
         .context("cannot start the MAVLink link")?;
         let link = Arc::new(link);
 
-        // Every reader of the feedback is made here, before its writer moves to the serial
-        // thread: the core's and the observer's.
-        let (gimbal, mut gimbal_commands, [feedback_for_core, feedback_for_observer]) =
-            match &config.gimbal {
-                Some(gimbal_config) => {
-                    let (command_pub, command_sub) = latest::<Stamped<GimbalCommand>>();
-                    let mut feedback_pub = LatestWriter::<Stamped<GimbalFeedback>>::new();
-                    let readers = [(); 2].map(|()| Some(feedback_pub.reader()));
-                    let thread = GimbalThread::spawn(
-                        gimbal_config,
-                        clock.clone(),
-                        command_sub,
-                        feedback_pub,
-                    )
-                    .context("cannot start the gimbal serial thread")?;
-                    (Some(Arc::new(thread)), Some(command_pub), readers)
-                }
-                None => (None, None, [None, None]),
-            };
-        let observers = match (
-            commands_for_observer,
-            telemetry_for_observer,
-            health_for_observer,
-        ) {
-            (Some(commands), Some(telemetry), Some(health)) => Some(Observers {
-                attention: attention_for_observer,
-                commands,
-                telemetry,
-                health,
-                gimbal_commands: gimbal_commands.as_mut().map(LatestWriter::reader),
-                gimbal_feedback: feedback_for_observer,
-            }),
-            _ => None,
+        // The core's reader of the feedback is made before its writer moves to the serial thread.
+        let (gimbal, gimbal_commands, feedback_for_core) = match &config.gimbal {
+            Some(gimbal_config) => {
+                let (command_pub, command_sub) = latest::<Stamped<GimbalCommand>>();
+                let (feedback_pub, feedback_sub) = latest::<Stamped<GimbalFeedback>>();
+                let thread =
+                    GimbalThread::spawn(gimbal_config, clock.clone(), command_sub, feedback_pub)
+                        .context("cannot start the gimbal serial thread")?;
+                (
+                    Some(Arc::new(thread)),
+                    Some(command_pub),
+                    Some(feedback_sub),
+                )
+            }
+            None => (None, None, None),
         };
+        let observers = health_for_observer.map(|health| Observers {
+            attention: attention_for_observer,
+            health,
+        });
 
         let logger = std::thread::Builder::new()
             .name("flight-log".into())
@@ -532,6 +493,7 @@ impl Runtime {
             "pipeline started"
         );
         Ok(Runtime {
+            started,
             shared,
             clock,
             stages,
@@ -608,7 +570,7 @@ impl Runtime {
         let duration_s = self
             .clock
             .now()
-            .saturating_duration_since(self.shared.started)
+            .saturating_duration_since(self.started)
             .as_secs_f64();
         let s = &self.shared;
         Summary {

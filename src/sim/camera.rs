@@ -36,11 +36,11 @@ impl PoseSlot {
     }
 
     pub fn set(&self, pose: StampedPose) {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = pose;
+        *crate::bus::lock(&self.0) = pose;
     }
 
     pub fn get(&self) -> StampedPose {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner())
+        *crate::bus::lock(&self.0)
     }
 }
 

@@ -166,14 +166,8 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         px4: Px4Sim::new(Px4Rules::default()),
         controller: OffboardController::new(&runtime_config.flight, started),
         telemetry: Telemetry::default(),
-        source: Source {
-            system_id: runtime_config.flight.target_system,
-            component_id: runtime_config.flight.target_component,
-        },
-        target: Target {
-            system_id: runtime_config.flight.target_system,
-            component_id: runtime_config.flight.target_component,
-        },
+        source: runtime_config.flight.target(),
+        target: runtime_config.flight.target(),
         inbox: Vec::with_capacity(16),
         setpoints_sent: 0,
     };

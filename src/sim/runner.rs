@@ -45,7 +45,7 @@ use super::world::World;
 pub const DEFAULT_CONFIG: &str = include_str!("../../firmware-config/sim.toml");
 
 /// Which executor flies the core.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Executor {
     /// In process on a manual clock: deterministic, as fast as the machine allows.

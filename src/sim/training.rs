@@ -857,7 +857,7 @@ impl VecEnv {
         // Each thread takes the next environment when it is free: a step that resets (a new
         // world) costs several ordinary ones, so fixed shares would leave a thread idle.
         let queue = std::sync::Mutex::new(items.into_iter());
-        let next = || queue.lock().unwrap_or_else(|e| e.into_inner()).next();
+        let next = || crate::bus::lock(&queue).next();
         std::thread::scope(|scope| {
             let handles: Vec<_> = (0..self.threads)
                 .map(|_| {

@@ -108,10 +108,6 @@ impl Failsafe {
         }
     }
 
-    pub fn holding(&self) -> bool {
-        self.holding
-    }
-
     pub fn reasons(&self) -> u32 {
         self.reasons
     }
