@@ -92,10 +92,6 @@ impl Aabb {
         let d = (self.min - p).sup(&(p - self.max)).sup(&Vector3::zeros());
         d.norm()
     }
-
-    pub fn contains(&self, p: &Vector3<f64>) -> bool {
-        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
-    }
 }
 
 /// The part of a ray inside the slabs clipped so far, and the axis of the slab it enters last.

@@ -18,7 +18,6 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use mavlink::dialects::common::MavMessage;
-use mavlink::MavHeader;
 
 use crate::attention::GazeLnn;
 use crate::bus::Stamped;
@@ -34,17 +33,10 @@ use crate::tick::{AttentionInput, Core, FrameInput, TickInputs};
 use crate::time::{Clock, ManualClock, Stopwatch};
 
 use super::camera::{SimCamera, StampedPose, TruthFrame};
-use super::px4::{Px4Rules, Px4Sim};
-use super::runner::{Flown, Mission, RuntimeFigures, SimConfig};
+use super::px4::{Px4Rules, Px4Sim, PX4_HEADER};
+use super::runner::{Flown, Latency, Mission, RuntimeFigures, SimConfig};
 use super::servos::ServoMotion;
 use super::training::{heatmap_reward, RewardWeights};
-
-/// PX4's and the companion's MAVLink identities, as on a real link.
-const PX4: MavHeader = MavHeader {
-    system_id: 1,
-    component_id: 1,
-    sequence: 0,
-};
 
 /// The MAVLink link without sockets: PX4's messages go straight into the runtime's telemetry
 /// decoder and its commands and setpoints straight into the simulated PX4.
@@ -66,13 +58,18 @@ impl MemoryLink {
         self.px4
             .telemetry_due(t, state, &mission.vehicle.attitude(), &mut self.inbox);
         for message in self.inbox.drain(..) {
-            if let Applied::Ack(ack) = self.telemetry.apply(&PX4, &message, self.source, now) {
+            if let Applied::Ack(ack) = self
+                .telemetry
+                .apply(&PX4_HEADER, &message, self.source, now)
+            {
                 self.controller.on_ack(&ack, now);
             }
         }
         if let Some(command) = self.controller.update(&self.telemetry, now) {
             if let Some(reply) = self.px4.handle(&command, t) {
-                if let Applied::Ack(ack) = self.telemetry.apply(&PX4, &reply, self.source, now) {
+                if let Applied::Ack(ack) =
+                    self.telemetry.apply(&PX4_HEADER, &reply, self.source, now)
+                {
                     self.controller.on_ack(&ack, now);
                 }
             }
@@ -310,7 +307,6 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         }
         was_holding = out.holding;
         if out.policy_step {
-            figures.policy_steps += 1;
             if mission_start.is_some() && !out.held_step {
                 h_sum += f64::from(heatmap_reward(core.observation(), &reward_weights));
                 h_steps += 1;
@@ -416,7 +412,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     figures.setpoint_rate_hz = link.setpoints_sent as f64 / flown_s.max(1e-9);
     figures.max_setpoint_gap_ms = px4.max_setpoint_gap.as_secs_f64() * 1e3;
     figures.mean_h = (h_steps > 0).then(|| h_sum / h_steps as f64);
-    figures.set_latency(&mut attention_ms, &mut policy_ms, &mut end_to_end_ms);
+    figures.attention = Latency::of(&mut attention_ms);
+    figures.policy = Latency::of(&mut policy_ms);
+    figures.end_to_end = Latency::of(&mut end_to_end_ms);
     Ok(Flown {
         offboard_engaged: mission_start.is_some(),
         px4_mode_at_end: px4_mode::name(link.px4.main_mode(), link.px4.sub_mode()),

@@ -88,20 +88,12 @@ pub struct Px4Stats {
     pub max_setpoint_gap_at: Duration,
 }
 
-/// Something the rules did that a log or a test wants to see.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Px4Event {
-    Armed,
-    Disarmed,
-    OffboardEngaged,
-    OffboardRejected,
-    /// No setpoint for the loss timeout: switched to AUTO.LOITER.
-    OffboardLost,
-    ModeChanged {
-        main_mode: u8,
-        sub_mode: u8,
-    },
-}
+/// PX4's MAVLink identity, as on a real link.
+pub const PX4_HEADER: MavHeader = MavHeader {
+    system_id: 1,
+    component_id: 1,
+    sequence: 0,
+};
 
 /// The rule engine of the simulated PX4.
 #[derive(Debug, Clone)]
@@ -116,7 +108,6 @@ pub struct Px4Sim {
     last_setpoint: VelocitySetpoint,
     streams: [Stream; 5],
     stats: Px4Stats,
-    events: Vec<Px4Event>,
     /// The instant sim time zero stands for, to stamp decoded setpoints.
     epoch: Instant,
 }
@@ -128,13 +119,6 @@ fn stream(message_id: u32, rate_hz: f64) -> Stream {
         default_interval: interval,
         interval: Some(interval),
         next_due: Duration::ZERO,
-    }
-}
-
-fn zero_setpoint() -> VelocitySetpoint {
-    VelocitySetpoint {
-        velocity: Vector3::zeros(),
-        yaw_rate: 0.0,
     }
 }
 
@@ -151,7 +135,7 @@ impl Px4Sim {
             stream_started: None,
             last_setpoint_at: None,
             last_setpoint_arrived: None,
-            last_setpoint: zero_setpoint(),
+            last_setpoint: VelocitySetpoint::default(),
             streams: [
                 stream(HEARTBEAT_ID, 1.0),
                 stream(ATTITUDE_QUATERNION_ID, 50.0),
@@ -160,7 +144,6 @@ impl Px4Sim {
                 stream(EXTENDED_SYS_STATE_ID, 5.0),
             ],
             stats: Px4Stats::default(),
-            events: Vec::new(),
             epoch: crate::time::MonotonicClock::new().zero(),
         }
     }
@@ -185,30 +168,12 @@ impl Px4Sim {
         self.stats
     }
 
-    /// Events since the last call.
-    pub fn drain_events(&mut self) -> std::vec::Drain<'_, Px4Event> {
-        self.events.drain(..)
-    }
-
-    /// The interval in force for `message_id` (`None`: disabled or not a stream we send).
-    pub fn interval(&self, message_id: u32) -> Option<Duration> {
-        self.streams
-            .iter()
-            .find(|s| s.message_id == message_id)
-            .and_then(|s| s.interval)
-    }
-
-    /// The last setpoint received, whatever the mode (hold before any).
-    pub fn last_setpoint(&self) -> VelocitySetpoint {
-        self.last_setpoint
-    }
-
     /// What the vehicle should track now: the last setpoint while armed in OFFBOARD, else hold.
     pub fn vehicle_setpoint(&self) -> VelocitySetpoint {
         if self.armed && self.in_offboard() {
             self.last_setpoint
         } else {
-            zero_setpoint()
+            VelocitySetpoint::default()
         }
     }
 
@@ -223,14 +188,7 @@ impl Px4Sim {
     }
 
     fn set_mode(&mut self, main_mode: u8, sub_mode: u8) {
-        if (main_mode, sub_mode) != (self.main_mode, self.sub_mode) {
-            self.main_mode = main_mode;
-            self.sub_mode = sub_mode;
-            self.events.push(Px4Event::ModeChanged {
-                main_mode,
-                sub_mode,
-            });
-        }
+        (self.main_mode, self.sub_mode) = (main_mode, sub_mode);
     }
 
     /// Applies the time-driven rules (offboard loss). Call before reading the setpoint.
@@ -243,7 +201,6 @@ impl Px4Sim {
             .map_or(Duration::MAX, |last| now.saturating_sub(last));
         if silent_for > self.rules.offboard_loss_timeout {
             self.stats.offboard_losses += 1;
-            self.events.push(Px4Event::OffboardLost);
             self.set_mode(px4_mode::AUTO, px4_mode::AUTO_LOITER);
         }
     }
@@ -316,15 +273,7 @@ impl Px4Sim {
         self.stats.commands += 1;
         let result = match command.command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                let arm = command.param1 >= 0.5;
-                if arm != self.armed {
-                    self.armed = arm;
-                    self.events.push(if arm {
-                        Px4Event::Armed
-                    } else {
-                        Px4Event::Disarmed
-                    });
-                }
+                self.armed = command.param1 >= 0.5;
                 MavResult::MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_DO_SET_MODE => self.on_set_mode(command, now),
@@ -348,11 +297,9 @@ impl Px4Sim {
                 if self.streaming(now) {
                     self.stats.offboard_accepted += 1;
                     self.set_mode(px4_mode::OFFBOARD, 0);
-                    self.events.push(Px4Event::OffboardEngaged);
                     MavResult::MAV_RESULT_ACCEPTED
                 } else {
                     self.stats.offboard_rejected += 1;
-                    self.events.push(Px4Event::OffboardRejected);
                     MavResult::MAV_RESULT_TEMPORARILY_REJECTED
                 }
             }
@@ -538,7 +485,6 @@ pub struct Px4Endpoint {
     /// earlier.
     drained_at: Option<Instant>,
     pub send_errors: u64,
-    pub decode_errors: u64,
 }
 
 impl Px4Endpoint {
@@ -550,17 +496,12 @@ impl Px4Endpoint {
             sim: Px4Sim::new(rules),
             socket,
             peer: None,
-            header: MavHeader {
-                system_id: 1,
-                component_id: 1,
-                sequence: 0,
-            },
+            header: PX4_HEADER,
             buffer: vec![0; 2048],
             outgoing: Vec::with_capacity(16),
             stamped: None,
             drained_at: None,
             send_errors: 0,
-            decode_errors: 0,
         })
     }
 
@@ -610,10 +551,7 @@ impl Px4Endpoint {
                     self.drained_at = self.stamped.as_ref().map(|(clock, _)| clock.now());
                     break;
                 }
-                Err(_) => {
-                    self.decode_errors += 1;
-                    break;
-                }
+                Err(_) => break,
             };
             self.peer = Some(received.from);
             let arrived = received
@@ -758,9 +696,7 @@ mod tests {
         let sp = px4.vehicle_setpoint();
         assert_eq!(sp.velocity.x, 1.5);
         assert!((sp.yaw_rate - 0.1).abs() < 1e-6);
-        let events: Vec<_> = px4.drain_events().collect();
-        assert!(events.contains(&Px4Event::OffboardEngaged));
-        assert!(events.contains(&Px4Event::Armed));
+        assert!(px4.in_offboard());
     }
 
     #[test]

@@ -8,7 +8,6 @@
 //! is the z coordinate of the hit point in that frame, 0 where there is no valid return
 //! (closer than `min_depth` or farther than `max_depth`), as the D455 reports it.
 
-use image::{ImageBuffer, Luma};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -165,12 +164,6 @@ impl RenderedFrame {
             surface: vec![SURFACE_NONE; n],
             culling: TileLists::default(),
         }
-    }
-
-    pub fn depth_image(&self) -> ImageBuffer<Luma<u16>, Vec<u16>> {
-        let i = &self.intrinsics;
-        ImageBuffer::from_raw(i.width, i.height, self.depth_mm.clone())
-            .expect("depth buffer matches the intrinsics")
     }
 }
 
@@ -405,6 +398,7 @@ fn surface_color(world: &World, surface: u16, p: &Vector3<f64>, normal: &Vector3
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::culling::Candidate;
     use crate::sim::world::{SurfaceKind, WorldBuilder, SURFACE_FIRST_OBJECT};
 
     #[test]
@@ -438,6 +432,14 @@ mod tests {
         ] {
             let world = World::generate(name, seed).unwrap();
             let b = world.bounds;
+            // Every object, in its order: the cast without culling.
+            let every: Vec<Candidate> = (0..world.objects.len() as u32)
+                .map(|object| Candidate {
+                    object,
+                    nearest: f64::NEG_INFINITY,
+                    rank: object + 1,
+                })
+                .collect();
             for _ in 0..12 {
                 let pose = CameraPose {
                     position: Vector3::new(
@@ -455,20 +457,25 @@ mod tests {
                 for (v, &bv) in renderer.row_offset.iter().enumerate() {
                     for (u, &au) in renderer.column_offset.iter().enumerate() {
                         let ray = Ray::new(pose.position, forward + down * bv + right * au);
-                        let expected = world.cast(&ray, renderer.settings.max_depth * 4.0);
+                        let expected = world.first_surface_among(
+                            ray.origin,
+                            ray.dir,
+                            renderer.settings.max_depth * 4.0,
+                            &every,
+                        );
                         let i = v * 96 + u;
-                        let surface = expected.map_or(SURFACE_NONE, |h| h.surface);
+                        let surface = expected.map_or(SURFACE_NONE, |(_, surface)| surface);
                         assert_eq!(
                             frame.surface[i], surface,
                             "{name} {pose:?} pixel ({u}, {v})"
                         );
                         assert_eq!(
                             frame.depth_mm[i],
-                            expected.map_or(0, |h| {
+                            expected.map_or(0, |(t, _)| {
                                 let settings = &renderer.settings;
-                                let valid = h.t >= settings.min_depth && h.t <= settings.max_depth;
+                                let valid = t >= settings.min_depth && t <= settings.max_depth;
                                 if valid {
-                                    (h.t * 1000.0).round() as u16
+                                    (t * 1000.0).round() as u16
                                 } else {
                                     0
                                 }

@@ -434,7 +434,6 @@ pub struct RuntimeFigures {
     pub frames: u64,
     pub attention_frames: u64,
     pub dropped_frames: u64,
-    pub policy_steps: u64,
     pub rejected_actions: u64,
     pub held_steps: u64,
     pub failsafe_events: usize,
@@ -447,20 +446,6 @@ pub struct RuntimeFigures {
     pub attention: Latency,
     pub policy: Latency,
     pub end_to_end: Latency,
-}
-
-impl RuntimeFigures {
-    /// The stage latencies from wall-clock samples in milliseconds.
-    pub fn set_latency(
-        &mut self,
-        attention: &mut [f64],
-        policy: &mut [f64],
-        end_to_end: &mut [f64],
-    ) {
-        self.attention = Latency::of(attention);
-        self.policy = Latency::of(policy);
-        self.end_to_end = Latency::of(end_to_end);
-    }
 }
 
 /// What an executor hands back besides the mission's own state.
@@ -983,36 +968,17 @@ pub fn format_comparison(stat: &SimSummary, active: &SimSummary) -> String {
             "-".into()
         }
     };
-    let rows: [(&str, f64, f64); 8] = [
-        ("time s", stat.time_s, active.time_s),
-        ("path length m", stat.path_length_m, active.path_length_m),
-        (
-            "collisions",
-            f64::from(stat.collisions),
-            f64::from(active.collisions),
-        ),
-        (
-            "voxels total",
-            stat.voxels_total as f64,
-            active.voxels_total as f64,
-        ),
-        ("voxel hits mean", stat.voxels.mean, active.voxels.mean),
-        (
-            "fixation voxels",
-            stat.fixation_voxels as f64,
-            active.fixation_voxels as f64,
-        ),
-        (
-            "fixation hits mean",
-            stat.fixation.mean,
-            active.fixation.mean,
-        ),
-        (
-            "max setpoint gap ms",
-            stat.max_setpoint_gap_ms,
-            active.max_setpoint_gap_ms,
-        ),
+    let figures: [(&str, fn(&SimSummary) -> f64); 8] = [
+        ("time s", |s| s.time_s),
+        ("path length m", |s| s.path_length_m),
+        ("collisions", |s| f64::from(s.collisions)),
+        ("voxels total", |s| s.voxels_total as f64),
+        ("voxel hits mean", |s| s.voxels.mean),
+        ("fixation voxels", |s| s.fixation_voxels as f64),
+        ("fixation hits mean", |s| s.fixation.mean),
+        ("max setpoint gap ms", |s| s.max_setpoint_gap_ms),
     ];
+    let rows = figures.map(|(name, figure)| (name, figure(stat), figure(active)));
     let mut out = format!(
         "world {} seed {}: static vs active camera\n{:<22}{:>12}{:>12}{:>10}\n",
         active.world, active.seed, "", "static", "active", "ratio"

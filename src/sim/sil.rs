@@ -249,7 +249,6 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             frames: summary.frames,
             attention_frames: summary.attended_frames,
             dropped_frames: summary.dropped_frames,
-            policy_steps: summary.policy_steps,
             rejected_actions: summary.rejected_actions,
             held_steps: summary.held_steps,
             failsafe_events: summary.failsafe_events.len(),

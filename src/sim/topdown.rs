@@ -93,13 +93,7 @@ impl Canvas {
     }
 
     fn disc(&mut self, col: i64, row: i64, radius: i64, c: Rgb) {
-        for dr in -radius..=radius {
-            for dc in -radius..=radius {
-                if dr * dr + dc * dc <= radius * radius {
-                    self.put(col + dc, row + dr, c, 1.0);
-                }
-            }
-        }
+        self.ring(col, row, radius, radius, c);
     }
 
     fn ring(&mut self, col: i64, row: i64, radius: i64, width: i64, c: Rgb) {

@@ -174,6 +174,7 @@ struct Episode {
     world: Arc<World>,
     salient: SalientSurfaces,
     vehicle: Vehicle,
+    /// The route whose waypoints the policy is given as its goal, as in `gazepilot sim`.
     route: Route,
     servos: [ServoMotion; 2],
     jitter: SplitMix64,
@@ -227,13 +228,8 @@ pub struct TrainEnv {
     /// Seeds: this environment's base, and how many episodes it has started.
     seed: u64,
     episodes: u64,
-    world: Arc<World>,
-    salient: SalientSurfaces,
-    vehicle: Vehicle,
-    /// The route whose waypoints the policy is given as its goal, as in `gazepilot sim`.
-    route: Route,
+    episode: Episode,
     goal_radius_m: f64,
-    servos: [ServoMotion; 2],
     servo_params: ServoParams,
     gimbal: GimbalConfig,
     mount: GimbalMount,
@@ -247,7 +243,6 @@ pub struct TrainEnv {
     heatmap: Vec<f32>,
     heatmap_size: (usize, usize),
     heatmap_sigma: f32,
-    jitter: SplitMix64,
     physics_steps: u32,
     physics_dt: f64,
     steps: u32,
@@ -287,21 +282,10 @@ impl TrainEnv {
         let steps_per_tick = ((1000.0 / s.step_ms as f64) / s.policy_hz).round() as u32;
         let servo_params = s.servo_params();
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
-        let Episode {
-            world,
-            salient,
-            vehicle,
-            route,
-            servos,
-            jitter,
-        } = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
+        let episode = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
         Ok(Self {
-            salient,
-            vehicle,
-            route,
+            episode,
             goal_radius_m: s.goal_radius_m,
-            servos,
-            world,
             env,
             seed,
             episodes: 0,
@@ -324,7 +308,6 @@ impl TrainEnv {
                 config.attention.heatmap_height as usize,
             ),
             heatmap_sigma: config.attention.heatmap_sigma,
-            jitter,
             physics_steps: steps_per_tick.max(1),
             physics_dt: s.step_ms as f64 / 1000.0,
             steps: 0,
@@ -342,22 +325,7 @@ impl TrainEnv {
             .wrapping_add(self.episodes);
         self.episodes += 1;
         let centre = self.gimbal.yaw.offset_counts;
-        let episode = Episode::start(&self.env.world, self.servo_params, centre, episode_seed)?;
-        (
-            self.world,
-            self.salient,
-            self.vehicle,
-            self.route,
-            self.servos,
-            self.jitter,
-        ) = (
-            episode.world,
-            episode.salient,
-            episode.vehicle,
-            episode.route,
-            episode.servos,
-            episode.jitter,
-        );
+        self.episode = Episode::start(&self.env.world, self.servo_params, centre, episode_seed)?;
         // Nothing remembered from the last episode: obstacle memory, action smoothing.
         self.builder = observation_builder(&self.perception)?;
         self.shaper.reset();
@@ -370,13 +338,14 @@ impl TrainEnv {
 
     /// Flies `action` for one policy period; the new observation is [`observation`](Self::observation).
     pub fn step(&mut self, action: &Action) -> Result<Transition> {
-        let state = *self.vehicle.state();
+        let state = *self.episode.vehicle.state();
         let shaped = self
             .shaper
             .shape(action, state.yaw as f32)
             .map_err(|rejected| anyhow::anyhow!("unusable action: {rejected}"))?;
         let v = shaped.setpoint.velocity_ned_m_s;
-        self.vehicle
+        self.episode
+            .vehicle
             .set_setpoint(VelocitySetpoint {
                 velocity: v.cast::<f64>(),
                 yaw_rate: f64::from(shaped.setpoint.yaw_rate_rad_s),
@@ -392,15 +361,17 @@ impl TrainEnv {
                 .calibration()
                 .angle_to_raw(f64::from(shaped.camera.pitch_rad.to_degrees())),
         ];
-        let collisions = self.vehicle.collisions();
+        let collisions = self.episode.vehicle.collisions();
         for _ in 0..self.physics_steps {
-            self.vehicle.advance(&self.world, self.physics_dt);
-            for (servo, goal) in self.servos.iter_mut().zip(goals) {
+            self.episode
+                .vehicle
+                .advance(&self.episode.world, self.physics_dt);
+            for (servo, goal) in self.episode.servos.iter_mut().zip(goals) {
                 servo.step(goal, self.physics_dt);
             }
         }
         self.steps += 1;
-        let crashed = self.vehicle.collisions() > collisions;
+        let crashed = self.episode.vehicle.collisions() > collisions;
 
         let applied = [
             v.x,
@@ -458,52 +429,40 @@ impl TrainEnv {
         self.builder.observation()
     }
 
-    /// The episode's world.
-    pub fn world(&self) -> &World {
-        &self.world
-    }
-
-    pub fn vehicle(&self) -> &Vehicle {
-        &self.vehicle
-    }
-
-    /// Steps flown in this episode.
-    pub fn steps(&self) -> u32 {
-        self.steps
-    }
-
     /// Horizontal, as `gazepilot sim` measures arrival.
     fn distance_to_goal(&self) -> f64 {
-        (self.vehicle.state().position - self.world.goal)
+        (self.episode.vehicle.state().position - self.episode.world.goal)
             .xy()
             .norm()
     }
 
     /// The route still to fly from the vehicle.
     fn route_left(&mut self) -> f64 {
-        self.route.remaining_m(self.vehicle.state().position)
+        self.episode
+            .route
+            .remaining_m(self.episode.vehicle.state().position)
     }
 
     /// Renders the camera's view, draws the proxy heatmap and builds the observation.
     fn observe(&mut self) -> Result<&Observation> {
-        let state = *self.vehicle.state();
+        let state = *self.episode.vehicle.state();
         let calibration = [
             self.gimbal.yaw.calibration(),
             self.gimbal.pitch.calibration(),
         ];
-        let [pan, tilt] =
-            [0, 1].map(|i| raw_to_angle(&calibration[i], self.servos[i].position()).to_radians());
+        let [pan, tilt] = [0, 1]
+            .map(|i| raw_to_angle(&calibration[i], self.episode.servos[i].position()).to_radians());
         let pose = CameraPose::on_gimbal(state.position, state.yaw, pan, tilt, &self.mount);
         self.renderer
-            .render_depth_into(&self.world, &pose, &mut self.rendered)
+            .render_depth_into(&self.episode.world, &pose, &mut self.rendered)
             .map_err(|e| anyhow::anyhow!("rendering: {e}"))?;
         self.draw_proxy_heatmap();
         // The policy sees the servos as their potentiometers report them: noisy, in counts.
         let readings = [0, 1].map(|i| {
-            let raw = self.servos[i].reading();
+            let raw = self.episode.servos[i].reading();
             calibration[i].raw_to_angle(raw) as f32
         });
-        let (roll, pitch, _) = self.vehicle.attitude().euler_angles();
+        let (roll, pitch, _) = self.episode.vehicle.attitude().euler_angles();
         let intrinsics = self.rendered.intrinsics;
         let depth =
             DepthImageRef::new(intrinsics.width, intrinsics.height, &self.rendered.depth_mm)?;
@@ -521,7 +480,10 @@ impl TrainEnv {
                     pitch_rad: pitch as f32,
                 },
             },
-            goal_ned_m: self.route.waypoint(state.position, self.world.goal),
+            goal_ned_m: self
+                .episode
+                .route
+                .waypoint(state.position, self.episode.world.goal),
             camera: CameraAngles {
                 yaw_rad: readings[0].to_radians(),
                 pitch_rad: readings[1].to_radians(),
@@ -537,7 +499,7 @@ impl TrainEnv {
         // Pixel count and coordinate sums of each salient surface in view.
         let mut salient: Vec<(u16, usize, f64, f64)> = Vec::new();
         for (i, &surface) in self.rendered.surface.iter().enumerate() {
-            if !self.salient.contains(surface) {
+            if !self.episode.salient.contains(surface) {
                 continue;
             }
             let (x, y) = ((i % w) as f64, (i / w) as f64);
@@ -556,7 +518,7 @@ impl TrainEnv {
         salient.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         let (hw, hh) = self.heatmap_size;
         let (sx, sy) = (hw as f32 / w as f32, hh as f32 / h as f32);
-        let jitter = &mut self.jitter;
+        let jitter = &mut self.episode.jitter;
         let points: Vec<[f32; 2]> = salient
             .iter()
             .take(proxy.max_points)
@@ -722,10 +684,6 @@ impl VecEnv {
 
     pub fn shape(&self) -> ObservationShape {
         self.shape
-    }
-
-    pub fn envs(&self) -> &[TrainEnv] {
-        &self.envs
     }
 
     /// A batch sized for these environments.
@@ -997,7 +955,7 @@ mod tests {
         );
         // Pressed against the wall it is one collision, not one a step.
         let penalised = run.iter().filter(|(t, ..)| t.terms.collision < 0.0).count();
-        assert_eq!(penalised as u32, env.vehicle().collisions());
+        assert_eq!(penalised as u32, env.episode.vehicle.collisions());
         assert!(
             penalised < run.len() - hit,
             "{penalised} penalties after step {hit}"
@@ -1026,11 +984,11 @@ mod tests {
         for _ in 0..4 {
             expert.reset();
             let mut obs = env.reset().unwrap().clone();
-            let goal = env.world().goal;
+            let goal = env.episode.world.goal;
             loop {
                 // The goal it is given is a waypoint ahead on the route, not the far goal.
                 let given = obs.goal_in_vehicle_frame().xy().norm();
-                let to_goal = (env.vehicle().state().position - goal).xy().norm();
+                let to_goal = (env.episode.vehicle.state().position - goal).xy().norm();
                 assert!(given <= (LOOKAHEAD_M + 0.15) as f32, "{given} m ahead");
                 if to_goal > LOOKAHEAD_M + 0.5 {
                     assert!(given >= LOOKAHEAD_M as f32 - 0.01, "{given} m ahead");
@@ -1038,13 +996,13 @@ mod tests {
                 let t = env.step(&expert.act(&obs)).unwrap();
                 progress += t.terms.progress;
                 obs = env.observation().clone();
-                let to_goal = (env.vehicle().state().position - goal).xy().norm();
+                let to_goal = (env.episode.vehicle.state().position - goal).xy().norm();
                 let arrived = to_goal < sim.sim.goal_radius_m;
                 assert!(!arrived || t.terminated, "arrived but flying on");
                 assert!(!t.success || arrived, "a success {to_goal} m from the goal");
                 if t.terminated || t.truncated {
                     assert!(t.terminated != t.truncated);
-                    assert!(t.terminated || env.steps() == 150);
+                    assert!(t.terminated || env.steps == 150);
                     successes += usize::from(t.success);
                     break;
                 }
@@ -1069,7 +1027,7 @@ mod tests {
                 .rendered
                 .surface
                 .iter()
-                .any(|&s| env.world.is_salient(s));
+                .any(|&s| env.episode.world.is_salient(s));
             let peak = env.heatmap.iter().copied().fold(0.0f32, f32::max);
             if !salient {
                 assert_eq!(peak, 0.0);
@@ -1135,7 +1093,7 @@ mod tests {
         assert_eq!(shape.image, (54, 96));
         assert_eq!(batch.depth.len(), 2 * 54 * 96);
         assert_eq!(batch.state.len(), 2 * STATE_DIM);
-        for (i, env) in envs.envs().iter().enumerate() {
+        for (i, env) in envs.envs.iter().enumerate() {
             let obs = env.observation();
             let image = i * shape.image_len()..(i + 1) * shape.image_len();
             assert_eq!(batch.depth[image.clone()], obs.depth.normalised[..]);
@@ -1190,8 +1148,8 @@ mod tests {
         let (i, step) = ended.expect("flying ahead at full speed ends an episode within 150 steps");
         assert!(step < 150);
         // The slot holds the new episode's first observation.
-        let env = &one.envs()[i];
-        assert_eq!(env.steps(), 0);
+        let env = &one.envs[i];
+        assert_eq!(env.steps, 0);
         let image = i * one.shape().image_len()..(i + 1) * one.shape().image_len();
         assert_eq!(a.depth[image], env.observation().depth.normalised[..]);
     }
@@ -1212,8 +1170,8 @@ mod tests {
         }
         assert!(collided, "flying ahead at full speed hits something");
         assert!(batch.truncated[0], "and flies on to the episode's end");
-        let env = &envs.envs()[0];
-        assert!(env.steps() > 0 && env.vehicle().collisions() > 0);
+        let env = &envs.envs[0];
+        assert!(env.steps > 0 && env.episode.vehicle.collisions() > 0);
         assert_eq!(batch.depth[..], env.observation().depth.normalised[..]);
     }
 }

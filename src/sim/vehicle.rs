@@ -107,7 +107,6 @@ pub struct Vehicle {
     params: VehicleParams,
     state: VehicleState,
     setpoint: VelocitySetpoint,
-    time: f64,
     unspent: f64,
     in_contact: bool,
     collisions: u32,
@@ -128,7 +127,6 @@ impl Vehicle {
                 yaw_rate: 0.0,
             },
             setpoint: VelocitySetpoint::default(),
-            time: 0.0,
             unspent: 0.0,
             in_contact: false,
             collisions: 0,
@@ -142,21 +140,8 @@ impl Vehicle {
         Self::new(params, world.start, world.start_yaw)
     }
 
-    pub fn params(&self) -> &VehicleParams {
-        &self.params
-    }
-
     pub fn state(&self) -> &VehicleState {
         &self.state
-    }
-
-    pub fn setpoint(&self) -> &VelocitySetpoint {
-        &self.setpoint
-    }
-
-    /// Simulated time, seconds.
-    pub fn time(&self) -> f64 {
-        self.time
     }
 
     /// Number of distinct contacts with the world so far.
@@ -235,7 +220,6 @@ impl Vehicle {
         let yaw_gain = 1.0 - (-dt / p.yaw_rate_time_constant).exp();
         s.yaw_rate += (self.setpoint.yaw_rate - s.yaw_rate) * yaw_gain;
         s.yaw = wrap_angle(s.yaw + s.yaw_rate * dt);
-        self.time += dt;
 
         if world.collides(&candidate, p.radius) {
             // A crash stops the vehicle where it last was free.
@@ -333,7 +317,7 @@ mod tests {
             yaw_rate: 100.0,
         })
         .unwrap();
-        let sp = *v.setpoint();
+        let sp = v.setpoint;
         assert!((sp.velocity.xy().norm() - params.max_horizontal_speed).abs() < 1e-12);
         assert!(
             (sp.velocity.y / sp.velocity.x - 4.0 / 3.0).abs() < 1e-12,
@@ -356,7 +340,7 @@ mod tests {
             yaw_rate: 0.0,
         };
         assert!(v.set_setpoint(bad).is_err());
-        assert_eq!(*v.setpoint(), sp);
+        assert_eq!(v.setpoint, sp);
     }
 
     #[test]

@@ -115,18 +115,14 @@ impl VoxelGrid {
         self.counts.iter().map(|(k, v)| (*k, *v))
     }
 
-    pub fn clear(&mut self) {
-        self.counts.clear();
-    }
-
     pub fn summary(&self) -> HitSummary {
         let mut hits: Vec<u32> = self.counts.values().copied().collect();
         HitSummary::from_counts(&mut hits)
     }
 }
 
-/// Table IV's columns for one grid.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// Table IV's columns for one grid (all zeros for no voxels).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct HitSummary {
     /// Voxels hit at least once.
     pub voxels: usize,
@@ -146,16 +142,7 @@ impl HitSummary {
     /// Summarises hit counts (sorted in place). All zeros for no voxels.
     pub fn from_counts(counts: &mut [u32]) -> Self {
         if counts.is_empty() {
-            return Self {
-                voxels: 0,
-                hits: 0,
-                min: 0,
-                max: 0,
-                mean: 0.0,
-                p5: 0.0,
-                p50: 0.0,
-                p95: 0.0,
-            };
+            return Self::default();
         }
         counts.sort_unstable();
         let n = counts.len();
@@ -255,27 +242,6 @@ impl VoxelStatistics {
                 _ => true,
             },
         );
-    }
-
-    /// Adds a depth image (Z16 millimetres) from any source with its intrinsics and pose;
-    /// every valid pixel counts (there are no surface ids to filter by).
-    pub fn add_depth(
-        &mut self,
-        depth_mm: &[u16],
-        intrinsics: &Intrinsics,
-        pose: &CameraPose,
-        heatmap: Option<&HeatmapMask>,
-    ) -> Result<(), SimError> {
-        if depth_mm.len() != intrinsics.pixel_count() {
-            return Err(SimError::BufferSize {
-                what: "depth image",
-                len: depth_mm.len(),
-                width: intrinsics.width,
-                height: intrinsics.height,
-            });
-        }
-        self.add_depth_filtered(depth_mm, intrinsics, pose, heatmap, |_| true);
-        Ok(())
     }
 
     fn add_depth_filtered(
@@ -408,16 +374,6 @@ mod tests {
         with_planes.add_frame(&frame, None);
         assert!(with_planes.all.len() > stats.all.len());
         assert_eq!(with_planes.fixation.len(), 0);
-        // Depth from any source (no surface ids) counts every valid pixel, planes included.
-        let mut generic = VoxelStatistics::new(0.2).unwrap();
-        generic
-            .add_depth(&frame.depth_mm, &frame.intrinsics, &frame.pose, None)
-            .unwrap();
-        assert_eq!(generic.summary().all, with_planes.summary().all);
-        let short = &frame.depth_mm[1..];
-        assert!(generic
-            .add_depth(short, &frame.intrinsics, &frame.pose, None)
-            .is_err());
         assert!(HeatmapMask::new(&heat, 3, 3, 0.5).is_err());
     }
 }

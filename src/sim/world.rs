@@ -84,15 +84,6 @@ pub struct Object {
     pub material: Material,
 }
 
-/// The nearest surface along a ray.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SurfaceHit {
-    pub t: f64,
-    pub normal: Vector3<f64>,
-    /// See [`SURFACE_FLOOR`], [`SURFACE_CEILING`], [`SURFACE_FIRST_OBJECT`].
-    pub surface: u16,
-}
-
 /// A complete world: geometry, materials, start and goal.
 #[derive(Debug, Clone)]
 pub struct World {
@@ -166,25 +157,11 @@ impl World {
         )
     }
 
-    /// Nearest surface along `ray` with t < `t_max`, every object tested (the renderer tests
-    /// only its tiles' candidates: [`World::first_surface_among`]).
-    pub fn cast(&self, ray: &Ray, t_max: f64) -> Option<SurfaceHit> {
-        let every = (0..self.objects.len() as u32).map(|object| Candidate {
-            object,
-            nearest: f64::NEG_INFINITY,
-            rank: object + 1,
-        });
-        let (t, surface) = self.first_surface_in_order(ray.origin, ray.dir, t_max, every)?;
-        Some(SurfaceHit {
-            t,
-            normal: self.surface_normal(ray, surface),
-            surface,
-        })
-    }
-
-    /// The nearest hit's `t` and surface among the floor, the ceiling and `candidates` (nearest
-    /// first, as [`TileLists`](super::culling::TileLists) gives them): the renderer's cast. Its
-    /// normal, which only shading needs, is [`surface_normal`](Self::surface_normal).
+    /// The nearest hit's `t` (below `t_max`) and surface among the floor, the ceiling and
+    /// `candidates` (nearest first, as [`TileLists`](super::culling::TileLists) gives them):
+    /// the renderer's cast. It tests the floor, the ceiling, then `candidates` in their order,
+    /// stopping at the first that cannot be nearer than the hit so far. Its normal, which only
+    /// shading needs, is [`surface_normal`](Self::surface_normal).
     #[inline]
     pub fn first_surface_among(
         &self,
@@ -193,37 +170,10 @@ impl World {
         t_max: f64,
         candidates: &[Candidate],
     ) -> Option<(f64, u16)> {
-        self.first_surface_in_order(origin, dir, t_max, candidates.iter().copied())
-    }
-
-    /// The outward normal where `ray` meets `surface` (as found by a cast).
-    pub fn surface_normal(&self, ray: &Ray, surface: u16) -> Vector3<f64> {
-        match surface {
-            SURFACE_FLOOR => Vector3::new(0.0, 0.0, -1.0),
-            SURFACE_CEILING => Vector3::new(0.0, 0.0, 1.0),
-            // The cast accepted this hit below a finite t_max, so the unbounded test repeats it.
-            _ => self
-                .object(surface)
-                .and_then(|o| o.shape.intersect(ray, f64::INFINITY))
-                .map_or_else(Vector3::zeros, |hit| hit.normal),
-        }
-    }
-
-    /// The floor, the ceiling, then `candidates` in their order, stopping at the first that
-    /// cannot be nearer than the hit so far.
-    #[inline]
-    fn first_surface_in_order(
-        &self,
-        origin: Vector3<f64>,
-        dir: Vector3<f64>,
-        t_max: f64,
-        candidates: impl Iterator<Item = Candidate>,
-    ) -> Option<(f64, u16)> {
         let mut best = self.cast_planes(origin.z, dir.z, t_max);
         let mut best_t = best.map_or(t_max, |(t, _)| t);
         let mut best_rank = 0; // the planes' (and no hit's): they win ties
-        let mut candidates = candidates.peekable();
-        if candidates.peek().is_none_or(|c| c.nearest > best_t) {
+        if candidates.first().is_none_or(|c| c.nearest > best_t) {
             return best;
         }
         // The direction's reciprocals only now: many rays that meet the floor or the ceiling
@@ -243,6 +193,19 @@ impl World {
             }
         }
         best
+    }
+
+    /// The outward normal where `ray` meets `surface` (as found by a cast).
+    pub fn surface_normal(&self, ray: &Ray, surface: u16) -> Vector3<f64> {
+        match surface {
+            SURFACE_FLOOR => Vector3::new(0.0, 0.0, -1.0),
+            SURFACE_CEILING => Vector3::new(0.0, 0.0, 1.0),
+            // The cast accepted this hit below a finite t_max, so the unbounded test repeats it.
+            _ => self
+                .object(surface)
+                .and_then(|o| o.shape.intersect(ray, f64::INFINITY))
+                .map_or_else(Vector3::zeros, |hit| hit.normal),
+        }
     }
 
     /// The floor or the ceiling, for a ray from height `origin_z` with vertical component
@@ -568,45 +531,43 @@ impl WorldBuilder {
     /// A wall along x at `y` from `x0` to `x1` (centred on y), with optional door openings
     /// given as (centre x, width); a lintel above each door down to 2.2 m.
     pub fn wall_x(&mut self, y: f64, x0: f64, x1: f64, doors: &[(f64, f64)]) {
-        let half = WALL_THICKNESS / 2.0;
-        let mut x = x0;
-        let mut sorted = doors.to_vec();
-        sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for (centre, width) in sorted {
-            let (d0, d1) = (centre - width / 2.0, centre + width / 2.0);
-            if d0 > x {
-                self.wall_box(x, y - half, d0, y + half);
-            }
-            self.lintel(Aabb::from_corners(
-                Vector3::new(d0, y - half, -self.ceiling_height),
-                Vector3::new(d1, y + half, -2.2),
-            ));
-            x = d1;
-        }
-        if x1 > x {
-            self.wall_box(x, y - half, x1, y + half);
-        }
+        self.wall(WallAxis::X, y, x0, x1, doors);
     }
 
     /// A wall along y at `x` from `y0` to `y1`, with door openings (centre y, width).
     pub fn wall_y(&mut self, x: f64, y0: f64, y1: f64, doors: &[(f64, f64)]) {
+        self.wall(WallAxis::Y, x, y0, y1, doors);
+    }
+
+    /// A wall along `axis` from `from` to `to`, centred on `across` on the other axis.
+    fn wall(&mut self, axis: WallAxis, across: f64, from: f64, to: f64, doors: &[(f64, f64)]) {
         let half = WALL_THICKNESS / 2.0;
-        let mut y = y0;
+        // A point `along` the wall, `off` its centre line, as (x, y).
+        let xy = |along: f64, off: f64| match axis {
+            WallAxis::X => (along, across + off),
+            WallAxis::Y => (across + off, along),
+        };
+        let segment = |b: &mut Self, a0: f64, a1: f64| {
+            let ((x0, y0), (x1, y1)) = (xy(a0, -half), xy(a1, half));
+            b.wall_box(x0, y0, x1, y1);
+        };
+        let mut along = from;
         let mut sorted = doors.to_vec();
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
         for (centre, width) in sorted {
             let (d0, d1) = (centre - width / 2.0, centre + width / 2.0);
-            if d0 > y {
-                self.wall_box(x - half, y, x + half, d0);
+            if d0 > along {
+                segment(self, along, d0);
             }
+            let ((x0, y0), (x1, y1)) = (xy(d0, -half), xy(d1, half));
             self.lintel(Aabb::from_corners(
-                Vector3::new(x - half, d0, -self.ceiling_height),
-                Vector3::new(x + half, d1, -2.2),
+                Vector3::new(x0, y0, -self.ceiling_height),
+                Vector3::new(x1, y1, -2.2),
             ));
-            y = d1;
+            along = d1;
         }
-        if y1 > y {
-            self.wall_box(x - half, y, x + half, y1);
+        if to > along {
+            segment(self, along, to);
         }
     }
 
@@ -804,33 +765,9 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
     let mut b = WorldBuilder::room(0.0, 0.0, length, width, height);
     b.start = Vector3::new(1.2, width / 2.0, FLIGHT_Z);
     b.goal = Vector3::new(length - 1.2, width / 2.0, FLIGHT_Z);
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::X,
-        -WALL_THICKNESS / 2.0,
-        0.0,
-        length,
-        &[1],
-    );
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::X,
-        width + WALL_THICKNESS / 2.0,
-        0.0,
-        length,
-        &[-1],
-    );
-    posters_along(
-        &mut b,
-        rng,
-        WallAxis::Y,
-        length + WALL_THICKNESS / 2.0,
-        0.0,
-        width,
-        &[-1],
-    );
+    outer_wall_posters(&mut b, rng, length, width, false);
+    let east_face = length + WALL_THICKNESS / 2.0;
+    posters_along(&mut b, rng, WallAxis::Y, east_face, 0.0, width, &[-1]);
     let mut x = 4.0;
     let mut side = rng.below(2);
     let mut count = 0;
