@@ -27,12 +27,11 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
 use super::replay::{ReplayOptions, ReplaySource};
-use super::v4l2::{V4l2Options, V4l2Source, V4l2StreamRequest};
+use super::v4l2::V4l2Source;
 use super::{CameraError, CameraSource, Clock};
 use crate::bus::{Checker, Validate};
 use crate::perception::CameraModelConfig;
@@ -175,29 +174,6 @@ impl Validate for V4l2Config {
     }
 }
 
-impl V4l2Config {
-    /// The options [`V4l2Source::open`] takes.
-    pub fn options(&self, model: Option<CameraModelConfig>) -> V4l2Options {
-        V4l2Options {
-            colour: V4l2StreamRequest {
-                device: self.colour_device.clone(),
-                width: self.colour_width,
-                height: self.colour_height,
-                fps: self.fps,
-            },
-            depth: V4l2StreamRequest {
-                device: self.depth_device.clone(),
-                width: self.depth_width,
-                height: self.depth_height,
-                fps: self.fps,
-            },
-            depth_unit_mm: self.depth_unit_mm,
-            timeout: Duration::from_millis(self.timeout_ms),
-            model,
-        }
-    }
-}
-
 impl ReplayConfig {
     pub fn options(&self) -> ReplayOptions {
         ReplayOptions {
@@ -237,7 +213,8 @@ pub fn open_source(
     config.validate()?;
     match config.source {
         SourceKind::V4l2 => Ok(Box::new(V4l2Source::open(
-            &config.v4l2.options(model),
+            &config.v4l2,
+            model,
             clock,
         )?)),
         SourceKind::Replay => Ok(Box::new(ReplaySource::open(

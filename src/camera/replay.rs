@@ -34,7 +34,6 @@
 use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Duration;
 
 use image::codecs::png::PngDecoder;
@@ -42,8 +41,9 @@ use image::{ColorType, ImageDecoder};
 use serde::{Deserialize, Serialize};
 
 use super::config::Pacing;
-use super::{CameraError, CameraSource, Clock, Frame, FrameStatus, SourceInfo};
+use super::{CameraError, CameraSource, Frame, FrameStatus, SourceInfo};
 use crate::bus::Validate;
+use crate::time::ClockRef;
 
 /// `camera.json`'s `format` value.
 pub const FORMAT_NAME: &str = "gazepilot-replay";
@@ -100,7 +100,7 @@ pub struct ReplaySource {
     frames: Vec<IndexedFrame>,
     info: SourceInfo,
     options: ReplayOptions,
-    clock: Arc<dyn Clock>,
+    clock: ClockRef,
     /// Frames delivered or skipped so far, over all passes.
     position: u64,
     /// Clock time of the first frame, set on the first request.
@@ -116,11 +116,7 @@ pub struct ReplaySource {
 impl ReplaySource {
     /// Reads `camera.json` and `frames.jsonl` and checks that every frame file exists, so that a
     /// broken recording fails here rather than mid-flight.
-    pub fn open(
-        dir: &Path,
-        options: ReplayOptions,
-        clock: Arc<dyn Clock>,
-    ) -> Result<Self, CameraError> {
+    pub fn open(dir: &Path, options: ReplayOptions, clock: ClockRef) -> Result<Self, CameraError> {
         let listing = std::fs::metadata(dir).map_err(|source| CameraError::ReplayDir {
             dir: dir.to_path_buf(),
             source,
@@ -410,12 +406,8 @@ fn open_png(
 }
 
 /// Decodes an 8-bit RGB PNG straight into `rgb`.
-pub fn read_rgb_png(
-    path: &Path,
-    expected_size: (u32, u32),
-    rgb: &mut [u8],
-) -> Result<(), CameraError> {
-    let decoder = open_png(path, "colour image", expected_size, ColorType::Rgb8)?;
+pub fn read_rgb_png(path: &Path, size: (u32, u32), rgb: &mut [u8]) -> Result<(), CameraError> {
+    let decoder = open_png(path, "colour image", size, ColorType::Rgb8)?;
     decoder
         .read_image(rgb)
         .map_err(|e| frame_file_error(path, format!("corrupt PNG data: {e}")))

@@ -24,7 +24,7 @@ use linuxvideo::format::{PixFormat, PixelFormat};
 use linuxvideo::stream::ReadStream;
 use linuxvideo::{BufType, CapabilityFlags, Device, Fract};
 
-use super::{CameraError, CameraSource, Clock, Frame, FrameStatus, SourceInfo};
+use super::{CameraError, CameraSource, Clock, Frame, FrameStatus, SourceInfo, V4l2Config};
 use crate::perception::CameraModelConfig;
 
 /// V4L2's `V4L2_PIX_FMT_Z16`: 16-bit little-endian depth.
@@ -199,7 +199,7 @@ pub fn decode_z16(
 
 /// What to ask each node for.
 #[derive(Debug, Clone, PartialEq)]
-pub struct V4l2StreamRequest {
+struct V4l2StreamRequest {
     pub device: PathBuf,
     pub width: u32,
     pub height: u32,
@@ -379,20 +379,6 @@ fn wait_readable(fd: RawFd, timeout: Duration) -> std::io::Result<bool> {
     }
 }
 
-/// Settings for [`V4l2Source::open`] (see [`super::V4l2Config`] for the config form).
-#[derive(Debug, Clone, PartialEq)]
-pub struct V4l2Options {
-    pub colour: V4l2StreamRequest,
-    pub depth: V4l2StreamRequest,
-    /// Size of one Z16 step in millimetres (1.0 = the D455's default 0.001 m depth units).
-    pub depth_unit_mm: f32,
-    /// Longest wait for a frame before [`CameraError::Timeout`].
-    pub timeout: Duration,
-    /// Intrinsics/extrinsics to record alongside the frames (from the config), rescaled to the
-    /// requested modes when given at another resolution of the same field of view.
-    pub model: Option<CameraModelConfig>,
-}
-
 /// The D455's colour and depth nodes as one [`CameraSource`].
 pub struct V4l2Source {
     colour: CaptureStream,
@@ -408,21 +394,43 @@ pub struct V4l2Source {
 impl V4l2Source {
     /// Opens both nodes and starts streaming. A missing node is [`CameraError::OpenDevice`]
     /// naming its path; a node without the expected format or mode says what it offers.
-    pub fn open(options: &V4l2Options, clock: Arc<dyn Clock>) -> Result<Self, CameraError> {
-        if !options.colour.width.is_multiple_of(2) {
+    /// `model` (the intrinsics and extrinsics to record alongside the frames) is rescaled to
+    /// the negotiated modes when given at another resolution of the same field of view.
+    pub fn open(
+        config: &V4l2Config,
+        model: Option<CameraModelConfig>,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, CameraError> {
+        if !config.colour_width.is_multiple_of(2) {
             return Err(CameraError::Device {
-                device: options.colour.device.clone(),
-                message: DecodeError::OddWidth(options.colour.width).to_string(),
+                device: config.colour_device.clone(),
+                message: DecodeError::OddWidth(config.colour_width).to_string(),
             });
         }
-        let colour = CaptureStream::open(&options.colour, PIX_FMT_YUYV, "colour")?;
-        let depth = CaptureStream::open(&options.depth, PIX_FMT_Z16, "depth")?;
-        let fps = options.colour.fps.max(1);
+        let request = |device: &PathBuf, width, height| V4l2StreamRequest {
+            device: device.clone(),
+            width,
+            height,
+            fps: config.fps,
+        };
+        let colour = request(
+            &config.colour_device,
+            config.colour_width,
+            config.colour_height,
+        );
+        let depth = request(
+            &config.depth_device,
+            config.depth_width,
+            config.depth_height,
+        );
+        let colour = CaptureStream::open(&colour, PIX_FMT_YUYV, "colour")?;
+        let depth = CaptureStream::open(&depth, PIX_FMT_Z16, "depth")?;
+        let fps = config.fps.max(1);
         let info = SourceInfo {
             description: format!(
                 "v4l2 colour {} + depth {}",
-                options.colour.device.display(),
-                options.depth.device.display()
+                config.colour_device.display(),
+                config.depth_device.display()
             ),
             colour_width: colour.width,
             colour_height: colour.height,
@@ -430,7 +438,7 @@ impl V4l2Source {
             depth_height: depth.height,
             fps: Some(fps as f32),
             // Recorded intrinsics must describe the recorded images: rescale them to the modes.
-            model: options.model.map(|model| CameraModelConfig {
+            model: model.map(|model| CameraModelConfig {
                 colour: model.colour.scaled_to(colour.width, colour.height),
                 depth: model.depth.scaled_to(depth.width, depth.height),
                 ..model
@@ -439,8 +447,8 @@ impl V4l2Source {
         Ok(Self {
             colour,
             depth,
-            depth_unit_mm: options.depth_unit_mm,
-            timeout: options.timeout,
+            depth_unit_mm: config.depth_unit_mm,
+            timeout: Duration::from_millis(config.timeout_ms),
             expected_interval_ms: 1000 / u64::from(fps),
             clock,
             next_seq: 0,
@@ -641,25 +649,18 @@ mod tests {
         assert!(err.to_string().contains("holds 5 bytes"), "{err}");
     }
 
-    fn request(device: &str) -> V4l2StreamRequest {
-        V4l2StreamRequest {
-            device: PathBuf::from(device),
-            width: 640,
-            height: 480,
-            fps: 30,
+    fn config(colour: &Path, depth: &str) -> V4l2Config {
+        V4l2Config {
+            colour_device: colour.to_path_buf(),
+            depth_device: PathBuf::from(depth),
+            ..V4l2Config::default()
         }
     }
 
     #[test]
     fn a_missing_device_is_an_error_naming_its_path() {
-        let options = V4l2Options {
-            colour: request("/dev/video99"),
-            depth: request("/dev/video98"),
-            depth_unit_mm: 1.0,
-            timeout: Duration::from_millis(500),
-            model: None,
-        };
-        let err = V4l2Source::open(&options, Arc::new(MonotonicClock::new()))
+        let config = config(Path::new("/dev/video99"), "/dev/video98");
+        let err = V4l2Source::open(&config, None, Arc::new(MonotonicClock::new()))
             .err()
             .expect("no /dev/video99 on a test machine");
         assert!(matches!(err, CameraError::OpenDevice { .. }), "{err}");
@@ -671,15 +672,8 @@ mod tests {
     #[test]
     fn a_file_that_is_not_a_video_node_is_rejected_with_its_path() {
         let file = tempfile::NamedTempFile::new().unwrap();
-        let mut options = V4l2Options {
-            colour: request("/dev/null"),
-            depth: request("/dev/null"),
-            depth_unit_mm: 1.0,
-            timeout: Duration::from_millis(500),
-            model: None,
-        };
-        options.colour.device = file.path().to_path_buf();
-        let err = V4l2Source::open(&options, Arc::new(MonotonicClock::new()))
+        let config = config(file.path(), "/dev/null");
+        let err = V4l2Source::open(&config, None, Arc::new(MonotonicClock::new()))
             .err()
             .expect("a plain file is no V4L2 device");
         let message = err.to_string();
