@@ -17,9 +17,10 @@
 
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use crate::attention::{AttentionConfig, ModelSource};
+use crate::attention::{AttentionConfig, GazeLnn, ModelSource};
 
 /// Where `gazepilot run` and `gazepilot record` look for the flight config by default (the
 /// path the deployment guide installs it to).
@@ -92,6 +93,16 @@ impl AttentionSection {
         self.model_dir
             .clone()
             .map_or(ModelSource::Embedded, ModelSource::Dir)
+    }
+
+    /// The configured GazeLNN.
+    pub fn load(&self) -> anyhow::Result<GazeLnn> {
+        GazeLnn::load(&self.model_source(), self.model_config()).context("cannot load GazeLNN")
+    }
+
+    /// `heatmap_width x heatmap_height`.
+    pub fn heatmap_size(&self) -> (u32, u32) {
+        (self.heatmap_width, self.heatmap_height)
     }
 }
 

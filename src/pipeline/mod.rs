@@ -324,17 +324,8 @@ impl Runtime {
             clock.zero(),
             started,
         )?;
-        let model = config
-            .attention
-            .enabled
-            .then(|| {
-                GazeLnn::load(
-                    &config.attention.model_source(),
-                    config.attention.model_config(),
-                )
-            })
-            .transpose()
-            .context("cannot load GazeLNN")?;
+        let attention = &config.attention;
+        let model = attention.enabled.then(|| attention.load()).transpose()?;
 
         let log_dropped = Arc::new(AtomicU64::new(0));
         let shared = Arc::new(Shared {
@@ -434,25 +425,20 @@ impl Runtime {
             "camera",
             Pace::SelfPaced,
             0,
-            Box::new(CameraStage::new(camera, frames, &shared, &log, &clock).into_body()),
+            Box::new(camera_stage(camera, frames, &shared, &log, &clock)),
         )?;
         let attention_enabled = model.is_some();
         if let Some(model) = model {
-            let mut stage = AttentionStage::new(
+            let stage = attention_stage(
                 model,
                 &config,
                 frames_for_attention,
                 attention,
-                &shared,
-                &log,
-                &clock,
+                shared.clone(),
+                log.clone(),
+                clock.clone(),
             );
-            spawn(
-                "attention",
-                Pace::SelfPaced,
-                0,
-                Box::new(move || stage.cycle()),
-            )?;
+            spawn("attention", Pace::SelfPaced, 0, Box::new(stage))?;
         }
         let rate_hz = config
             .failsafe
@@ -619,72 +605,44 @@ impl Drop for Runtime {
 }
 
 /// Reads the camera into a ring of reused frames and hands each one on.
-struct CameraStage {
-    camera: Box<dyn CameraSource>,
+fn camera_stage(
+    mut camera: Box<dyn CameraSource>,
     frames: LatestWriter<FrameOut>,
+    shared: &Arc<Shared>,
+    log: &LogSender,
+    clock: &ClockRef,
+) -> impl FnMut() -> Flow + Send {
+    let (shared, log, clock) = (shared.clone(), log.clone(), clock.clone());
+    let info = camera.info();
+    let (cw, ch, dw, dh) = (
+        info.colour_width,
+        info.colour_height,
+        info.depth_width,
+        info.depth_height,
+    );
     // Readers hold at most a few frames at once (attention, core, one in flight).
-    ring: Ring<Frame>,
-    size: (u32, u32, u32, u32),
-    last_seq: Option<u64>,
-    errors: Throttle,
-    shared: Arc<Shared>,
-    log: LogSender,
-    clock: ClockRef,
-}
-
-impl CameraStage {
-    fn new(
-        camera: Box<dyn CameraSource>,
-        frames: LatestWriter<FrameOut>,
-        shared: &Arc<Shared>,
-        log: &LogSender,
-        clock: &ClockRef,
-    ) -> Self {
-        let info = camera.info();
-        let size = (
-            info.colour_width,
-            info.colour_height,
-            info.depth_width,
-            info.depth_height,
-        );
-        Self {
-            camera,
-            frames,
-            ring: Ring::new(|| Frame::new(size.0, size.1, size.2, size.3), 6),
-            size,
-            last_seq: None,
-            errors: Throttle::default(),
-            shared: shared.clone(),
-            log: log.clone(),
-            clock: clock.clone(),
-        }
-    }
-
-    fn into_body(mut self) -> impl FnMut() -> Flow + Send {
-        move || self.cycle()
-    }
-
-    fn cycle(&mut self) -> Flow {
-        let (cw, ch, dw, dh) = self.size;
-        let slot = self.ring.take(|| Frame::new(cw, ch, dw, dh));
+    let mut ring = Ring::new(|| Frame::new(cw, ch, dw, dh), 6);
+    let (mut last_seq, mut errors) = (None, Throttle::default());
+    move || {
+        let slot = ring.take(|| Frame::new(cw, ch, dw, dh));
         let frame = Arc::get_mut(slot).expect("the ring hands out unshared slots");
         let watch = Stopwatch::start();
-        match self.camera.next_frame(frame) {
+        match camera.next_frame(frame) {
             Ok(FrameStatus::Frame) => {
-                let at = self.clock.now();
-                if let Some(last) = self.last_seq {
+                let at = clock.now();
+                if let Some(last) = last_seq {
                     let gap = frame.seq.saturating_sub(last).saturating_sub(1);
-                    self.shared.dropped_frames.fetch_add(gap, Ordering::Relaxed);
+                    shared.dropped_frames.fetch_add(gap, Ordering::Relaxed);
                 }
-                self.last_seq = Some(frame.seq);
-                self.shared.frames.fetch_add(1, Ordering::Relaxed);
-                self.log.send(Record::Frame {
+                last_seq = Some(frame.seq);
+                shared.frames.fetch_add(1, Ordering::Relaxed);
+                log.send(Record::Frame {
                     at,
                     seq: frame.seq,
                     stamp_ns: frame.stamp_ns,
                 });
-                self.log.timing(Stage::Camera, at, watch.elapsed());
-                self.frames.publish(FrameOut {
+                log.timing(Stage::Camera, at, watch.elapsed());
+                frames.publish(FrameOut {
                     frame: slot.clone(),
                     at,
                 });
@@ -692,11 +650,11 @@ impl CameraStage {
             }
             Ok(FrameStatus::EndOfStream) => {
                 tracing::warn!("camera: end of stream; the stale-camera failsafe holds");
-                self.shared.camera_ended.store(true, Ordering::Relaxed);
+                shared.camera_ended.store(true, Ordering::Relaxed);
                 Flow::Done
             }
             Err(error) => {
-                if let Some(errors) = self.errors.hit() {
+                if let Some(errors) = errors.hit() {
                     tracing::warn!(errors, "camera: {error}");
                 }
                 // A camera that fails at once would otherwise spin this thread.
@@ -708,79 +666,48 @@ impl CameraStage {
 }
 
 /// Runs GazeLNN on the newest frame and hands on its scanpath and heatmap.
-struct AttentionStage {
-    model: GazeLnn,
-    size: (u32, u32),
-    sigma: f32,
-    frames: LatestReader<FrameOut>,
+fn attention_stage(
+    mut model: GazeLnn,
+    config: &Config,
+    mut frames: LatestReader<FrameOut>,
     out: LatestWriter<AttentionOut>,
-    ring: Ring<AttentionMaps>,
-    image: image::RgbImage,
-    errors: Throttle,
     shared: Arc<Shared>,
     log: LogSender,
     clock: ClockRef,
-}
-
-impl AttentionStage {
-    fn new(
-        model: GazeLnn,
-        config: &Config,
-        frames: LatestReader<FrameOut>,
-        out: LatestWriter<AttentionOut>,
-        shared: &Arc<Shared>,
-        log: &LogSender,
-        clock: &ClockRef,
-    ) -> Self {
-        let size = (
-            config.attention.heatmap_width,
-            config.attention.heatmap_height,
-        );
-        Self {
-            model,
-            size,
-            sigma: config.attention.heatmap_sigma,
-            frames,
-            out,
-            ring: Ring::new(|| AttentionMaps::new(size), 4),
-            image: image::RgbImage::new(1, 1),
-            errors: Throttle::default(),
-            shared: shared.clone(),
-            log: log.clone(),
-            clock: clock.clone(),
-        }
-    }
-
-    fn cycle(&mut self) -> Flow {
+) -> impl FnMut() -> Flow + Send {
+    let size = config.attention.heatmap_size();
+    let sigma = config.attention.heatmap_sigma;
+    let mut ring = Ring::new(|| AttentionMaps::new(size), 4);
+    let (mut image, mut errors) = (image::RgbImage::new(1, 1), Throttle::default());
+    move || {
         // The timeout only bounds how long a stop request waits.
-        let Some(input) = self.frames.wait_newer(Duration::from_millis(50)).cloned() else {
+        let Some(input) = frames.wait_newer(Duration::from_millis(50)).cloned() else {
             return Flow::Continue;
         };
         let (w, h) = input.frame.colour_size();
-        if self.image.dimensions() != (w, h) {
-            self.image = image::RgbImage::new(w, h);
+        if image.dimensions() != (w, h) {
+            image = image::RgbImage::new(w, h);
         }
-        self.image.copy_from_slice(input.frame.rgb());
+        image.copy_from_slice(input.frame.rgb());
         let watch = Stopwatch::start();
-        let scanpath = match self.model.predict(&self.image) {
+        let scanpath = match model.predict(&image) {
             Ok(scanpath) => scanpath,
             Err(error) => {
-                if let Some(errors) = self.errors.hit() {
+                if let Some(errors) = errors.hit() {
                     tracing::warn!(errors, "attention: {error}");
                 }
                 return Flow::Continue;
             }
         };
-        let size = self.size;
-        let slot = self.ring.take(|| AttentionMaps::new(size));
+        let slot = ring.take(|| AttentionMaps::new(size));
         let maps = Arc::get_mut(slot).expect("the ring hands out unshared slots");
         let (width, height) = (size.0 as usize, size.1 as usize);
-        scanpath.heatmap_into(width, height, self.sigma, &mut maps.heatmap);
+        scanpath.heatmap_into(width, height, sigma, &mut maps.heatmap);
         maps.fixations.clone_from(&scanpath.fixations);
-        let at = self.clock.now();
-        self.log.timing(Stage::Attention, at, watch.elapsed());
-        self.shared.attended_frames.fetch_add(1, Ordering::Relaxed);
-        self.out.publish(AttentionOut {
+        let at = clock.now();
+        log.timing(Stage::Attention, at, watch.elapsed());
+        shared.attended_frames.fetch_add(1, Ordering::Relaxed);
+        out.publish(AttentionOut {
             frame: input,
             maps: slot.clone(),
             at,

@@ -61,10 +61,7 @@ impl Recording {
                 .transpose()?,
             zero,
             started,
-            heatmap_size: (
-                config.attention.heatmap_width,
-                config.attention.heatmap_height,
-            ),
+            heatmap_size: config.attention.heatmap_size(),
         };
         let (recorder, thread) = RecorderThread::start(&settings, meta)?;
         Ok(Some(Self {

@@ -16,7 +16,6 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use crate::attention::GazeLnn;
 use crate::camera::Frame;
 use crate::config::Config;
 use crate::perception::CameraModelConfig;
@@ -83,6 +82,7 @@ impl ReplayReport {
 }
 
 /// A recording's messages, borrowed from the mapped file.
+#[derive(Default)]
 struct Recording<'a> {
     metadata: std::collections::BTreeMap<String, String>,
     ticks: Vec<std::borrow::Cow<'a, [u8]>>,
@@ -98,14 +98,7 @@ struct Recording<'a> {
 
 impl<'a> Recording<'a> {
     fn read(bytes: &'a [u8]) -> Result<Self> {
-        let mut recording = Self {
-            metadata: Default::default(),
-            ticks: Vec::new(),
-            colour: HashMap::new(),
-            depth: HashMap::new(),
-            scanpaths: HashMap::new(),
-            cut_off: None,
-        };
+        let mut recording = Self::default();
         let stream = mcap::MessageStream::new(bytes).context("not an MCAP file")?;
         for (seen, message) in stream.enumerate() {
             let message = match message {
@@ -267,20 +260,9 @@ pub fn replay(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
         u64::try_from(at.saturating_duration_since(zero).as_nanos()).unwrap_or(u64::MAX)
     };
     let mut core = Core::new(&config, camera_model, None, clock.now())?;
-    let mut model = match config.attention.enabled {
-        true => Some(
-            GazeLnn::load(
-                &config.attention.model_source(),
-                config.attention.model_config(),
-            )
-            .context("cannot load GazeLNN")?,
-        ),
-        false => None,
-    };
-    let (hw, hh) = (
-        config.attention.heatmap_width,
-        config.attention.heatmap_height,
-    );
+    let attention = &config.attention;
+    let mut model = attention.enabled.then(|| attention.load()).transpose()?;
+    let (hw, hh) = config.attention.heatmap_size();
     let mut heatmap = vec![0.0f32; hw as usize * hh as usize];
     let mut fixations: Vec<[f32; 2]> = Vec::new();
     let mut last_attention: Option<Instant> = None;

@@ -19,12 +19,11 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use mavlink::dialects::common::MavMessage;
 
-use crate::attention::GazeLnn;
 use crate::bus::Stamped;
 use crate::camera::Frame as CameraFrame;
 use crate::flight::setpoint::{velocity_setpoint, Target};
-use crate::flight::telemetry::{px4_mode, Applied, Source};
-use crate::flight::{FlightHealth, OffboardController, SentSetpoint, Telemetry, VelocityCommand};
+use crate::flight::telemetry::{px4_mode, Applied};
+use crate::flight::{OffboardController, SentSetpoint, Telemetry, VelocityCommand};
 use crate::gimbal::emulator::{EmulatedServo, LoopbackPort, ServoBusEmulator};
 use crate::gimbal::{GimbalCommand, GimbalConfig, GimbalDriver, GimbalFeedback};
 use crate::pipeline::flightlog::{FlightLog, LogSender, Record, Stage};
@@ -44,7 +43,6 @@ struct MemoryLink {
     px4: Px4Sim,
     controller: OffboardController,
     telemetry: Telemetry,
-    source: Source,
     target: Target,
     inbox: Vec<MavMessage>,
     setpoints_sent: u64,
@@ -60,7 +58,7 @@ impl MemoryLink {
         for message in self.inbox.drain(..) {
             if let Applied::Ack(ack) = self
                 .telemetry
-                .apply(&PX4_HEADER, &message, self.source, now)
+                .apply(&PX4_HEADER, &message, self.target, now)
             {
                 self.controller.on_ack(&ack, now);
             }
@@ -68,7 +66,7 @@ impl MemoryLink {
         if let Some(command) = self.controller.update(&self.telemetry, now) {
             if let Some(reply) = self.px4.handle(&command, t) {
                 if let Applied::Ack(ack) =
-                    self.telemetry.apply(&PX4_HEADER, &reply, self.source, now)
+                    self.telemetry.apply(&PX4_HEADER, &reply, self.target, now)
                 {
                     self.controller.on_ack(&ack, now);
                 }
@@ -95,10 +93,6 @@ impl MemoryLink {
             engaged: self.controller.is_engaged(),
         }
     }
-
-    fn health(&self, now: std::time::Instant) -> FlightHealth {
-        self.controller.health(now)
-    }
 }
 
 /// The two servos behind the real driver: the SCS protocol in memory, motion modelled here.
@@ -124,11 +118,6 @@ impl ServoBus {
         }
     }
 
-    /// Writes the goals and reads both potentiometers, as the serial thread's cycle does.
-    fn cycle(&mut self, command: GimbalCommand) -> GimbalFeedback {
-        self.driver.cycle(command)
-    }
-
     /// Moves both servos toward their goals for `dt` and latches fresh noisy readings.
     fn step(&mut self, dt: f64) {
         let bus = &mut self.driver.port_mut().bus;
@@ -152,18 +141,13 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
     let runtime_config = mission.runtime_config(config, String::new(), None)?;
     let started = clock.now();
     let mut core = Core::new(&runtime_config, Some(mission.camera_model()), None, started)?;
-    let mut model = GazeLnn::load(
-        &runtime_config.attention.model_source(),
-        runtime_config.attention.model_config(),
-    )
-    .context("cannot load GazeLNN")?;
+    let mut model = runtime_config.attention.load()?;
     let gimbal_config = runtime_config.gimbal.clone().expect("the sim has a gimbal");
     let mut servos = ServoBus::new(&gimbal_config, mission, &clock);
     let mut link = MemoryLink {
         px4: Px4Sim::new(Px4Rules::default()),
         controller: OffboardController::new(&runtime_config.flight, started),
         telemetry: Telemetry::default(),
-        source: runtime_config.flight.target(),
         target: runtime_config.flight.target(),
         inbox: Vec::with_capacity(16),
         setpoints_sent: 0,
@@ -285,7 +269,7 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
                 _ => None,
             },
             telemetry: Some(&link.telemetry),
-            flight: Some(link.health(now)),
+            flight: Some(link.controller.health(now)),
             servo: feedback.as_ref(),
             waypoint: capture.then(|| mission.next_waypoint()),
             thread_failed: false,
@@ -306,11 +290,9 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
             figures.holds_in_flight += 1;
         }
         was_holding = out.holding;
-        if out.policy_step {
-            if mission_start.is_some() && !out.held_step {
-                h_sum += f64::from(heatmap_reward(core.observation(), &reward_weights));
-                h_steps += 1;
-            }
+        if out.policy_step && mission_start.is_some() && !out.held_step {
+            h_sum += f64::from(heatmap_reward(core.observation(), &reward_weights));
+            h_steps += 1;
         }
         if out.held_step {
             figures.held_steps += 1;
@@ -338,7 +320,8 @@ pub fn fly(config: &SimConfig, mission: &mut Mission) -> Result<Flown> {
         // The setpoint to PX4, the goals to the servos.
         let _ = setpoint_tx.send(link.send_setpoint(command.as_ref(), sim_time, now));
         feedback = Some(Stamped {
-            value: servos.cycle(gimbal_goal),
+            // The goals written and both potentiometers read, as the serial thread's cycle does.
+            value: servos.driver.cycle(gimbal_goal),
             at: now,
         });
 

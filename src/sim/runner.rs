@@ -310,6 +310,7 @@ pub struct SimSummary {
 }
 
 /// Collected along the flight for `--out`.
+#[derive(Default)]
 struct Recording {
     trajectory: Vec<Vector3<f64>>,
     headings: Vec<(Vector3<f64>, f64)>,
@@ -527,10 +528,7 @@ impl Mission {
         if let Some(dir) = &options.out_dir {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        let heatmap_size = (
-            config.attention.heatmap_width,
-            config.attention.heatmap_height,
-        );
+        let heatmap_size = config.attention.heatmap_size();
         Ok(Self {
             world,
             world_name,
@@ -558,11 +556,7 @@ impl Mission {
             laps: 0,
             returning: false,
             rss: RssSampler::default(),
-            recording: Recording {
-                trajectory: Vec::new(),
-                headings: Vec::new(),
-                strip: Vec::new(),
-            },
+            recording: Recording::default(),
             strip_every: (max_mission_steps / steps_per_tick / u64::from(s.strip_frames.max(1)))
                 .max(1),
             out_dir: options.out_dir.clone(),
@@ -968,7 +962,8 @@ pub fn format_comparison(stat: &SimSummary, active: &SimSummary) -> String {
             "-".into()
         }
     };
-    let figures: [(&str, fn(&SimSummary) -> f64); 8] = [
+    type Figure = fn(&SimSummary) -> f64;
+    let figures: [(&str, Figure); 8] = [
         ("time s", |s| s.time_s),
         ("path length m", |s| s.path_length_m),
         ("collisions", |s| f64::from(s.collisions)),

@@ -32,7 +32,7 @@ use crate::attention::render_heatmap;
 use crate::bus::Validate;
 use crate::config::LogConfig;
 use crate::gimbal::GimbalConfig;
-use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef};
+use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef, PerceptionConfig};
 use crate::policy::{
     Action, ActionLimits, ActionShaper, Observation, ObservationBuilder, ObservationInputs, Policy,
     RobotState, SplitPolicy,
@@ -215,9 +215,7 @@ impl Episode {
     }
 }
 
-fn observation_builder(
-    perception: &crate::perception::PerceptionConfig,
-) -> Result<ObservationBuilder> {
+fn observation_builder(perception: &PerceptionConfig) -> Result<ObservationBuilder> {
     ObservationBuilder::new(perception)
         .map_err(|e| anyhow::anyhow!("perception: {}", e.within("perception")))
 }
@@ -235,7 +233,7 @@ pub struct TrainEnv {
     mount: GimbalMount,
     renderer: Renderer,
     rendered: RenderedFrame,
-    perception: crate::perception::PerceptionConfig,
+    perception: PerceptionConfig,
     builder: ObservationBuilder,
     shaper: ActionShaper,
     /// The reactive policy, for behaviour cloning and as the baseline.
@@ -283,6 +281,7 @@ impl TrainEnv {
         let servo_params = s.servo_params();
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
         let episode = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
+        let (hw, hh) = config.attention.heatmap_size();
         Ok(Self {
             episode,
             goal_radius_m: s.goal_radius_m,
@@ -298,15 +297,8 @@ impl TrainEnv {
             builder,
             shaper,
             expert,
-            heatmap: vec![
-                0.0;
-                config.attention.heatmap_width as usize
-                    * config.attention.heatmap_height as usize
-            ],
-            heatmap_size: (
-                config.attention.heatmap_width as usize,
-                config.attention.heatmap_height as usize,
-            ),
+            heatmap: vec![0.0; hw as usize * hh as usize],
+            heatmap_size: (hw as usize, hh as usize),
             heatmap_sigma: config.attention.heatmap_sigma,
             physics_steps: steps_per_tick.max(1),
             physics_dt: s.step_ms as f64 / 1000.0,

@@ -170,10 +170,7 @@ impl Core {
             goal: Vector3::from(config.runtime.goal_ned_m),
             attention_enabled: config.attention.enabled,
             gimbal_enabled: config.gimbal.is_some(),
-            heatmap_size: (
-                config.attention.heatmap_width,
-                config.attention.heatmap_height,
-            ),
+            heatmap_size: config.attention.heatmap_size(),
             last_attention: None,
             last_rejected: None,
             was_holding: true,
