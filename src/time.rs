@@ -228,10 +228,7 @@ pub mod stamp {
         use super::*;
 
         pub fn serialize<S: Serializer>(at: &Option<Instant>, s: S) -> Result<S::Ok, S::Error> {
-            match at {
-                Some(at) => s.serialize_some(&Wrapped(*at)),
-                None => s.serialize_none(),
-            }
+            at.map(Wrapped).serialize(s)
         }
 
         pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Instant>, D::Error> {

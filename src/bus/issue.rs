@@ -1,6 +1,6 @@
 //! The one config-issue type and the one validation trait every config table implements.
 
-use std::fmt;
+use std::fmt::{self, Display};
 
 /// One rejected config value: the key's dotted path, what it held, what would be accepted.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -15,11 +15,7 @@ pub struct ConfigIssue {
 }
 
 impl ConfigIssue {
-    pub fn new(
-        key: impl Into<String>,
-        value: impl fmt::Display,
-        allowed: impl Into<String>,
-    ) -> Self {
+    pub fn new(key: impl Into<String>, value: impl Display, allowed: impl Into<String>) -> Self {
         Self {
             key: key.into(),
             value: value.to_string(),
@@ -28,11 +24,7 @@ impl ConfigIssue {
     }
 
     /// An issue whose `allowed` reads "expected `what`".
-    pub fn expected(
-        key: impl Into<String>,
-        value: impl fmt::Display,
-        what: impl fmt::Display,
-    ) -> Self {
+    pub fn expected(key: impl Into<String>, value: impl Display, what: impl Display) -> Self {
         Self::new(key, value, format!("expected {what}"))
     }
 
@@ -55,7 +47,7 @@ fn joined(parent: &str, key: &str) -> String {
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct ConfigIssues(pub Vec<ConfigIssue>);
 
-impl fmt::Display for ConfigIssues {
+impl Display for ConfigIssues {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         for (i, issue) in self.0.iter().enumerate() {
             if i > 0 {
@@ -168,19 +160,13 @@ impl<'a> Checker<'a> {
         table.check(&mut Checker::new(&at, self.issues));
     }
 
-    pub fn reject(&mut self, key: &str, value: impl fmt::Display, allowed: impl Into<String>) {
+    pub fn reject(&mut self, key: &str, value: impl Display, allowed: impl Into<String>) {
         self.issues
             .push(ConfigIssue::new(key, value, allowed).within(&self.at));
     }
 
     /// Rejects `value` unless `ok`, saying "expected `what`".
-    pub fn expect(
-        &mut self,
-        ok: bool,
-        key: &str,
-        value: impl fmt::Display,
-        what: impl fmt::Display,
-    ) -> bool {
+    pub fn expect(&mut self, ok: bool, key: &str, value: impl Display, what: impl Display) -> bool {
         if !ok {
             self.reject(key, value, format!("expected {what}"));
         }
@@ -200,7 +186,7 @@ impl<'a> Checker<'a> {
         key: &str,
         value: T,
         [min, max]: [T; 2],
-        unit: impl fmt::Display,
+        unit: impl Display,
     ) -> bool {
         let ok = value.is_finite_value() && min <= value && value <= max;
         self.expect(ok, key, value, format!("{min}..={max} {unit}"))

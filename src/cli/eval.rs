@@ -1,6 +1,6 @@
 //! `gazepilot eval`: scores a model or a baseline on a dataset split and prints the paper's
 //! Table I (mean (std) per metric) with the human inter-observer baseline beside it.
-use anyhow::Context;
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use gazepilot::attention::{AttentionConfig, GazeLnn, ModelSource};
 use gazepilot::eval::baselines::{CenterBaseline, IttiKoch};
@@ -68,11 +68,7 @@ struct GazeLnnSource {
 }
 
 impl GazeLnnSource {
-    fn load(
-        dir: Option<&Path>,
-        inhibition_radius: f32,
-        inhibition_memory: usize,
-    ) -> anyhow::Result<Self> {
+    fn load(dir: Option<&Path>, inhibition_radius: f32, inhibition_memory: usize) -> Result<Self> {
         let source = dir.map_or(ModelSource::Embedded, |dir| {
             ModelSource::Dir(dir.to_path_buf())
         });
@@ -92,12 +88,7 @@ impl ScanpathSource for GazeLnnSource {
         "GazeLNN".to_string()
     }
 
-    fn predict(
-        &mut self,
-        image_path: &Path,
-        width: u32,
-        height: u32,
-    ) -> anyhow::Result<Vec<[f32; 2]>> {
+    fn predict(&mut self, image_path: &Path, width: u32, height: u32) -> Result<Vec<[f32; 2]>> {
         let rgb = gazepilot::eval::dataset::read_stimulus(image_path)?;
         let (fw, fh) = rgb.dimensions();
         let scanpath = self.model.predict(&rgb)?;

@@ -3,6 +3,7 @@
 //! plain Rust. (The human inter-observer baseline needs the dataset and lives in the runner.)
 
 use super::runner::ScanpathSource;
+use anyhow::Result;
 use image::RgbImage;
 use std::path::Path;
 
@@ -24,12 +25,7 @@ impl ScanpathSource for CenterBaseline {
         "Centre".to_string()
     }
 
-    fn predict(
-        &mut self,
-        _image_path: &Path,
-        width: u32,
-        height: u32,
-    ) -> anyhow::Result<Vec<[f32; 2]>> {
+    fn predict(&mut self, _image_path: &Path, width: u32, height: u32) -> Result<Vec<[f32; 2]>> {
         Ok(vec![
             [width as f32 / 2.0, height as f32 / 2.0];
             self.fixations
@@ -73,12 +69,7 @@ impl ScanpathSource for IttiKoch {
         "Itti-Koch".to_string()
     }
 
-    fn predict(
-        &mut self,
-        image_path: &Path,
-        width: u32,
-        height: u32,
-    ) -> anyhow::Result<Vec<[f32; 2]>> {
+    fn predict(&mut self, image_path: &Path, width: u32, height: u32) -> Result<Vec<[f32; 2]>> {
         let rgb = super::dataset::read_stimulus(image_path)?;
         Ok(itti_koch_scanpath(&rgb, width, height, &self.config))
     }

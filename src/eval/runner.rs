@@ -11,7 +11,7 @@
 
 use super::dataset::{Dataset, GroundTruthCut, ImageRecord};
 use super::metrics::{score_pair, Fixation, Metric, MetricConfig, Scores};
-use anyhow::Context;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
 
@@ -21,12 +21,7 @@ pub trait ScanpathSource {
     fn name(&self) -> String;
     /// The scanpath of the stimulus at `image_path`, in a `width` x `height` frame (the
     /// dataset's declared image size), in 0-based pixels.
-    fn predict(
-        &mut self,
-        image_path: &Path,
-        width: u32,
-        height: u32,
-    ) -> anyhow::Result<Vec<[f32; 2]>>;
+    fn predict(&mut self, image_path: &Path, width: u32, height: u32) -> Result<Vec<[f32; 2]>>;
 }
 
 /// Mean and (population) standard deviation of one metric, by Welford's update.

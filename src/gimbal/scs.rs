@@ -143,26 +143,17 @@ pub fn encode_read_present_position(out: &mut [u8], id: u8) -> Result<usize, Enc
     encode_read(out, id, PRESENT_POSITION, 2)
 }
 
-/// WRITE a 16-bit big-endian value at register `address`.
-pub fn encode_write_u16(
-    out: &mut [u8],
-    id: u8,
-    address: u8,
-    value: u16,
-) -> Result<usize, EncodeError> {
+/// WRITE a 16-bit big-endian value at register `reg`.
+pub fn encode_write_u16(out: &mut [u8], id: u8, reg: u8, value: u16) -> Result<usize, EncodeError> {
     check_servo_id(id)?;
     let [hi, lo] = value.to_be_bytes();
-    encode_frame(out, id, Instruction::Write as u8, &[address, hi, lo])
+    encode_frame(out, id, Instruction::Write as u8, &[reg, hi, lo])
 }
 
 /// WRITE the goal position (register 42) of one servo.
-pub fn encode_write_goal_position(
-    out: &mut [u8],
-    id: u8,
-    position: u16,
-) -> Result<usize, EncodeError> {
-    check_position(position)?;
-    encode_write_u16(out, id, GOAL_POSITION, position)
+pub fn encode_write_goal_position(out: &mut [u8], id: u8, goal: u16) -> Result<usize, EncodeError> {
+    check_position(goal)?;
+    encode_write_u16(out, id, GOAL_POSITION, goal)
 }
 
 /// Largest number of servos one SYNC_WRITE of goal positions can address.
@@ -198,14 +189,9 @@ pub fn encode_sync_write_goal_positions(
 }
 
 /// A status reply (servo -> host) with the servo's error flags and the bytes read.
-pub fn encode_status(
-    out: &mut [u8],
-    id: u8,
-    error: u8,
-    params: &[u8],
-) -> Result<usize, EncodeError> {
+pub fn encode_status(out: &mut [u8], id: u8, error: u8, data: &[u8]) -> Result<usize, EncodeError> {
     check_servo_id(id)?;
-    encode_frame(out, id, error, params)
+    encode_frame(out, id, error, data)
 }
 
 /// One decoded frame. `code` is the instruction for host -> servo frames and the error flags

@@ -209,23 +209,19 @@ impl FlightLog {
     }
 
     /// The logger loop: runs until every sender of both channels is gone.
-    pub fn run(
-        mut self,
-        records: Receiver<Record>,
-        setpoints: Receiver<SentSetpoint>,
-    ) -> LogTotals {
+    pub fn run(mut self, records: Receiver<Record>, sent: Receiver<SentSetpoint>) -> LogTotals {
         let never_r = crossbeam_channel::never();
         let never_s = crossbeam_channel::never();
-        let (mut records, mut setpoints) = (Some(records), Some(setpoints));
-        while records.is_some() || setpoints.is_some() {
+        let (mut records, mut sent) = (Some(records), Some(sent));
+        while records.is_some() || sent.is_some() {
             crossbeam_channel::select! {
                 recv(records.as_ref().unwrap_or(&never_r)) -> msg => match msg {
                     Ok(record) => self.record(record),
                     Err(_) => records = None,
                 },
-                recv(setpoints.as_ref().unwrap_or(&never_s)) -> msg => match msg {
-                    Ok(sent) => self.setpoint(&sent),
-                    Err(_) => setpoints = None,
+                recv(sent.as_ref().unwrap_or(&never_s)) -> msg => match msg {
+                    Ok(setpoint) => self.setpoint(&setpoint),
+                    Err(_) => sent = None,
                 },
             }
         }

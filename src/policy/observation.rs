@@ -107,10 +107,7 @@ impl ObservationBuilder {
 
     /// Builds the observation for one step. On error the previous observation is partly
     /// overwritten and must not be used.
-    pub fn build(
-        &mut self,
-        inputs: ObservationInputs<'_>,
-    ) -> Result<&Observation, PerceptionError> {
+    pub fn build(&mut self, inputs: ObservationInputs) -> Result<&Observation, PerceptionError> {
         let obs = &mut self.observation;
         self.depth.process(inputs.depth, &mut obs.depth)?;
         match inputs.heatmap {

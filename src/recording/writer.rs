@@ -147,17 +147,16 @@ impl RecorderThread {
             }
             None => None,
         };
-        let live = match config.foxglove.address() {
-            Some(address) => Some(
+        let live = (config.foxglove.address())
+            .map(|address| {
                 context
                     .websocket_server()
                     .name("gazepilot")
                     .bind(address.ip().to_string(), address.port())
                     .start_blocking()
-                    .with_context(|| format!("cannot serve the live view on {address}"))?,
-            ),
-            None => None,
-        };
+                    .with_context(|| format!("cannot serve the live view on {address}"))
+            })
+            .transpose()?;
         let live_port = live.as_ref().map(|server| server.port());
         if let Some(port) = live_port {
             tracing::info!(port, "Foxglove live view: ws://<this host>:{port}");

@@ -174,26 +174,19 @@ impl CameraSource for SimCamera {
 }
 
 impl SimCamera {
-    /// A camera the simulator triggers itself with [`capture`](Self::capture) (lock-step).
-    pub fn direct(
-        world: Arc<World>,
-        renderer: Renderer,
-        truth: Option<Sender<TruthFrame>>,
-    ) -> Self {
+    /// A camera the simulator triggers itself with [`capture`](Self::capture) (lock-step);
+    /// each frame's ground truth goes to `tx`.
+    pub fn direct(world: Arc<World>, renderer: Renderer, tx: Option<Sender<TruthFrame>>) -> Self {
         Self::new(
             world,
             renderer,
             Shutter::OnRequest(crossbeam_channel::never()),
-            truth,
+            tx,
         )
     }
 
-    /// Renders one frame at `pose` into `into`, stamped with the pose's time.
-    pub fn capture(
-        &mut self,
-        pose: StampedPose,
-        into: &mut CameraFrame,
-    ) -> Result<(), CameraError> {
+    /// Renders one frame at `pose` into `out`, stamped with the pose's time.
+    pub fn capture(&mut self, pose: StampedPose, out: &mut CameraFrame) -> Result<(), CameraError> {
         let StampedPose { pose, stamp_ns } = pose;
         let watch = Stopwatch::start();
         self.renderer
@@ -201,12 +194,12 @@ impl SimCamera {
             .map_err(|e| CameraError::Unsupported(format!("simulated camera: {e}")))?;
         let render_ms = watch.elapsed_ms();
         let (w, h) = (self.info.colour_width, self.info.colour_height);
-        into.resize_colour(w, h);
-        into.resize_depth(w, h);
-        into.rgb_mut().copy_from_slice(&self.rendered.rgb);
-        into.depth_mm_mut().copy_from_slice(&self.rendered.depth_mm);
-        into.seq = self.seq;
-        into.stamp_ns = stamp_ns;
+        out.resize_colour(w, h);
+        out.resize_depth(w, h);
+        out.rgb_mut().copy_from_slice(&self.rendered.rgb);
+        out.depth_mm_mut().copy_from_slice(&self.rendered.depth_mm);
+        out.seq = self.seq;
+        out.stamp_ns = stamp_ns;
         if let Some(truth) = &self.truth {
             // The simulator may have stopped listening; the camera goes on either way.
             let _ = truth.send(TruthFrame {

@@ -417,7 +417,7 @@ mod tests {
 
     #[test]
     fn culled_frames_see_what_every_object_tested_sees() {
-        // Every pixel against every object (World::cast), from poses all over the
+        // Every pixel against every object (no culling), from poses all over the
         // named and training worlds, looking up, down and sideways: the same surface and depth,
         // and every object hit listed in the pixel's tile with a bound no farther than the hit.
         let renderer = Renderer::new(Intrinsics::d455(96, 54).unwrap(), RenderSettings::default());

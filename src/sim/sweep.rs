@@ -19,22 +19,17 @@ pub struct ComparedPair {
 impl ComparedPair {
     /// Active over static fixation-grid voxels (infinite when static saw none).
     pub fn fixation_ratio(&self) -> f64 {
-        ratio(
-            self.active.fixation_voxels as f64,
-            self.stat.fixation_voxels as f64,
-        )
+        ratio(self.active.fixation_voxels, self.stat.fixation_voxels)
     }
 
     /// Active over static voxels of the full grid.
     pub fn total_ratio(&self) -> f64 {
-        ratio(
-            self.active.voxels_total as f64,
-            self.stat.voxels_total as f64,
-        )
+        ratio(self.active.voxels_total, self.stat.voxels_total)
     }
 }
 
-fn ratio(a: f64, b: f64) -> f64 {
+fn ratio(a: usize, b: usize) -> f64 {
+    let (a, b) = (a as f64, b as f64);
     if b > 0.0 {
         a / b
     } else if a > 0.0 {
@@ -138,9 +133,9 @@ mod tests {
 
     #[test]
     fn ratio_names_a_blind_static_camera_infinite() {
-        assert_eq!(ratio(10.0, 5.0), 2.0);
-        assert_eq!(ratio(3.0, 0.0), f64::INFINITY);
-        assert_eq!(ratio(0.0, 0.0), 1.0);
+        assert_eq!(ratio(10, 5), 2.0);
+        assert_eq!(ratio(3, 0), f64::INFINITY);
+        assert_eq!(ratio(0, 0), 1.0);
     }
 
     #[test]
