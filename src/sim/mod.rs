@@ -76,12 +76,8 @@ pub enum SimError {
         frame: (u32, u32),
         renderer: (u32, u32),
     },
-    #[error("{name} = {value} is invalid; expected {expected}")]
-    BadParameter {
-        name: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
+    #[error("{0}")]
+    Invalid(#[from] crate::bus::ConfigIssues),
     #[error("setpoint velocity {velocity:?} m/s, yaw rate {yaw_rate} rad/s is not finite")]
     BadSetpoint { velocity: [f64; 3], yaw_rate: f64 },
     #[error("{what} has {len} values but is declared {width}x{height} (expected width * height > 0 values)")]

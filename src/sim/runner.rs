@@ -180,15 +180,7 @@ impl Validate for SimSettings {
         check.range("voxel_size_m", self.voxel_size_m, 0.05, 2.0);
         check.range("fixation_threshold", self.fixation_threshold, 0.0, 0.99);
         // The servo model checks its own parameters; it names them by these keys.
-        match self.servo_params().validate() {
-            Ok(()) => {}
-            Err(super::SimError::BadParameter {
-                name,
-                value,
-                expected,
-            }) => check.reject(name, value, format!("expected {expected}")),
-            Err(other) => check.reject("servo", "", other.to_string()),
-        }
+        self.servo_params().check(check);
         check.range("strip_frames", self.strip_frames, 0, 64);
     }
 }
@@ -986,4 +978,31 @@ pub fn format_comparison(stat: &SimSummary, active: &SimSummary) -> String {
         out += &format!("{name:<22}{a:>12.1}{b:>12.1}{:>10}\n", ratio(b, a));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sim_config_reports_every_bad_sim_value_by_its_key() {
+        let mut config = SimConfig::default_config().unwrap();
+        config.sim.seconds = 0.0;
+        config.sim.voxel_size_m = f64::NAN;
+        config.sim.servo_max_speed_counts_s = -1.0;
+        config.sim.servo_noise_std_counts = 60.0;
+        let issues = config.validate().unwrap_err();
+        assert_eq!(
+            issues.keys(),
+            [
+                "sim.seconds",
+                "sim.voxel_size_m",
+                "sim.servo_max_speed_counts_s",
+                "sim.servo_noise_std_counts"
+            ]
+        );
+        let text = issues.to_string();
+        assert!(text.contains("sim.servo_noise_std_counts = 60"), "{text}");
+        assert!(text.contains("0..=50 counts"), "{text}");
+    }
 }

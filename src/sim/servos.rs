@@ -13,6 +13,7 @@ use crate::gimbal::scs::POSITION_MAX;
 
 use super::rng::SplitMix64;
 use super::SimError;
+use crate::bus::{Checker, Validate};
 
 /// How the simulated servos move and read back.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,23 +34,23 @@ impl Default for ServoParams {
     }
 }
 
-impl ServoParams {
-    pub fn validate(&self) -> Result<(), SimError> {
-        if !(self.max_speed_counts_s.is_finite() && self.max_speed_counts_s > 0.0) {
-            return Err(SimError::BadParameter {
-                name: "servo_max_speed_counts_s",
-                value: self.max_speed_counts_s,
-                expected: "a positive number of counts per second",
-            });
-        }
-        if !(self.noise_std_counts.is_finite() && (0.0..=50.0).contains(&self.noise_std_counts)) {
-            return Err(SimError::BadParameter {
-                name: "servo_noise_std_counts",
-                value: self.noise_std_counts,
-                expected: "0..=50 counts",
-            });
-        }
-        Ok(())
+/// Named by their `[sim]` keys, where [`super::runner::SimSettings`] reports them.
+impl Validate for ServoParams {
+    fn check(&self, check: &mut Checker<'_>) {
+        let speed = self.max_speed_counts_s;
+        let what = "a positive number of counts per second";
+        check.expect(
+            speed.is_finite() && speed > 0.0,
+            "servo_max_speed_counts_s",
+            speed,
+            what,
+        );
+        check.range_in(
+            "servo_noise_std_counts",
+            self.noise_std_counts,
+            [0.0, 50.0],
+            "counts",
+        );
     }
 }
 

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::world::World;
 use super::SimError;
+use crate::bus::{Checker, Validate};
 
 /// Standard gravity, m/s^2.
 pub const GRAVITY: f64 = 9.80665;
@@ -52,9 +53,9 @@ impl Default for VehicleParams {
     }
 }
 
-impl VehicleParams {
+impl Validate for VehicleParams {
     /// Rejects non-positive or non-finite values, naming the field.
-    pub fn validate(&self) -> Result<(), SimError> {
+    fn check(&self, check: &mut Checker<'_>) {
         let fields = [
             ("radius", self.radius),
             ("velocity_time_constant", self.velocity_time_constant),
@@ -66,15 +67,13 @@ impl VehicleParams {
             ("step", self.step),
         ];
         for (name, value) in fields {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(SimError::BadParameter {
-                    name,
-                    value,
-                    expected: "a finite value > 0",
-                });
-            }
+            check.expect(
+                value.is_finite() && value > 0.0,
+                name,
+                value,
+                "a finite value > 0",
+            );
         }
-        Ok(())
     }
 }
 

@@ -16,6 +16,7 @@ use serde::Serialize;
 use super::render::{CameraPose, Intrinsics, RenderedFrame};
 use super::world::{SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
 use super::SimError;
+use crate::bus::ConfigIssue;
 
 /// Back-projected points are moved this far along the ray, into the surface, so that a
 /// surface lying exactly on a voxel boundary marks the voxel of the solid behind it and not
@@ -61,11 +62,9 @@ pub struct VoxelGrid {
 impl VoxelGrid {
     pub fn new(size: f64) -> Result<Self, SimError> {
         if !(size.is_finite() && size > 0.0) {
-            return Err(SimError::BadParameter {
-                name: "voxel_size",
-                value: size,
-                expected: "a finite edge length > 0 metres",
-            });
+            let issue =
+                ConfigIssue::expected("voxel_size", size, "a finite edge length > 0 metres");
+            return Err(SimError::Invalid(issue.into()));
         }
         Ok(Self {
             size,
