@@ -586,6 +586,16 @@ fn streams_setpoints_and_every_failsafe_triggers_and_recovers() {
         "{summary:?}"
     );
     assert!(summary.setpoint_rate_hz >= 10.0, "{summary:?}");
+    // The link's health is reported: PX4's stream arrived and nothing failed to decode.
+    assert!(summary.messages_received > 0, "{summary:?}");
+    assert!(
+        summary.to_text().contains(&format!(
+            "MAVLink: {} messages from PX4",
+            summary.messages_received
+        )),
+        "{}",
+        summary.to_text()
+    );
     let attention = summary
         .latency
         .iter()

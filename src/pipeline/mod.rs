@@ -217,6 +217,13 @@ pub struct Summary {
     pub setpoints_sent: u64,
     pub setpoint_rate_hz: f64,
     pub max_setpoint_gap_ms: f64,
+    /// The MAVLink link's health: messages read from PX4, those with unusable values, failed
+    /// reads and writes, and how often the port was lost and opened again.
+    pub messages_received: u64,
+    pub messages_rejected: u64,
+    pub receive_errors: u64,
+    pub send_errors: u64,
+    pub link_reopens: u64,
     /// Frames from PX4 dropped by `[flight.signing]`.
     pub signature_drops: SignatureDrops,
     pub latency: Vec<StageLatency>,
@@ -224,6 +231,8 @@ pub struct Summary {
     pub errors: Vec<String>,
     pub log_lines: u64,
     pub log_records_dropped: u64,
+    /// Flight-log lines that could not be written (a full disk, a removed card).
+    pub log_write_errors: u64,
     /// The MCAP recording, when `[log] recording` or the live view was on.
     pub recording: Option<RecordingSummary>,
 }
@@ -253,6 +262,20 @@ impl Summary {
                 stage.count,
                 stage.p50_ms,
                 stage.p99_ms
+            );
+        }
+        text += &format!(
+            "  MAVLink: {} messages from PX4 ({} unusable), {} read and {} write errors, {} reopens\n",
+            self.messages_received,
+            self.messages_rejected,
+            self.receive_errors,
+            self.send_errors,
+            self.link_reopens
+        );
+        if self.log_write_errors > 0 {
+            text += &format!(
+                "  flight log: {} lines could not be written\n",
+                self.log_write_errors
             );
         }
         let drops = &self.signature_drops;
@@ -570,11 +593,17 @@ impl Runtime {
             setpoints_sent: link.setpoints_sent,
             setpoint_rate_hz: link.setpoints_sent as f64 / duration_s.max(1e-9),
             max_setpoint_gap_ms: link.max_setpoint_gap.as_secs_f64() * 1e3,
+            messages_received: link.received,
+            messages_rejected: link.rejected,
+            receive_errors: link.receive_errors,
+            send_errors: link.send_errors,
+            link_reopens: link.reopens,
             signature_drops: link.signature_drops,
             latency: totals.stages,
             failsafe_events: lock(&s.events).clone(),
             errors: lock(&s.errors).clone(),
             log_lines: totals.lines,
+            log_write_errors: totals.write_errors,
             log_records_dropped: s.log_dropped.load(Ordering::Relaxed),
             recording,
         }
