@@ -188,7 +188,7 @@ impl Stopwatch {
 /// An `Instant` has no meaning outside its process, so a recorded stamp is an offset from the
 /// recording clock's [`Clock::zero`], and replay maps it onto its own clock's zero. Offsets are
 /// integers, so every difference between two stamps survives the trip exactly. The zero is
-/// set for the duration of one (de)serialisation with [`with_zero`]; use the module in
+/// set for the duration of one (de)serialisation with [`stamp::with_zero`]; use the module in
 /// `#[serde(with = "crate::time::stamp")]` (and [`stamp::option`] for `Option<Instant>`).
 pub mod stamp {
     use std::cell::Cell;

@@ -1,7 +1,7 @@
 //! The bottom of the crate: the vocabulary every module shares and nothing else.
 //!
-//! - [`latest`]: the latest-value hand-off slot and [`Stamped`] values, which the executors, the
-//!   MAVLink link, the gimbal's serial thread and the simulator pass data through.
+//! - [`latest`](mod@latest): the latest-value hand-off slot and [`Stamped`] values, which the
+//!   executors, the MAVLink link, the gimbal's serial thread and the simulator pass data through.
 //! - [`issue`]: the one config-issue type, the [`Validate`] trait of every config table and the
 //!   [`Checker`] that collects every issue of a table.
 

@@ -8,8 +8,9 @@
 //! replay gives the same results on any machine.
 //!
 //! - [`v4l2`]: colour YUYV and depth Z16 from two `/dev/videoN` nodes, decoded by pure functions;
-//! - [`replay`]: the directory layout [`record`] writes (documented in [`replay`]);
-//! - [`record`]: writes any source's frames to such a directory;
+//! - [`replay`](mod@replay): the directory layout [`record`](fn@record) writes (documented in
+//!   [`replay`](mod@replay));
+//! - [`record`](mod@record): writes any source's frames to such a directory;
 //! - [`synthetic`]: a deterministic test pattern, for tests and fixtures;
 //! - [`config`]: the `[camera]` config table and [`open_source`].
 

@@ -1,4 +1,4 @@
-//! Replays a recording made by [`super::record`] as a [`CameraSource`].
+//! Replays a recording made by [`super::record`](mod@super::record) as a [`CameraSource`].
 //!
 //! # Recording layout (version 1)
 //!
@@ -47,7 +47,7 @@ use crate::time::ClockRef;
 
 /// `camera.json`'s `format` value.
 pub const FORMAT_NAME: &str = "gazepilot-replay";
-/// The layout version this module reads and [`super::record`] writes.
+/// The layout version this module reads and [`super::record`](mod@super::record) writes.
 pub const FORMAT_VERSION: u32 = 1;
 pub const META_FILE: &str = "camera.json";
 pub const INDEX_FILE: &str = "frames.jsonl";

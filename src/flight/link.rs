@@ -323,7 +323,7 @@ impl FlightLink {
     }
 
     /// Hands PX4 back (within `hand_back_timeout_ms`), stops both threads (then within about
-    /// [`RX_POLL`]) and returns the final counters.
+    /// `RX_POLL`) and returns the final counters.
     pub fn stop(mut self) -> Result<LinkStats, LinkError> {
         self.shutdown()?;
         Ok(self.counters.snapshot())

@@ -7,15 +7,15 @@
 //! telemetry (mavlink rx), FlightHealth (tx), GimbalFeedback (serial) ──> core
 //! ```
 //!
-//! Hand-offs are latest-value slots ([`latest`]): no producer ever waits for a consumer and no
-//! lock is shared on the hot path. Every value carries a stamp from the injected clock. The
-//! core stage ticks at `failsafe.supervisor_rate_hz` (at least the policy rate): each tick
-//! checks the failsafes and, every policy period, steps the policy; a hold (zero velocity,
-//! gimbal centred) goes out the tick it begins. Every stage runs under the one stage runner
-//! ([`stage`]): a panic is logged, latched as `thread_failed` (hold for the rest of the run)
-//! and reported by [`Runtime::status`] and [`Summary::errors`], never a silent exit. If the
-//! core cannot publish, the MAVLink tx thread still streams hold setpoints once the last
-//! command is older than `flight.command_timeout_ms`.
+//! Hand-offs are latest-value slots ([`latest`](mod@crate::bus::latest)): no producer ever waits
+//! for a consumer and no lock is shared on the hot path. Every value carries a stamp from the
+//! injected clock. The core stage ticks at `failsafe.supervisor_rate_hz` (at least the policy
+//! rate): each tick checks the failsafes and, every policy period, steps the policy; a hold (zero
+//! velocity, gimbal centred) goes out the tick it begins. Every stage runs under the one stage
+//! runner ([`stage`]): a panic is logged, latched as `thread_failed` (hold for the rest of the run)
+//! and reported by [`Runtime::status`] and [`Summary::errors`], never a silent exit. If the core
+//! cannot publish, the MAVLink tx thread still streams hold setpoints once the last command is
+//! older than `flight.command_timeout_ms`.
 
 pub mod flightlog;
 pub mod stage;

@@ -14,7 +14,7 @@
 //! - [`config`]: the `[log] recording`, `[log.rates]` and `[log.foxglove]` keys;
 //! - [`tick`]: what one core tick consumed and decided, as recorded ([`TickRecord`]);
 //! - [`writer`]: the recorder thread and the Foxglove channels ([`topic`] names them);
-//! - [`replay`]: a recording's ticks run through the core (and GazeLNN) again.
+//! - [`replay`](mod@replay): a recording's ticks run through the core (and GazeLNN) again.
 
 pub mod config;
 pub mod replay;

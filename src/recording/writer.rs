@@ -74,7 +74,7 @@ pub struct RecordingMeta {
 ///
 /// One queue, so the file holds the entries in the order they were sent (a tick after the
 /// frames it names, even in a file cut off mid-write); frames are large, so at most
-/// [`FRAME_BACKLOG`] of them wait in it at once.
+/// `FRAME_BACKLOG` of them wait in it at once.
 #[derive(Clone)]
 pub struct Recorder {
     queue: Sender<Entry>,

@@ -613,7 +613,7 @@ impl Mission {
         self.laps
     }
 
-    /// The runtime's config for this flight (see [`runtime_config`]).
+    /// The runtime's config for this flight (see `runtime_config`).
     pub fn runtime_config(
         &self,
         config: &SimConfig,

@@ -21,7 +21,7 @@ use super::SimError;
 pub const LAYOUTS: &[&str] = &["corridor", "office", "warehouse"];
 
 /// Layouts for training the learned policy, never the named test worlds: "random" draws the
-/// floor plan itself from the seed ([`build_random`]).
+/// floor plan itself from the seed (`build_random`).
 pub const TRAINING_LAYOUTS: &[&str] = &["random"];
 
 /// The vehicle radius layouts are generated for (a ~0.5 m quadrotor with guards).
@@ -244,7 +244,7 @@ impl World {
 
     /// A collision-free path (cell centres, start to goal) for a sphere of `radius` flying at
     /// height `z`, the cheapest on a `cell`-metre occupancy grid: shortest, but keeping off
-    /// obstacles where there is room (see [`cheapest_path`]). Objects that overlap the band
+    /// obstacles where there is room (see `cheapest_path`). Objects that overlap the band
     /// `z ± radius` block their footprint inflated by `radius` plus half a cell diagonal (so
     /// that moving between free cell centres is safe).
     pub fn free_path(&self, radius: f64, z: f64, cell: f64) -> Option<Vec<[f64; 2]>> {
