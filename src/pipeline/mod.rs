@@ -457,9 +457,9 @@ impl Runtime {
                 &config,
                 frames_for_attention,
                 attention,
-                shared.clone(),
-                log.clone(),
-                clock.clone(),
+                &shared,
+                &log,
+                &clock,
             );
             spawn("attention", Pace::SelfPaced, 0, Box::new(stage))?;
         }
@@ -700,10 +700,11 @@ fn attention_stage(
     config: &Config,
     mut frames: LatestReader<FrameOut>,
     out: LatestWriter<AttentionOut>,
-    shared: Arc<Shared>,
-    log: LogSender,
-    clock: ClockRef,
+    shared: &Arc<Shared>,
+    log: &LogSender,
+    clock: &ClockRef,
 ) -> impl FnMut() -> Flow + Send {
+    let (shared, log, clock) = (shared.clone(), log.clone(), clock.clone());
     let size = config.attention.heatmap_size();
     let sigma = config.attention.heatmap_sigma;
     let mut ring = Ring::new(|| AttentionMaps::new(size), 4);
