@@ -37,14 +37,7 @@ impl Default for ServoParams {
 /// Named by their `[sim]` keys, where [`super::runner::SimSettings`] reports them.
 impl Validate for ServoParams {
     fn check(&self, check: &mut Checker<'_>) {
-        let speed = self.max_speed_counts_s;
-        let what = "a positive number of counts per second";
-        check.expect(
-            speed.is_finite() && speed > 0.0,
-            "servo_max_speed_counts_s",
-            speed,
-            what,
-        );
+        check.positive("servo_max_speed_counts_s", self.max_speed_counts_s, 1e6);
         check.range_in(
             "servo_noise_std_counts",
             self.noise_std_counts,
@@ -198,5 +191,10 @@ mod tests {
         };
         let error = params.validate().unwrap_err().to_string();
         assert!(error.contains("max_speed_counts_s"), "{error}");
+        let too_fast = ServoParams {
+            max_speed_counts_s: 2e6,
+            ..params
+        };
+        assert!(too_fast.validate().is_err(), "a bound of 1e6 counts/s");
     }
 }
