@@ -50,6 +50,7 @@ use super::route::Route;
 use super::runner::{raw_to_angle, runtime_config, SimConfig};
 use super::servos::{ServoMotion, ServoParams};
 use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
+use super::voxels::{HeatmapMask, VoxelStatistics};
 use super::world::{World, SURFACE_FIRST_OBJECT};
 
 /// The reward's weights (the paper's R = r + l + p + h).
@@ -69,6 +70,11 @@ pub struct RewardWeights {
     pub heatmap_alpha: f32,
     /// -w_c for each new collision (a vehicle pressed against a wall counts once).
     pub collision: f32,
+    /// e = w_f (new fixation-grid voxels) + w_v (new voxels) this step: what the camera maps
+    /// that it had not seen in the episode (the sim's Table IV counts, not in the paper's R,
+    /// whose h is earned as well by flying toward what is salient as by turning to it).
+    pub new_fixation_voxel: f32,
+    pub new_voxel: f32,
 }
 
 impl Default for RewardWeights {
@@ -83,7 +89,18 @@ impl Default for RewardWeights {
             heatmap_alpha: std::f32::consts::LN_2 / 100.0,
             // Three metres of progress: more than a scrape past a door frame could gain.
             collision: 3.0,
+            // Off: the paper's R. The reactive expert maps 6-9 new fixation-grid voxels and
+            // 11-29 new voxels a step in the training rooms, against 0.04-0.1 of progress.
+            new_fixation_voxel: 0.0,
+            new_voxel: 0.0,
         }
+    }
+}
+
+impl RewardWeights {
+    /// Whether the exploration term is paid (mapping voxels costs about as much as a render).
+    fn pays_exploration(&self) -> bool {
+        self.new_fixation_voxel != 0.0 || self.new_voxel != 0.0
     }
 }
 
@@ -145,11 +162,17 @@ pub struct RewardTerms {
     pub proximity: f32,
     pub heatmap: f32,
     pub collision: f32,
+    pub exploration: f32,
 }
 
 impl RewardTerms {
     pub fn total(&self) -> f32 {
-        self.progress + self.smoothness + self.proximity + self.heatmap + self.collision
+        self.progress
+            + self.smoothness
+            + self.proximity
+            + self.heatmap
+            + self.collision
+            + self.exploration
     }
 }
 
@@ -178,6 +201,8 @@ struct Episode {
     route: Route,
     servos: [ServoMotion; 2],
     jitter: SplitMix64,
+    /// What the camera has mapped so far, for the exploration term.
+    voxels: VoxelStatistics,
 }
 
 /// Which surface ids of a world are salient (posters and salient objects), looked up for
@@ -197,7 +222,13 @@ impl SalientSurfaces {
 }
 
 impl Episode {
-    fn start(layout: &str, servo: ServoParams, centre: u16, seed: u64) -> Result<Self> {
+    fn start(
+        layout: &str,
+        servo: ServoParams,
+        centre: u16,
+        voxel_size_m: f64,
+        seed: u64,
+    ) -> Result<Self> {
         let world = Arc::new(World::generate(layout, seed)?);
         let params = VehicleParams::default();
         Ok(Self {
@@ -210,6 +241,7 @@ impl Episode {
                 ServoMotion::new(centre, servo, !seed),
             ],
             jitter: SplitMix64::new(seed ^ 0x6a09_e667_f3bc_c909),
+            voxels: VoxelStatistics::new(voxel_size_m)?,
             world,
         })
     }
@@ -241,6 +273,11 @@ pub struct TrainEnv {
     heatmap: Vec<f32>,
     heatmap_size: (usize, usize),
     heatmap_sigma: f32,
+    /// The sim's voxel edge and the heatmap level that makes a pixel fixated (Table IV).
+    voxel_size_m: f64,
+    fixation_threshold: f32,
+    /// Voxels, then fixation-grid voxels, that the newest frame mapped for the first time.
+    new_voxels: [usize; 2],
     physics_steps: u32,
     physics_dt: f64,
     steps: u32,
@@ -280,7 +317,8 @@ impl TrainEnv {
         let steps_per_tick = ((1000.0 / s.step_ms as f64) / s.policy_hz).round() as u32;
         let servo_params = s.servo_params();
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
-        let episode = Episode::start(&env.world, servo_params, gimbal.yaw.offset_counts, seed)?;
+        let centre = gimbal.yaw.offset_counts;
+        let episode = Episode::start(&env.world, servo_params, centre, s.voxel_size_m, seed)?;
         let (hw, hh) = config.attention.heatmap_size();
         Ok(Self {
             episode,
@@ -300,6 +338,9 @@ impl TrainEnv {
             heatmap: vec![0.0; hw as usize * hh as usize],
             heatmap_size: (hw as usize, hh as usize),
             heatmap_sigma: config.attention.heatmap_sigma,
+            voxel_size_m: s.voxel_size_m,
+            fixation_threshold: s.fixation_threshold,
+            new_voxels: [0, 0],
             physics_steps: steps_per_tick.max(1),
             physics_dt: s.step_ms as f64 / 1000.0,
             steps: 0,
@@ -317,7 +358,13 @@ impl TrainEnv {
             .wrapping_add(self.episodes);
         self.episodes += 1;
         let centre = self.gimbal.yaw.offset_counts;
-        self.episode = Episode::start(&self.env.world, self.servo_params, centre, episode_seed)?;
+        self.episode = Episode::start(
+            &self.env.world,
+            self.servo_params,
+            centre,
+            self.voxel_size_m,
+            episode_seed,
+        )?;
         // Nothing remembered from the last episode: obstacle memory, action smoothing.
         self.builder = observation_builder(&self.perception)?;
         self.shaper.reset();
@@ -396,6 +443,8 @@ impl TrainEnv {
             proximity: if near { -w.proximity } else { 0.0 },
             heatmap: heatmap_reward(obs, &w),
             collision: if crashed { -w.collision } else { 0.0 },
+            exploration: w.new_voxel * self.new_voxels[0] as f32
+                + w.new_fixation_voxel * self.new_voxels[1] as f32,
         };
         let crash_ends = crashed && self.env.end_on_collision;
         let terminated = crash_ends || arrived;
@@ -449,6 +498,9 @@ impl TrainEnv {
             .render_depth_into(&self.episode.world, &pose, &mut self.rendered)
             .map_err(|e| anyhow::anyhow!("rendering: {e}"))?;
         self.draw_proxy_heatmap();
+        if self.env.reward.pays_exploration() {
+            self.map_frame()?;
+        }
         // The policy sees the servos as their potentiometers report them: noisy, in counts.
         let readings = [0, 1].map(|i| {
             let raw = self.episode.servos[i].reading();
@@ -482,6 +534,18 @@ impl TrainEnv {
             },
         })?;
         Ok(obs)
+    }
+
+    /// Adds the newest frame to the episode's voxels and counts what it mapped first.
+    fn map_frame(&mut self) -> Result<()> {
+        let (hw, hh) = self.heatmap_size;
+        let mask = HeatmapMask::new(&self.heatmap, hw as u32, hh as u32, self.fixation_threshold)?;
+        let voxels = &mut self.episode.voxels;
+        let before = [voxels.all.len(), voxels.fixation.len()];
+        voxels.add_frame(&self.rendered, Some(&mask));
+        let after = [voxels.all.len(), voxels.fixation.len()];
+        self.new_voxels = [after[0] - before[0], after[1] - before[1]];
+        Ok(())
     }
 
     /// The proxy heatmap at the heatmap's size, over the colour frame.
@@ -888,6 +952,57 @@ mod tests {
                 (t, obs.heatmap.iter().sum(), obs.state.position_ned_m)
             })
             .collect()
+    }
+
+    /// An environment that pays one unit for each new voxel and each new fixation-grid voxel.
+    fn exploring_env(seed: u64) -> TrainEnv {
+        let sim = SimConfig::default_config().unwrap();
+        let mut config = EnvConfig::default();
+        config.reward.new_voxel = 1.0;
+        config.reward.new_fixation_voxel = 1.0;
+        TrainEnv::new(&sim, config, seed).unwrap()
+    }
+
+    #[test]
+    fn exploration_pays_for_what_the_camera_has_not_seen_and_not_again() {
+        let turned = Action {
+            camera: CameraAngles {
+                yaw_rad: 40f32.to_radians(),
+                pitch_rad: 0.0,
+            },
+            ..Action::HOLD
+        };
+        let mut exploring = exploring_env(7);
+        // Hovering with the camera held: the first frame at reset mapped the view; after it
+        // only the hover's drift and the servos' noise bring a few voxels at the edges.
+        let held: Vec<f32> = rollout(&mut exploring, &[Action::HOLD; 20])
+            .iter()
+            .map(|(t, ..)| t.terms.exploration)
+            .collect();
+        let holding: f32 = held[10..].iter().sum();
+        assert!(holding < 40.0, "held camera: {held:?}");
+        // Turning the camera while hovering maps walls the forward view did not see.
+        let mut actions = vec![Action::HOLD; 10];
+        actions.extend([turned; 10]);
+        let turning: f32 = rollout(&mut exploring, &actions)[10..]
+            .iter()
+            .map(|(t, ..)| t.terms.exploration)
+            .sum();
+        assert!(
+            turning > holding + 50.0,
+            "turning {turning}, holding {holding}"
+        );
+        // Without its weights (the paper's R) no voxels are mapped and the term is 0.
+        let sim = SimConfig::default_config().unwrap();
+        let mut config = EnvConfig::default();
+        config.reward.new_voxel = 0.0;
+        config.reward.new_fixation_voxel = 0.0;
+        let mut plain = TrainEnv::new(&sim, config, 7).unwrap();
+        let terms: Vec<f32> = rollout(&mut plain, &actions)
+            .iter()
+            .map(|(t, ..)| t.terms.exploration)
+            .collect();
+        assert!(terms.iter().all(|&e| e == 0.0));
     }
 
     #[test]
