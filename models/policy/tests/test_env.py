@@ -96,3 +96,35 @@ def test_the_reactive_expert_reaches_goals_in_the_vector_env() -> None:
         ended += int(done.sum())
         successes += int(info["success"][done].sum())
     assert ended >= 4 and successes >= 1, (ended, successes)
+
+
+def rewards(env: GazepilotVectorEnv, actions: np.ndarray, steps: int) -> np.ndarray:
+    env.reset()
+    return np.array([env.step(actions)[1].copy() for _ in range(steps)])
+
+
+def test_the_exploration_weights_pay_for_new_voxels_and_bad_ones_are_named() -> None:
+    # Hover while the camera turns right: the same flight, with and without the term.
+    turning = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.6]], np.float32)
+    plain = rewards(GazepilotVectorEnv(1, seed=4), turning, 12)
+    exploring = GazepilotVectorEnv(1, seed=4, new_voxel=0.01, new_fixation_voxel=0.01)
+    paid = rewards(exploring, turning, 12)
+    assert np.all(paid >= plain - 1e-6) and (paid - plain).sum() > 0.3, paid - plain
+    with pytest.raises(ValueError, match="new_voxel = NaN: expected a finite reward weight"):
+        GazepilotVectorEnv(1, new_voxel=float("nan"))
+
+
+def test_the_occupancy_grid_remembers_obstacles_when_asked() -> None:
+    # Turn the body in place: the grid without memory holds only what the camera sees now.
+    turn = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0]], np.float32)
+
+    def occupied(**memory: int) -> int:
+        env = GazepilotVectorEnv(1, seed=6, **memory)
+        env.reset()
+        for _ in range(30):
+            obs = env.step(turn)[0]
+        return int((obs["occupancy"] > 0.75).sum())
+
+    assert occupied(occupancy_memory_frames=30) > occupied() + 20
+    with pytest.raises(ValueError, match="memory_frames"):
+        GazepilotVectorEnv(1, occupancy_memory_frames=10_000)

@@ -53,8 +53,9 @@ fn with_buffers(
 }
 
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
-/// end_on_collision=None)`; `None` keeps the env's default (a collision does not end an
-/// episode).
+/// end_on_collision=None, new_voxel=None, new_fixation_voxel=None,
+/// occupancy_memory_frames=None)`; `None` keeps the env's default (a collision does not end an
+/// episode, no exploration term, the embedded sim config's obstacle memory).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
 struct PyVecEnv {
     // A pyclass must be shareable between threads; the reactive expert inside is not, so the
@@ -75,7 +76,8 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None))]
+    #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn new(
         num_envs: usize,
         seed: u64,
@@ -84,13 +86,39 @@ impl PyVecEnv {
         world: &str,
         autoreset: bool,
         end_on_collision: Option<bool>,
+        new_voxel: Option<f32>,
+        new_fixation_voxel: Option<f32>,
+        occupancy_memory_frames: Option<u32>,
     ) -> PyResult<Self> {
-        let sim = SimConfig::default_config().map_err(value_error)?;
+        let mut sim = SimConfig::default_config().map_err(value_error)?;
+        if let Some(frames) = occupancy_memory_frames {
+            // VecEnv::new validates the sim config, bounds included.
+            sim.perception.occupancy.memory_frames = frames;
+        }
         let defaults = EnvConfig::default();
+        let mut reward = defaults.reward;
+        for (name, weight, slot) in [
+            ("new_voxel", new_voxel, &mut reward.new_voxel),
+            (
+                "new_fixation_voxel",
+                new_fixation_voxel,
+                &mut reward.new_fixation_voxel,
+            ),
+        ] {
+            if let Some(weight) = weight {
+                if !weight.is_finite() {
+                    return Err(PyValueError::new_err(format!(
+                        "{name} = {weight}: expected a finite reward weight"
+                    )));
+                }
+                *slot = weight;
+            }
+        }
         let env = EnvConfig {
             world: world.to_string(),
             episode_steps,
             end_on_collision: end_on_collision.unwrap_or(defaults.end_on_collision),
+            reward,
             ..defaults
         };
         let inner = VecEnv::new(&sim, &env, num_envs, seed, threads)

@@ -10,7 +10,10 @@ Stepping releases the GIL and writes into arrays allocated once.
   arrived at its goal (an arrival sets ``terminated``), ``info["collision"]`` whether the
   vehicle hit something in this step (the flight goes on, as in ``gazepilot sim``, unless
   ``end_on_collision=True``), ``info["heatmap_reward"]`` is the reward's h term alone. The final observation itself is not
-  returned. The returned arrays are the env's own buffers, overwritten by the next call: copy
+  returned. ``new_voxel`` and ``new_fixation_voxel`` pay an exploration term per voxel mapped
+  for the first time in the episode (0 by default, as the paper's reward), and
+  ``occupancy_memory_frames`` lets the occupancy grid remember obstacles over that many
+  frames (by default the embedded sim config's, none). The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
   ``gymnasium.utils.env_checker.check_env`` and for looking at single episodes.
@@ -97,12 +100,18 @@ class GazepilotVectorEnv(VectorEnv):
         episode_steps: int = EPISODE_STEPS,
         world: str = "random",
         end_on_collision: bool | None = None,
+        new_voxel: float | None = None,
+        new_fixation_voxel: float | None = None,
+        occupancy_memory_frames: int | None = None,
     ) -> None:
         self._settings = {
             "threads": threads,
             "episode_steps": episode_steps,
             "world": world,
             "end_on_collision": end_on_collision,
+            "new_voxel": new_voxel,
+            "new_fixation_voxel": new_fixation_voxel,
+            "occupancy_memory_frames": occupancy_memory_frames,
         }
         self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
