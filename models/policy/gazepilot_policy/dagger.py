@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from . import bc, expert
+from .envsettings import EnvSettings
 from .evaluate import actor_pilot
 from .network import ActiveCameraNet
 
@@ -41,6 +42,7 @@ def train(
     bc_settings: dict,
     threads: int,
     data: list[expert.Rollouts] | None = None,
+    settings: EnvSettings = EnvSettings(),
 ) -> list[DaggerRound]:
     """`config.iterations` rounds of flying the actor and cloning again; `data` (the expert's
     rollouts, if at hand) is kept in the aggregate."""
@@ -59,6 +61,7 @@ def train(
             threads,
             0.0,
             pilot=actor_pilot(actor, config.envs),
+            settings=settings,
         )
         ended = max(int(flown.done.sum()), 1)
         before = bc.actor_mse(actor, [flown], bc_settings["sequence"])

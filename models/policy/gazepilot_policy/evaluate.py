@@ -9,6 +9,8 @@ import numpy as np
 import torch
 from gazepilot_env import GazepilotVectorEnv
 
+from .envsettings import EnvSettings
+
 from .baseline import fly_episodes
 from .network import ActiveCameraNet
 
@@ -34,14 +36,19 @@ def actor_pilot(
 
 
 def evaluate(
-    actor: ActiveCameraNet, episodes: int, seed: int, threads: int = 2, envs: int = 10
+    actor: ActiveCameraNet,
+    episodes: int,
+    seed: int,
+    threads: int = 2,
+    envs: int = 10,
+    settings: EnvSettings = EnvSettings(),
 ) -> dict[str, dict[str, float]]:
     """Success, collision rate, mean return and mean h over `episodes`, learned and expert."""
     if episodes < 1:
         raise ValueError(f"episodes {episodes}: expected at least 1")
-    env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
+    env = GazepilotVectorEnv(envs, seed=seed, threads=threads, **settings.kwargs())
     result = {"learned": fly_episodes(env, episodes, actor_pilot(actor, envs))}
-    expert_env = GazepilotVectorEnv(envs, seed=seed, threads=threads)
+    expert_env = GazepilotVectorEnv(envs, seed=seed, threads=threads, **settings.kwargs())
     result["expert"] = fly_episodes(
         expert_env, episodes, lambda _obs, _starts: expert_env.expert_actions()
     )

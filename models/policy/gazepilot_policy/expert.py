@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from gazepilot_env import GazepilotVectorEnv
 
+from .envsettings import EnvSettings
+
 from .progress import Progress
 
 
@@ -53,6 +55,7 @@ def collect(
     action_noise: float,
     world: str = "random",
     pilot: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
+    settings: EnvSettings = EnvSettings(),
 ) -> Rollouts:
     """Flies the expert in `envs` environments for `steps` steps each. The flown action is the
     expert's plus Gaussian noise of `action_noise` (so the data shows how to recover from
@@ -63,7 +66,7 @@ def collect(
     if action_noise < 0:
         raise ValueError(f"action_noise {action_noise}: expected at least 0")
     rng = np.random.default_rng(seed)
-    env = GazepilotVectorEnv(envs, seed=seed, threads=threads, world=world)
+    env = GazepilotVectorEnv(envs, seed=seed, threads=threads, world=world, **settings.kwargs())
     obs, _ = env.reset()
     shape = (steps, envs)
     out = Rollouts(

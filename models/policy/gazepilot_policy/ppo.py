@@ -29,6 +29,7 @@ from skrl.memories.torch import RandomMemory
 from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from skrl.utils.spaces.torch import unflatten_tensorized_space
 
+from .envsettings import EnvSettings
 from .network import ActiveCameraNet, channels_last
 from .progress import Progress
 
@@ -169,10 +170,16 @@ class DepthCodes(VectorWrapper):
 
 
 def make_agent(
-    actor_net: ActiveCameraNet, critic_net: ActiveCameraNet, config: PpoConfig, seed: int
+    actor_net: ActiveCameraNet,
+    critic_net: ActiveCameraNet,
+    config: PpoConfig,
+    seed: int,
+    settings: EnvSettings = EnvSettings(),
 ) -> tuple[PPO_RNN, Any]:
     channels_last(actor_net, critic_net)
-    native = GazepilotVectorEnv(config.envs, seed=seed, threads=config.threads)
+    native = GazepilotVectorEnv(
+        config.envs, seed=seed, threads=config.threads, **settings.kwargs()
+    )
     env = wrap_env(DepthCodes(native, actor_net), wrapper="gymnasium")
     obs_space, act_space = env.observation_space, env.action_space
     actor = Actor(

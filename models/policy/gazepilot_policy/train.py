@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from . import bc, dagger, depth_ae, expert, plots, ppo
+from .envsettings import EnvSettings
 from .evaluate import evaluate
 from .export import export
 from .network import DepthEncoder, NetworkConfig, build
@@ -97,6 +98,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     config = _load_config(args.config)
+    settings = EnvSettings.from_table(config.get("env", {}))
     net_config = NetworkConfig()
     run = Run(args.run)
     timings: dict[str, float] = run.state.setdefault("wall_s", {})
@@ -113,7 +115,9 @@ def main() -> None:
     if not run.done("depth") or not run.done("bc"):
         t = stage("expert")
         e = config["expert"]
-        rollouts = expert.collect(e["envs"], e["steps"], e["seed"], args.threads, e["action_noise"])
+        rollouts = expert.collect(
+            e["envs"], e["steps"], e["seed"], args.threads, e["action_noise"], settings=settings
+        )
         ended = rollouts.done.sum()
         print(
             f"expert: {rollouts.steps} steps, {ended} episodes ended, "
@@ -182,6 +186,7 @@ def main() -> None:
             b,
             args.threads,
             [rollouts] if rollouts is not None else None,
+            settings=settings,
         )
         timings["dagger"] = time.perf_counter() - t
         run.save("dagger", weights=_weights(actor, critic), dagger=[asdict(r) for r in rounds])
@@ -191,7 +196,11 @@ def main() -> None:
     if not run.done("ppo") and args.ppo_minutes > 0:
         t = stage("ppo (skrl PPO_RNN)")
         agent, env = ppo.make_agent(
-            actor, critic, ppo_config, p["seed"] + len(run.state.get("curves", {}).get("steps", []))
+            actor,
+            critic,
+            ppo_config,
+            p["seed"] + len(run.state.get("curves", {}).get("steps", [])),
+            settings,
         )
         if "agent" in run.state:
             agent.policy.load_state_dict(run.state["agent"]["policy"])
@@ -214,13 +223,13 @@ def main() -> None:
 
     t = stage("evaluate")
     ev = config["eval"]
-    result = evaluate(actor, ev["episodes"], ev["seed"], args.threads)
+    result = evaluate(actor, ev["episodes"], ev["seed"], args.threads, settings=settings)
     print(json.dumps(result))
     run.save(evaluation=result)
     timings["evaluate"] = time.perf_counter() - t
 
     if args.export is not None:
-        parity = _parity_observations(ev["seed"])
+        parity = _parity_observations(ev["seed"], settings)
         curves = run.state.get("curves", {})
         ppo_steps = curves["steps"][-1] if curves.get("steps") else 0
         stages = [s for s in STAGES if run.done(s) or (s == "expert" and run.done("bc"))]
@@ -230,6 +239,7 @@ def main() -> None:
             "ppo_env_steps": ppo_steps,
             "wall_s": {k: round(v, 1) for k, v in timings.items()},
             "machine": f"{_cpu()}, torch threads {args.threads}",
+            "env": settings.kwargs(),
             "evaluation": result,
         }
         path = export(actor, args.export, parity, trained)
@@ -268,10 +278,10 @@ def _save_ppo(run: Run, agent: Any, actor: Any, critic: Any, curves: ppo.Curves)
     )
 
 
-def _parity_observations(seed: int) -> list[dict[str, np.ndarray]]:
+def _parity_observations(seed: int, settings: EnvSettings) -> list[dict[str, np.ndarray]]:
     from gazepilot_env import GazepilotVectorEnv
 
-    env = GazepilotVectorEnv(1, seed=seed)
+    env = GazepilotVectorEnv(1, seed=seed, **settings.kwargs())
     obs, _ = env.reset()
     out = []
     for _ in range(3):

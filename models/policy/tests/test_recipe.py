@@ -12,6 +12,7 @@ import torch
 from gazepilot_env import GazepilotVectorEnv
 
 from gazepilot_policy import bc, dagger, expert, ppo
+from gazepilot_policy.envsettings import EnvSettings
 from gazepilot_policy.export import INPUTS, export
 from gazepilot_policy.network import DepthEncoder, NetworkConfig, build
 
@@ -270,3 +271,11 @@ def test_sweeps_become_one_table_with_medians(tmp_path: Path) -> None:
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(SystemExit, match="not the output"):
         load(tmp_path / "bad.json")
+
+
+def test_the_env_table_names_unknown_keys_and_passes_only_what_it_sets() -> None:
+    settings = EnvSettings.from_table({"new_voxel": 0.001, "occupancy_memory_frames": 30})
+    assert settings.kwargs() == {"new_voxel": 0.001, "occupancy_memory_frames": 30}
+    assert EnvSettings.from_table({}).kwargs() == {}
+    with pytest.raises(SystemExit, match=r"\['memory'\]: unknown keys"):
+        EnvSettings.from_table({"memory": 30})

@@ -1,0 +1,31 @@
+"""The recipe's `[env]` table: what the training env changes from its defaults (every stage
+that flies the env, so a model trains, is labelled and is evaluated in one env)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """`None` keeps the env's default (see `gazepilot_env.GazepilotVectorEnv`)."""
+
+    # The exploration term, per voxel and per fixation-grid voxel mapped for the first time in
+    # an episode (the env's default 0 is the paper's reward).
+    new_voxel: float | None = None
+    new_fixation_voxel: float | None = None
+    # Frames the occupancy grid remembers obstacles over (default: the embedded sim config's).
+    occupancy_memory_frames: int | None = None
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any]) -> EnvSettings:
+        known = sorted(f.name for f in fields(cls))
+        unknown = sorted(set(table) - set(known))
+        if unknown:
+            raise SystemExit(f"[env] {unknown}: unknown keys; expected some of {known}")
+        return cls(**table)
+
+    def kwargs(self) -> dict[str, Any]:
+        """The settings given, as `GazepilotVectorEnv`'s keyword arguments."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
