@@ -10,7 +10,8 @@
 //!    salient surfaces in view (GazeLNN runs only in deployment, as in the paper);
 //! 4. builds the next [`Observation`] with the runtime's [`ObservationBuilder`] from the depth,
 //!    the heatmap, the true state and the servos' readings;
-//! 5. scores it: the paper's R = r + l + p + h ([`RewardWeights`]).
+//! 5. scores it: the paper's R = r + l + p + h ([`RewardWeights`]), plus an exploration term
+//!    for the voxels the camera maps first, when its weights are set (0 by default).
 //!
 //! An episode is a world of the `random` layout drawn from its seed, flown for at most
 //! `episode_steps` (150 = 15 s). As in `gazepilot sim`, the policy's goal is the waypoint of a
@@ -98,7 +99,8 @@ impl Default for RewardWeights {
 }
 
 impl RewardWeights {
-    /// Whether the exploration term is paid (mapping voxels costs about as much as a render).
+    /// Whether the exploration term is paid: only then is every depth pixel mapped into the
+    /// episode's voxel grids.
     fn pays_exploration(&self) -> bool {
         self.new_fixation_voxel != 0.0 || self.new_voxel != 0.0
     }
