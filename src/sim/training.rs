@@ -30,7 +30,7 @@ use anyhow::{Context, Result};
 use nalgebra::Vector3;
 
 use crate::attention::render_heatmap;
-use crate::bus::Validate;
+use crate::bus::{Checker, Validate};
 use crate::config::LogConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef, PerceptionConfig};
@@ -94,6 +94,26 @@ impl Default for RewardWeights {
             // 11-29 new voxels a step in the training rooms, against 0.04-0.1 of progress.
             new_fixation_voxel: 0.0,
             new_voxel: 0.0,
+        }
+    }
+}
+
+/// Every weight a finite number (0 turns its term off).
+impl Validate for RewardWeights {
+    fn check(&self, check: &mut Checker<'_>) {
+        let weights = [
+            ("progress", self.progress),
+            ("smoothness", self.smoothness),
+            ("proximity", self.proximity),
+            ("safety_distance_m", self.safety_distance_m),
+            ("heatmap", self.heatmap),
+            ("heatmap_alpha", self.heatmap_alpha),
+            ("collision", self.collision),
+            ("new_fixation_voxel", self.new_fixation_voxel),
+            ("new_voxel", self.new_voxel),
+        ];
+        for (key, weight) in weights {
+            check.expect(weight.is_finite(), key, weight, "a finite reward weight");
         }
     }
 }
@@ -293,6 +313,7 @@ impl TrainEnv {
     /// `seed`; call [`reset`](Self::reset) before the first step.
     pub fn new(sim: &SimConfig, env: EnvConfig, seed: u64) -> Result<Self> {
         sim.validate()?;
+        env.reward.validate()?;
         World::check_layout(&env.world)?;
         let s = &sim.sim;
         let intrinsics = Intrinsics::d455(env.render_size.0, env.render_size.1)?;
@@ -956,13 +977,13 @@ mod tests {
             .collect()
     }
 
-    /// An environment that pays one unit for each new voxel and each new fixation-grid voxel.
-    fn exploring_env(seed: u64) -> TrainEnv {
+    /// An environment that pays `weight` for each new voxel and each new fixation-grid voxel.
+    fn exploring_env(seed: u64, weight: f32) -> Result<TrainEnv> {
         let sim = SimConfig::default_config().unwrap();
         let mut config = EnvConfig::default();
-        config.reward.new_voxel = 1.0;
-        config.reward.new_fixation_voxel = 1.0;
-        TrainEnv::new(&sim, config, seed).unwrap()
+        config.reward.new_voxel = weight;
+        config.reward.new_fixation_voxel = weight;
+        TrainEnv::new(&sim, config, seed)
     }
 
     #[test]
@@ -974,7 +995,7 @@ mod tests {
             },
             ..Action::HOLD
         };
-        let mut exploring = exploring_env(7);
+        let mut exploring = exploring_env(7, 1.0).unwrap();
         // Hovering with the camera held: the first frame at reset mapped the view; after it
         // only the hover's drift and the servos' noise bring a few voxels at the edges.
         let held: Vec<f32> = rollout(&mut exploring, &[Action::HOLD; 20])
@@ -995,16 +1016,19 @@ mod tests {
             "turning {turning}, holding {holding}"
         );
         // Without its weights (the paper's R) no voxels are mapped and the term is 0.
-        let sim = SimConfig::default_config().unwrap();
-        let mut config = EnvConfig::default();
-        config.reward.new_voxel = 0.0;
-        config.reward.new_fixation_voxel = 0.0;
-        let mut plain = TrainEnv::new(&sim, config, 7).unwrap();
+        let mut plain = exploring_env(7, 0.0).unwrap();
         let terms: Vec<f32> = rollout(&mut plain, &actions)
             .iter()
             .map(|(t, ..)| t.terms.exploration)
             .collect();
         assert!(terms.iter().all(|&e| e == 0.0));
+        assert_eq!(plain.episode.voxels.all.len(), 0);
+        // A weight that is not a number is refused by name.
+        let error = exploring_env(7, f32::NAN).err().expect("a NaN weight");
+        assert!(
+            format!("{error:#}").contains("new_voxel = NaN: expected a finite reward weight"),
+            "{error:#}"
+        );
     }
 
     #[test]

@@ -9,9 +9,8 @@ import numpy as np
 import torch
 from gazepilot_env import GazepilotVectorEnv
 
-from .envsettings import EnvSettings
-
 from .baseline import fly_episodes
+from .envsettings import EnvSettings
 from .network import ActiveCameraNet
 
 

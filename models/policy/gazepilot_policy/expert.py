@@ -13,7 +13,6 @@ import numpy as np
 from gazepilot_env import GazepilotVectorEnv
 
 from .envsettings import EnvSettings
-
 from .progress import Progress
 
 

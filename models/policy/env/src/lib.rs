@@ -92,28 +92,14 @@ impl PyVecEnv {
     ) -> PyResult<Self> {
         let mut sim = SimConfig::default_config().map_err(value_error)?;
         if let Some(frames) = occupancy_memory_frames {
-            // VecEnv::new validates the sim config, bounds included.
+            // VecEnv::new validates the sim config, this bound included.
             sim.perception.occupancy.memory_frames = frames;
         }
         let defaults = EnvConfig::default();
+        // VecEnv::new validates the weights too.
         let mut reward = defaults.reward;
-        for (name, weight, slot) in [
-            ("new_voxel", new_voxel, &mut reward.new_voxel),
-            (
-                "new_fixation_voxel",
-                new_fixation_voxel,
-                &mut reward.new_fixation_voxel,
-            ),
-        ] {
-            if let Some(weight) = weight {
-                if !weight.is_finite() {
-                    return Err(PyValueError::new_err(format!(
-                        "{name} = {weight}: expected a finite reward weight"
-                    )));
-                }
-                *slot = weight;
-            }
-        }
+        reward.new_voxel = new_voxel.unwrap_or(reward.new_voxel);
+        reward.new_fixation_voxel = new_fixation_voxel.unwrap_or(reward.new_fixation_voxel);
         let env = EnvConfig {
             world: world.to_string(),
             episode_steps,
