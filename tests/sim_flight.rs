@@ -167,7 +167,7 @@ fn default_world_is_flown_to_the_goal_through_px4s_offboard_rules() {
 /// fixations with inhibition of return and exploratory saccades, sees more of the world through
 /// the fixation heatmap than the fixed forward camera. Flown in the warehouse, where the margin
 /// (1.32x at seed 1) leaves room for another CPU's rounding to change a chaotic flight; the
-/// README's sweep has every world and seed (the active camera saw more in eight of nine pairs;
+/// docs/simulator.md's sweep has every world and seed (the active camera saw more in eight of nine pairs;
 /// not in the corridor at seed 1).
 #[test]
 fn active_camera_sees_more_fixation_voxels_than_static() {

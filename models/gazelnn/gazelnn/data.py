@@ -1,4 +1,4 @@
-"""OSIE scanpaths in the dataset schema of ../shared/datasets/osie (see the crate README)."""
+"""OSIE scanpaths in the dataset schema of ../shared/datasets/osie (see docs/evaluation.md)."""
 
 from __future__ import annotations
 
