@@ -12,13 +12,16 @@
 //! [runtime]     # RuntimeConfig: policy rate, goal
 //! ```
 //!
-//! Every table rejects unknown keys. [`Config::validate`] returns every out-of-range value at
-//! once, each with its dotted key path, the value and what is allowed.
+//! Every table rejects unknown keys. [`load`] and [`from_toml`] report every unknown key, wrong
+//! type and out-of-range value at once, each with its dotted key path, the value and what is
+//! allowed.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use serde_path_to_error::Segment;
 
 use crate::attention::{AttentionConfig, GazeLnn, ModelSource};
 
@@ -190,19 +193,17 @@ impl Default for RuntimeConfig {
 /// Everything wrong with a config file.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config {}: {source}", path.display())]
+    // The cause is in the message, not a `source`, so an error chain prints it once.
+    #[error("cannot read config {}: {error}", path.display())]
     Read {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    /// Syntax, unknown keys and wrong types (toml reports one at a time).
-    #[error("config {}: key `{key}`: {message}", path.display())]
-    Parse {
-        path: PathBuf,
-        key: String,
-        message: String,
-    },
-    #[error("config {}: {} invalid value(s):\n{}", path.display(), issues.len(), list(issues))]
+    /// Not TOML: nothing after the first syntax error can be read.
+    #[error("config {}: {message}", path.display())]
+    Syntax { path: PathBuf, message: String },
+    /// Unknown keys, wrong types and out-of-range values, all of them.
+    #[error("config {}: {} problem(s):\n{}", path.display(), issues.len(), list(issues))]
     Invalid {
         path: PathBuf,
         issues: Vec<ConfigIssue>,
@@ -220,31 +221,196 @@ fn list(issues: &[ConfigIssue]) -> String {
 impl Config {
     /// Reads, parses and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let config = Self::parse(&text, path)?;
-        config.validate().map_err(|issues| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            issues: issues.0,
-        })?;
-        Ok(config)
+        load(path)
     }
 
     /// Parses TOML text (`origin` names it in errors); does not validate ranges.
     pub fn parse(text: &str, origin: &Path) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|error: toml::de::Error| {
-            let key = error
-                .span()
-                .map(|span| key_path_at(text, span.start))
-                .unwrap_or_default();
-            ConfigError::Parse {
-                path: origin.to_path_buf(),
-                key,
-                message: error.message().trim().to_string(),
-            }
-        })
+        match parse_all(text, origin)? {
+            (Some(config), issues) if issues.is_empty() => Ok(config),
+            (_, issues) => Err(invalid(origin, issues)),
+        }
+    }
+}
+
+/// The text of a config file.
+pub fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
+        path: path.to_path_buf(),
+        error,
+    })
+}
+
+/// Reads, parses and validates a config file of any table type (`Config`, the sim's).
+pub fn load<T: DeserializeOwned + Validate>(path: &Path) -> Result<T, ConfigError> {
+    from_toml(&read(path)?, path)
+}
+
+/// Parses and validates TOML text, reporting every unknown key, wrong type and out-of-range
+/// value in one error (`origin` names the text in it).
+pub fn from_toml<T: DeserializeOwned + Validate>(
+    text: &str,
+    origin: &Path,
+) -> Result<T, ConfigError> {
+    let (value, mut issues) = parse_all::<T>(text, origin)?;
+    if let Some(Err(found)) = value.as_ref().map(Validate::validate) {
+        // A key that did not parse holds its default now: its range says nothing.
+        let parsed = |key: &str| {
+            let under = |i: &ConfigIssue| key == i.key || key.starts_with(&format!("{}.", i.key));
+            !issues.iter().any(under)
+        };
+        let found: Vec<_> = found.0.into_iter().filter(|i| parsed(&i.key)).collect();
+        issues.extend(found);
+    }
+    match value {
+        Some(value) if issues.is_empty() => Ok(value),
+        _ => Err(invalid(origin, issues)),
+    }
+}
+
+fn invalid(origin: &Path, issues: Vec<ConfigIssue>) -> ConfigError {
+    ConfigError::Invalid {
+        path: origin.to_path_buf(),
+        issues,
+    }
+}
+
+/// Deserializes TOML text as `T`, collecting every unknown key and wrong type. serde stops at
+/// the first (every table denies unknown keys), so each offending key is reported and removed
+/// (its default takes its place) and the rest is deserialized again. `None` when what is left
+/// still does not deserialize. Only a syntax error is an `Err`.
+fn parse_all<T: DeserializeOwned>(
+    text: &str,
+    origin: &Path,
+) -> Result<(Option<T>, Vec<ConfigIssue>), ConfigError> {
+    let syntax = |e: toml::de::Error| ConfigError::Syntax {
+        path: origin.to_path_buf(),
+        message: e.to_string().trim().to_string(),
+    };
+    let mut table: toml::Table = text.parse().map_err(syntax)?;
+    let mut issues: Vec<ConfigIssue> = Vec::new();
+    loop {
+        let error = match serde_path_to_error::deserialize(toml::Value::Table(table.clone())) {
+            Ok(value) => return Ok((Some(value), issues)),
+            Err(error) => error,
+        };
+        let message = error.inner().message().trim().to_string();
+        // The table path to remove; an array or enum goes whole (dropping one element would
+        // make its length the next error).
+        let path: Vec<&str> = error
+            .path()
+            .iter()
+            .map_while(|segment| match segment {
+                Segment::Map { key } => Some(key.as_str()),
+                _ => None,
+            })
+            .collect();
+        let key = key_path(error.path());
+        let value = at(&table, error.path()).map_or_else(|| "(absent)".to_string(), shown);
+        let removed = take(&mut table, &path);
+        match missing_field(&message) {
+            // The field was removed for its type: that problem is reported already.
+            Some(field) if issues.iter().any(|i| i.key == joined(&key, field)) => {}
+            Some(field) => issues.push(ConfigIssue::new(joined(&key, field), "(absent)", message)),
+            None => issues.push(ConfigIssue::new(key, value, allowed(&message))),
+        }
+        if removed.is_none() {
+            return Ok((None, issues));
+        }
+    }
+}
+
+/// `a.b[2].c`.
+fn key_path(path: &serde_path_to_error::Path) -> String {
+    let mut key = String::new();
+    for segment in path.iter() {
+        match segment {
+            Segment::Seq { index } => key.push_str(&format!("[{index}]")),
+            Segment::Map { key: name } => key = joined(&key, name),
+            Segment::Enum { variant } => key = joined(&key, variant),
+            Segment::Unknown => key = joined(&key, "?"),
+        }
+    }
+    key
+}
+
+fn joined(parent: &str, key: &str) -> String {
+    match parent.is_empty() {
+        true => key.to_string(),
+        false => format!("{parent}.{key}"),
+    }
+}
+
+/// The value at a serde path, through tables and arrays.
+fn at<'a>(table: &'a toml::Table, path: &serde_path_to_error::Path) -> Option<&'a toml::Value> {
+    let mut segments = path.iter();
+    let Some(Segment::Map { key }) = segments.next() else {
+        return None;
+    };
+    let mut value = table.get(key)?;
+    for segment in segments {
+        value = match segment {
+            Segment::Map { key } => value.get(key.as_str())?,
+            Segment::Seq { index } => value.get(*index)?,
+            _ => return None,
+        };
+    }
+    Some(value)
+}
+
+/// Removes the value at `path` (nothing at the root).
+fn take(table: &mut toml::Table, path: &[&str]) -> Option<toml::Value> {
+    match path {
+        [] => None,
+        [key] => table.remove(*key),
+        [key, rest @ ..] => take(table.get_mut(*key)?.as_table_mut()?, rest),
+    }
+}
+
+/// `port` of serde's "missing field `port`".
+fn missing_field(message: &str) -> Option<&str> {
+    message.strip_prefix("missing field `")?.strip_suffix('`')
+}
+
+/// A value as written, cut short when long (a whole unknown table).
+fn shown(value: &toml::Value) -> String {
+    let text = value.to_string();
+    match text.char_indices().nth(60) {
+        Some((end, _)) => format!("{}...", &text[..end]),
+        None => text,
+    }
+}
+
+/// What serde says was expected. The issue shows the value, so serde's naming of it is left
+/// out, and Rust's number types are said in words: "invalid type: string \"x\", expected f64"
+/// -> "expected a number".
+fn allowed(message: &str) -> String {
+    if let Some(rest) = message.strip_prefix("unknown field `") {
+        return match rest.split_once("`, ") {
+            Some((_, expected)) => format!("unknown field, {expected}"),
+            None => "unknown field".to_string(),
+        };
+    }
+    let serde_said = [
+        "invalid type: ",
+        "invalid value: ",
+        "invalid length ",
+        "unknown variant ",
+    ];
+    match message.split_once(", expected ") {
+        Some((_, expected)) if serde_said.iter().any(|p| message.starts_with(p)) => {
+            let expected = match expected {
+                "f32" | "f64" => "a number",
+                "u8" => "an integer in 0..=255",
+                "u16" => "an integer in 0..=65535",
+                "u32" => "an integer in 0..=4294967295",
+                "u64" | "usize" => "an integer >= 0",
+                "i8" | "i16" | "i32" | "i64" => "an integer",
+                other => other,
+            };
+            format!("expected {expected}")
+        }
+        _ => message.to_string(),
     }
 }
 
@@ -318,42 +484,6 @@ impl Validate for RuntimeConfig {
     }
 }
 
-/// The dotted key path at byte `offset` of a TOML text: the enclosing `[table]` header plus the
-/// key on that line (or the header itself when the offset is on a header line).
-fn key_path_at(text: &str, offset: usize) -> String {
-    let mut table = String::new();
-    let mut line_start = 0;
-    for line in text.split_inclusive('\n') {
-        let line_end = line_start + line.len();
-        let trimmed = line.trim();
-        let header = trimmed
-            .strip_prefix('[')
-            .and_then(|h| h.split(']').next())
-            .map(|h| h.trim_matches(|c| c == '[' || c == ' ').to_string());
-        if offset < line_end || line_end == text.len() {
-            if let Some(header) = header {
-                return header;
-            }
-            let key = trimmed
-                .split('=')
-                .next()
-                .unwrap_or("")
-                .trim()
-                .trim_matches('"');
-            return match (table.is_empty(), key.is_empty()) {
-                (_, true) => table,
-                (true, false) => key.to_string(),
-                (false, false) => format!("{table}.{key}"),
-            };
-        }
-        if let Some(header) = header {
-            table = header;
-        }
-        line_start = line_end;
-    }
-    table
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,6 +512,58 @@ mod tests {
         );
         let err = parse("[nonsense]\n").unwrap_err();
         assert!(err.to_string().contains("nonsense"), "{err}");
+    }
+
+    fn issues(text: &str) -> Vec<String> {
+        match from_toml::<Config>(text, Path::new("test.toml")) {
+            Err(ConfigError::Invalid { issues, .. }) => {
+                issues.iter().map(|i| i.to_string()).collect()
+            }
+            other => panic!("expected problems, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn unknown_keys_wrong_types_and_ranges_are_all_reported_at_once() {
+        let found = issues(
+            "colour = 1\n\
+             [flight]\nsetpoint_rate_hz = 2.0\nsetpoint_hz = 20\nsystem_id = \"one\"\n\
+             [policy]\nsmoothing = 3.0\ncamera_mood = \"static\"\n\
+             [camera]\nsource = \"usb\"\n\
+             [runtime]\ngoal_ned_m = [1.0, \"x\", 3.0]\n",
+        );
+        let starts = [
+            "colour = 1: unknown field, expected one of `camera`, `attention`, `perception`",
+            "flight.setpoint_hz = 20: unknown field, expected one of `connection`, `system_id`",
+            "flight.system_id = \"one\": expected an integer in 0..=255",
+            "policy.camera_mood = \"static\": unknown field, expected one of `kind`, `model`",
+            "camera.source = \"usb\": expected one of `v4l2`, `replay`, `sim`",
+            "runtime.goal_ned_m[1] = \"x\": expected a number",
+            "flight.setpoint_rate_hz = 2: expected 10..=100 Hz (PX4 needs a steady stream",
+            "policy.smoothing = 3: expected a finite number in (0, 1]",
+        ];
+        for start in starts {
+            let n = found.iter().filter(|f| f.starts_with(start)).count();
+            assert_eq!(n, 1, "{start}\nnot once in\n{found:#?}");
+        }
+        // Nothing else: a key that did not parse holds its default and is not range-checked.
+        assert_eq!(found.len(), starts.len(), "{found:#?}");
+    }
+
+    #[test]
+    fn a_required_key_of_the_wrong_type_is_reported_once() {
+        // Dropping `port` for its type leaves `[gimbal]` without it, which is not said again.
+        let found = issues("[gimbal]\nport = 5\n");
+        assert_eq!(found, ["gimbal.port = 5: expected path string"]);
+        let found = issues("[gimbal]\nbaud = 1000000\n");
+        assert_eq!(found, ["gimbal.port = (absent): missing field `port`"]);
+    }
+
+    #[test]
+    fn a_syntax_error_names_its_line() {
+        let err = from_toml::<Config>("[flight\n", Path::new("test.toml")).unwrap_err();
+        assert!(matches!(err, ConfigError::Syntax { .. }), "{err:?}");
+        assert!(err.to_string().contains("line 1"), "{err}");
     }
 
     #[test]
@@ -429,13 +611,5 @@ mod tests {
             .unwrap();
         assert_eq!(camera.value, "5");
         assert!(camera.allowed.contains("10..=10000"), "{}", camera.allowed);
-    }
-
-    #[test]
-    fn key_path_finds_the_table_and_key() {
-        let text = "a = 1\n[x.y]\nb = 2\n";
-        assert_eq!(key_path_at(text, 0), "a");
-        assert_eq!(key_path_at(text, text.find("b =").unwrap()), "x.y.b");
-        assert_eq!(key_path_at(text, text.find("[x").unwrap()), "x.y");
     }
 }
