@@ -62,7 +62,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         match predict_one(&mut model, path, &args.out, args.sigma) {
             Ok(line) => println!("{line}"),
             Err(err) => {
-                eprintln!("error: {err:#}");
+                eprintln!("error: {}", super::error_chain(&err));
                 failures += 1;
             }
         }
