@@ -1,5 +1,6 @@
 //! The observation builder on one synthetic 848x480 D455 depth frame: depth pooling, heatmap
-//! registration, the occupancy grid, all three together, and the reactive and the learned
+//! registration, the occupancy grid, the volumetric map (ray casting a frame, cutting the grid
+//! from it), all together, and the reactive (exploring and saliency-only gaze) and the learned
 //! policies on the result.
 //!
 //! `cargo bench --bench observation`
@@ -9,12 +10,12 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, Criterion};
 use gazepilot::perception::{
     BodyTilt, CameraAngles, DepthConfig, DepthImageRef, DepthProcessor, HeatmapRef,
-    HeatmapRegistrar, OccupancyBuilder, PerceptionConfig, PoolingMethod,
+    HeatmapRegistrar, OccupancyBuilder, PerceptionConfig, PoolingMethod, VoxelMap,
 };
 use gazepilot::policy::{
     ObservationBuilder, ObservationInputs, Policy, PolicyConfig, PolicyKind, RobotState,
 };
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 const WIDTH: u32 = 848;
 const HEIGHT: u32 = 480;
@@ -112,7 +113,33 @@ fn observation(c: &mut Criterion) {
         })
     });
 
+    // The map: one frame ray cast into 0.1 m voxels (5184 rays up to 8 m), the camera 1 m up
+    // looking north; then the 64x64 grid cut from what it holds.
+    let mut map = VoxelMap::new(config.map, &obs_intrinsics).unwrap();
+    let optical_to_ned = UnitQuaternion::from_basis_unchecked(&[
+        Vector3::new(0.0, 1.0, 0.0),
+        Vector3::new(0.0, 0.0, 1.0),
+        Vector3::new(1.0, 0.0, 0.0),
+    ]);
+    let pose = Isometry3::from_parts(Translation3::new(0.05, 0.05, -1.05), optical_to_ned);
+    group.bench_function("map_integrate_96x54", |b| {
+        b.iter(|| map.integrate(black_box(&frame), black_box(&pose)).unwrap())
+    });
+    group.bench_function("map_cut_occupancy_64x64", |b| {
+        b.iter(|| {
+            map.cut_occupancy(
+                &Vector3::new(0.0, 0.0, -1.0),
+                0.0,
+                config.occupancy.height_band_m,
+                &mut grid,
+            )
+        })
+    });
+
     let mut builder = ObservationBuilder::new(&config).unwrap();
+    let mut memoryless = PerceptionConfig::default();
+    memoryless.map.enabled = false;
+    let mut builder_without_map = ObservationBuilder::new(&memoryless).unwrap();
     let inputs = ObservationInputs {
         depth: depth_image,
         heatmap: Some(heatmap_ref),
@@ -123,15 +150,34 @@ fn observation(c: &mut Criterion) {
     group.bench_function("builder_full", |b| {
         b.iter(|| black_box(builder.build(black_box(inputs)).unwrap().heatmap[0]))
     });
+    group.bench_function("builder_without_map", |b| {
+        b.iter(|| {
+            black_box(
+                builder_without_map
+                    .build(black_box(inputs))
+                    .unwrap()
+                    .heatmap[0],
+            )
+        })
+    });
 
     let policy_config = PolicyConfig::default();
     let mut policy = policy_config.reactive_policy().unwrap();
     let mut shaper = policy_config.action_shaper().unwrap();
     let obs = builder.build(inputs).unwrap().clone();
+    // With the map: the exploring gaze scores its candidate aims against it.
     group.bench_function("reactive_policy_and_shaping", |b| {
         b.iter(|| {
             shaper
                 .shape(&policy.act(black_box(&obs)), obs.state.yaw_rad)
+                .unwrap()
+        })
+    });
+    let saliency_only = builder_without_map.build(inputs).unwrap().clone();
+    group.bench_function("reactive_policy_saliency_only_gaze", |b| {
+        b.iter(|| {
+            shaper
+                .shape(&policy.act(black_box(&saliency_only)), obs.state.yaw_rad)
                 .unwrap()
         })
     });

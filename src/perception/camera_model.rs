@@ -190,7 +190,7 @@ impl Validate for CameraModelConfig {
 }
 
 /// The z = 1 ray of every pixel of one camera, computed once so per-frame work is a multiply.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RayTable {
     width: u32,
     height: u32,

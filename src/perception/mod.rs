@@ -7,7 +7,9 @@
 //! - [`depth`]: millimetres -> metres, robust downsampling, clipping and normalisation;
 //! - [`registration`]: the colour-frame heatmap resampled into the depth frame through the
 //!   intrinsics and the depth-to-colour extrinsics;
-//! - [`occupancy`]: an ego-centric 2-D occupancy grid in the yaw-only vehicle frame.
+//! - [`occupancy`]: an ego-centric 2-D occupancy grid in the yaw-only vehicle frame;
+//! - [`map`]: the volumetric map (free, occupied, unknown voxels) every frame is ray cast into;
+//!   the occupancy grid is cut from it, so the policy avoids what the camera saw a second ago.
 //!
 //! Every stage allocates its buffers once, at construction, and writes into caller-owned outputs;
 //! the per-frame path does not allocate. The frame conventions shared by all stages live in
@@ -16,6 +18,7 @@
 pub mod camera_model;
 pub mod depth;
 pub mod frames;
+pub mod map;
 pub mod occupancy;
 pub mod registration;
 
@@ -26,6 +29,7 @@ pub use depth::{
     DepthConfig, DepthFrame, DepthImageRef, DepthProcessor, InvalidFill, PoolingMethod,
 };
 pub use frames::{BodyTilt, CameraAngles, MountConfig};
+pub use map::{MapConfig, MapCounts, VoxelMap, VoxelState};
 pub use occupancy::{Obstacle, ObstacleMemory, OccupancyBuilder, OccupancyConfig, OccupancyGrid};
 pub use registration::{HeatmapRef, HeatmapRegistrar};
 
@@ -65,6 +69,7 @@ pub struct PerceptionConfig {
     pub mount: MountConfig,
     pub depth: DepthConfig,
     pub occupancy: OccupancyConfig,
+    pub map: MapConfig,
 }
 
 impl Validate for PerceptionConfig {
@@ -74,6 +79,7 @@ impl Validate for PerceptionConfig {
         check.table("mount", &self.mount);
         check.table("depth", &self.depth);
         check.table("occupancy", &self.occupancy);
+        check.table("map", &self.map);
         let depth_camera = &self.camera.depth;
         for (key, side, camera_key, camera_side) in [
             (

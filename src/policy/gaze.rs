@@ -5,13 +5,13 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::action::ActionLimits;
 use super::observation::Observation;
 use super::reactive::ReactiveConfig;
 use crate::perception::frames::{gimbal_rotation, optical_to_gimbal, vehicle_to_local_ned};
-use crate::perception::CameraAngles;
+use crate::perception::{CameraAngles, VoxelMap};
 
 /// Turns an observation into camera angles (vehicle frame).
 pub trait GazeController {
@@ -106,13 +106,11 @@ impl ActiveGaze {
     /// would look at nothing new (see the module docs); the current angles when the heatmap is
     /// empty.
     fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
-        let width = obs.depth.width() as usize;
-        let peak = obs
-            .heatmap
-            .iter()
-            .copied()
-            .filter(|v| v.is_finite())
-            .fold(0.0f32, f32::max);
+        if self.config.exploration_gain > 0.0 {
+            if let Some(map) = obs.map.as_ref() {
+                return self.aim_exploring(obs, map);
+            }
+        }
         let fallback = self.limits.clamp_camera(obs.camera).0;
         if let Some((target, steps_left)) = self.saccade.take() {
             let arrived = (target.yaw_rad - obs.camera.yaw_rad).abs() <= SACCADE_ARRIVED_RAD
@@ -122,8 +120,40 @@ impl ActiveGaze {
                 return target;
             }
         }
-        if peak <= 0.0 || width == 0 {
+        let Some(salience) = self.salience(obs) else {
             return fallback;
+        };
+        let explore_below = self.config.explore_below_novelty;
+        let aim = match salience.aim {
+            Some(target) if salience.novel_share >= explore_below => {
+                let (aimed, pitch_clamped, yaw_clamped) = self.limits.clamp_camera(target);
+                let out_of_reach = (pitch_clamped || yaw_clamped)
+                    && self.not_yet_attended(&world_axis(aimed, obs.state.yaw_rad)) < explore_below;
+                match out_of_reach {
+                    true => self.explore(obs.state.yaw_rad, fallback),
+                    false => aimed,
+                }
+            }
+            _ if explore_below > 0.0 => self.explore(obs.state.yaw_rad, fallback),
+            _ => return fallback,
+        };
+        self.remember_aim(world_axis(aim, obs.state.yaw_rad));
+        aim
+    }
+
+    /// The weighted centre of the heatmap's strong, not yet attended cells as camera angles
+    /// (vehicle frame, not clamped), and the share of the strong cells' weight that survives
+    /// the inhibition of return; `None` for an empty heatmap.
+    fn salience(&self, obs: &Observation) -> Option<Salience> {
+        let width = obs.depth.width() as usize;
+        let peak = obs
+            .heatmap
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(0.0f32, f32::max);
+        if peak <= 0.0 || width == 0 {
+            return None;
         }
         let threshold = self.config.heatmap_peak_fraction * peak;
         // Optical ray -> vehicle (yaw-only) frame -> world-aligned NED.
@@ -147,29 +177,82 @@ impl ActiveGaze {
                 sv += weight * f64::from(seen) * f64::from(v);
             }
         }
-        let explore_below = f64::from(self.config.explore_below_novelty);
-        let salient_aim = match total > 1e-9 {
+        let aim = match total > 1e-9 {
             true => {
                 let ray = obs.intrinsics.ray((su / total) as f32, (sv / total) as f32);
                 CameraAngles::pointing_along(&(camera_to_vehicle * ray))
             }
             false => None,
         };
-        let aim = match salient_aim {
-            Some(target) if total >= explore_below * raw_total => {
-                let (aimed, pitch_clamped, yaw_clamped) = self.limits.clamp_camera(target);
-                let out_of_reach = (pitch_clamped || yaw_clamped)
-                    && self.not_yet_attended(&world_axis(aimed, obs.state.yaw_rad))
-                        < explore_below as f32;
-                match out_of_reach {
-                    true => self.explore(obs.state.yaw_rad, fallback),
-                    false => aimed,
+        Some(Salience {
+            aim,
+            novel_share: (total / raw_total.max(1e-12)) as f32,
+        })
+    }
+
+    /// The exploring gaze (see [`ReactiveConfig::exploration_gain`]): the way ahead first
+    /// while the map does not know it, else the candidate aim with the best balance of
+    /// volumetric gain, fixation attraction and turning.
+    fn aim_exploring(&mut self, obs: &Observation, map: &VoxelMap) -> CameraAngles {
+        let c = &self.config;
+        let yaw = obs.state.yaw_rad;
+        let current = self.limits.clamp_camera(obs.camera).0;
+        let vehicle_to_world = obs.vehicle_to_world();
+        let eye_in_vehicle = obs.camera_to_vehicle.translation.vector;
+        let eye = vehicle_to_world * Point3::from(eye_in_vehicle);
+        let heading = travel_bearing(obs);
+        let ahead = Point3::new(heading.cos(), heading.sin(), 0.0) * c.slow_down_distance_m
+            + eye_in_vehicle;
+        let ahead = vehicle_to_world * ahead;
+        if map.unknown_along(&eye.coords, &ahead.coords) > c.unknown_ahead_fraction {
+            let aim = self
+                .limits
+                .clamp_camera(CameraAngles {
+                    pitch_rad: 0.0,
+                    yaw_rad: heading,
+                })
+                .0;
+            self.remember_aim(world_axis(aim, yaw));
+            return aim;
+        }
+        let view_rays = sparse_view(obs);
+        let full_view = (view_rays.len() as f32 * GAIN_RANGE_M / map.resolution_m()).max(1.0);
+        let salience = self.salience(obs);
+        let attraction_sigma = ATTRACTION_SIGMA_DEG.to_radians();
+        let (yaw_limit, pitch_limit) = (
+            self.limits.camera_yaw_limit_deg.to_radians(),
+            self.limits.camera_pitch_limit_deg.to_radians(),
+        );
+        let mut best = (f32::NEG_INFINITY, current);
+        for i in 0..=GAIN_YAW_STEPS {
+            for j in 0..=GAIN_PITCH_STEPS {
+                let aim = CameraAngles {
+                    yaw_rad: -yaw_limit + 2.0 * yaw_limit * i as f32 / GAIN_YAW_STEPS as f32,
+                    pitch_rad: -pitch_limit
+                        + 2.0 * pitch_limit * j as f32 / GAIN_PITCH_STEPS as f32,
+                };
+                let rotation =
+                    vehicle_to_local_ned(yaw) * gimbal_rotation(aim) * optical_to_gimbal();
+                let pose = Isometry3::from_parts(eye.coords.into(), rotation.into());
+                let gain = map.unknown_in_view(&pose, &view_rays, GAIN_RANGE_M, GAIN_HALF_HEIGHT_M)
+                    as f32
+                    / full_view;
+                let attraction = salience
+                    .and_then(|s| s.aim.map(|target| (target, s.novel_share)))
+                    .map_or(0.0, |(target, novel)| {
+                        let off = angle_between(aim, target);
+                        novel * (-0.5 * (off / attraction_sigma).powi(2)).exp()
+                    });
+                let turn = angle_between(aim, current);
+                let score = c.exploration_gain * gain + c.fixation_attraction * attraction
+                    - c.turn_cost * turn;
+                if score > best.0 {
+                    best = (score, aim);
                 }
             }
-            _ if explore_below > 0.0 => self.explore(obs.state.yaw_rad, fallback),
-            _ => return fallback,
-        };
-        self.remember_aim(world_axis(aim, obs.state.yaw_rad));
+        }
+        let aim = best.1;
+        self.remember_aim(world_axis(aim, yaw));
         aim
     }
 
@@ -207,6 +290,61 @@ impl ActiveGaze {
         best.map_or(current, |(_, aim)| aim)
     }
 }
+
+/// What the heatmap asks for: see [`ActiveGaze::salience`].
+#[derive(Debug, Clone, Copy)]
+struct Salience {
+    aim: Option<CameraAngles>,
+    novel_share: f32,
+}
+
+/// The bearing (vehicle frame, 0 ahead, positive right) the vehicle moves along: its
+/// horizontal velocity, or toward the goal while it hovers.
+fn travel_bearing(obs: &Observation) -> f32 {
+    let velocity = vehicle_to_local_ned(obs.state.yaw_rad).inverse() * obs.state.velocity_ned_m_s;
+    match velocity.x.hypot(velocity.y) > HOVER_SPEED_M_S {
+        true => velocity.y.atan2(velocity.x),
+        false => {
+            let goal = obs.goal_in_vehicle_frame();
+            goal.y.atan2(goal.x)
+        }
+    }
+}
+
+/// The angle between the optical axes of two aims (small-angle metric on the gimbal's axes).
+fn angle_between(a: CameraAngles, b: CameraAngles) -> f32 {
+    (a.yaw_rad - b.yaw_rad).hypot(a.pitch_rad - b.pitch_rad)
+}
+
+/// Rays over the depth camera's view (optical frame) along which the volumetric gain counts.
+fn sparse_view(obs: &Observation) -> [Vector3<f32>; GAIN_RAYS_U * GAIN_RAYS_V] {
+    let (w, h) = (obs.intrinsics.width as f32, obs.intrinsics.height as f32);
+    std::array::from_fn(|k| {
+        let (i, j) = (k % GAIN_RAYS_U, k / GAIN_RAYS_U);
+        let u = (i as f32 + 0.5) * w / GAIN_RAYS_U as f32;
+        let v = (j as f32 + 0.5) * h / GAIN_RAYS_V as f32;
+        obs.intrinsics.ray(u, v)
+    })
+}
+
+/// Below this horizontal speed the vehicle counts as hovering (its heading is the goal's).
+const HOVER_SPEED_M_S: f32 = 0.3;
+
+/// Candidate aims of the exploring gaze: a grid over the gimbal's range (+1 on each axis).
+const GAIN_YAW_STEPS: usize = 8;
+const GAIN_PITCH_STEPS: usize = 4;
+
+/// Rays per candidate view (across x down) and how far each counts unknown voxels: the depth
+/// camera's useful range.
+const GAIN_RAYS_U: usize = 6;
+const GAIN_RAYS_V: usize = 4;
+const GAIN_RANGE_M: f32 = 6.0;
+/// Unknown voxels count within this height of the camera: the space the vehicle flies
+/// through (the floor's and the ceiling's air would otherwise pull the camera up and down).
+const GAIN_HALF_HEIGHT_M: f32 = 1.0;
+
+/// How far (Gaussian sigma) GazeLNN's salient region pulls the candidate aims around it.
+const ATTRACTION_SIGMA_DEG: f32 = 12.0;
 
 /// The optical axis (unit, world-aligned NED) of the camera at `angles` on a vehicle at `yaw`.
 fn world_axis(angles: CameraAngles, yaw: f32) -> Vector3<f32> {

@@ -1,14 +1,14 @@
 //! The policy's observation and the builder that assembles it from one depth frame, one
 //! heatmap and the latest telemetry and servo feedback, into buffers allocated once.
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Translation3, Vector3};
 
 use crate::bus::{ConfigIssues, Validate};
 use crate::perception::frames::vehicle_to_local_ned;
 use crate::perception::{
     BodyTilt, CameraAngles, DepthFrame, DepthImageRef, DepthProcessor, HeatmapRef,
-    HeatmapRegistrar, ObstacleMemory, OccupancyBuilder, OccupancyGrid, PerceptionConfig,
-    PerceptionError, PinholeIntrinsics,
+    HeatmapRegistrar, MountConfig, ObstacleMemory, OccupancyBuilder, OccupancyGrid,
+    PerceptionConfig, PerceptionError, PinholeIntrinsics, VoxelMap,
 };
 
 /// The vehicle's state from telemetry, in LOCAL_NED (north, east, down; metres, m/s, radians).
@@ -28,8 +28,14 @@ pub struct Observation {
     pub depth: DepthFrame,
     /// The GazeLNN fixation heatmap registered to the depth frame, same size and layout as `depth`.
     pub heatmap: Vec<f32>,
-    /// Ego-centric occupancy in the yaw-only vehicle frame.
+    /// Ego-centric occupancy in the yaw-only vehicle frame: this frame's obstacles and, with
+    /// the map on, every obstacle the map holds.
     pub occupancy: OccupancyGrid,
+    /// What the camera has seen so far (`[perception.map] enabled`), this frame included.
+    pub map: Option<VoxelMap>,
+    /// Depth camera optical frame -> yaw-only vehicle frame at this frame's servo angles
+    /// and tilt (the body origin at the vehicle's position).
+    pub camera_to_vehicle: Isometry3<f32>,
     pub state: RobotState,
     /// Goal position in LOCAL_NED, metres.
     pub goal_ned_m: Vector3<f32>,
@@ -44,6 +50,14 @@ impl Observation {
     pub fn goal_in_vehicle_frame(&self) -> Vector3<f32> {
         vehicle_to_local_ned(self.state.yaw_rad).inverse()
             * (self.goal_ned_m - self.state.position_ned_m)
+    }
+
+    /// Vehicle frame (yaw-only, body origin) -> LOCAL_NED.
+    pub fn vehicle_to_world(&self) -> Isometry3<f32> {
+        Isometry3::from_parts(
+            Translation3::from(self.state.position_ned_m),
+            vehicle_to_local_ned(self.state.yaw_rad).into(),
+        )
     }
 }
 
@@ -67,6 +81,8 @@ pub struct ObservationBuilder {
     registrar: HeatmapRegistrar,
     occupancy: OccupancyBuilder,
     memory: ObstacleMemory,
+    mount: MountConfig,
+    height_band_m: [f32; 2],
     observation: Observation,
 }
 
@@ -86,11 +102,19 @@ impl ObservationBuilder {
         );
         let occupancy = OccupancyBuilder::new(config.occupancy, config.mount, &intrinsics)
             .map_err(|e| e.within("occupancy"))?;
+        let map = match config.map.enabled {
+            true => Some(VoxelMap::new(config.map, &intrinsics).map_err(|e| e.within("map"))?),
+            false => None,
+        };
         let frame = depth.new_frame();
         let observation = Observation {
             heatmap: vec![0.0; frame.metres.len()],
             depth: frame,
             occupancy: occupancy.new_grid(),
+            map,
+            camera_to_vehicle: config
+                .mount
+                .camera_to_vehicle(CameraAngles::CENTRED, BodyTilt::default()),
             state: RobotState::default(),
             goal_ned_m: Vector3::zeros(),
             camera: CameraAngles::CENTRED,
@@ -101,6 +125,8 @@ impl ObservationBuilder {
             registrar,
             occupancy,
             memory: ObstacleMemory::new(config.occupancy.memory_frames),
+            mount: config.mount,
+            height_band_m: config.occupancy.height_band_m,
             observation,
         })
     }
@@ -131,7 +157,27 @@ impl ObservationBuilder {
         obs.state = inputs.state;
         obs.goal_ned_m = inputs.goal_ned_m;
         obs.camera = inputs.camera;
+        obs.camera_to_vehicle = self
+            .mount
+            .camera_to_vehicle(inputs.camera, inputs.state.tilt);
+        let camera_to_world = obs.vehicle_to_world() * obs.camera_to_vehicle;
+        if let Some(map) = obs.map.as_mut() {
+            map.integrate(&obs.depth, &camera_to_world)?;
+            map.cut_occupancy(
+                &position,
+                inputs.state.yaw_rad,
+                self.height_band_m,
+                &mut obs.occupancy,
+            );
+        }
         Ok(&self.observation)
+    }
+
+    /// Forgets the map (a new flight or episode), centred on `position_ned_m`.
+    pub fn reset_map(&mut self, position_ned_m: &Vector3<f32>) {
+        if let Some(map) = self.observation.map.as_mut() {
+            map.clear(position_ned_m);
+        }
     }
 
     /// The last observation built.

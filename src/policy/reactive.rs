@@ -83,6 +83,17 @@ pub struct ReactiveConfig {
     /// return, or when the salient region is out of the gimbal's reach and the nearest reachable
     /// aim is as little novel; 0 turns exploration off.
     pub explore_below_novelty: f32,
+    /// The exploring gaze (with `[perception.map]` on): each step every candidate aim in the
+    /// gimbal's range is scored `exploration_gain * g + fixation_attraction * a - turn_cost * t`,
+    /// g the share of unknown voxels its view would add (gbplanner's volumetric gain), a the
+    /// pull of GazeLNN's not yet attended salient region (1 on it), t the turn in radians; 0
+    /// for `exploration_gain` keeps the saliency-only gaze above.
+    pub exploration_gain: f32,
+    pub fixation_attraction: f32,
+    pub turn_cost: f32,
+    /// When more than this share of the voxels on the way ahead (to `slow_down_distance_m`)
+    /// is unknown, the camera looks where the vehicle goes before anything else.
+    pub unknown_ahead_fraction: f32,
 }
 
 impl Default for ReactiveConfig {
@@ -106,6 +117,10 @@ impl Default for ReactiveConfig {
             inhibition_of_return_deg: 10.0,
             inhibition_memory_steps: 20,
             explore_below_novelty: 0.3,
+            exploration_gain: 1.0,
+            fixation_attraction: 0.2,
+            turn_cost: 0.03,
+            unknown_ahead_fraction: 0.3,
         }
     }
 }
@@ -160,6 +175,15 @@ impl Validate for ReactiveConfig {
         check.range(
             "explore_below_novelty",
             self.explore_below_novelty,
+            0.0,
+            1.0,
+        );
+        check.range("exploration_gain", self.exploration_gain, 0.0, 100.0);
+        check.range("fixation_attraction", self.fixation_attraction, 0.0, 100.0);
+        check.range("turn_cost", self.turn_cost, 0.0, 100.0);
+        check.range(
+            "unknown_ahead_fraction",
+            self.unknown_ahead_fraction,
             0.0,
             1.0,
         );
@@ -243,6 +267,8 @@ mod tests {
             goal_ned_m: Vector3::from(goal_ned),
             camera: CameraAngles::CENTRED,
             intrinsics: CAMERA,
+            map: None,
+            camera_to_vehicle: nalgebra::Isometry3::identity(),
         }
     }
 
@@ -554,5 +580,96 @@ mod tests {
             CameraMode::Active
         )
         .is_err());
+    }
+
+    /// A map that saw a wall 3 m away in each of `yaws` (world, radians) from 1 m up.
+    fn map_seen_towards(yaws: &[f32]) -> crate::perception::VoxelMap {
+        use crate::perception::frames::{optical_to_gimbal, vehicle_to_local_ned};
+        let mut map =
+            crate::perception::VoxelMap::new(crate::perception::MapConfig::default(), &CAMERA)
+                .unwrap();
+        let mut wall = DepthFrame::new(96, 54, 0.4, 8.0);
+        wall.metres.fill(3.0);
+        wall.hit.fill(true);
+        for &yaw in yaws {
+            let rotation = vehicle_to_local_ned(yaw) * optical_to_gimbal();
+            let pose = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(0.0, 0.0, -1.0),
+                rotation.into(),
+            );
+            map.integrate(&wall, &pose).unwrap();
+        }
+        map
+    }
+
+    fn exploring(map: crate::perception::VoxelMap, velocity_ned: [f32; 3]) -> Observation {
+        let mut obs = observation([10.0, 0.0, -1.0], 0.0);
+        obs.state.position_ned_m = Vector3::new(0.0, 0.0, -1.0);
+        obs.state.velocity_ned_m_s = Vector3::from(velocity_ned);
+        obs.map = Some(map);
+        obs
+    }
+
+    #[test]
+    fn the_exploring_gaze_turns_to_the_side_the_map_has_not_seen() {
+        // Ahead (north) and left (west) seen, right (east) not.
+        let obs = exploring(map_seen_towards(&[0.0, -FRAC_PI_2]), [1.0, 0.0, 0.0]);
+        let aim = policy(CameraMode::Active).act(&obs).camera;
+        assert!(aim.yaw_rad > 0.5, "{aim:?}");
+        // Seen to the right instead: it turns left.
+        let obs = exploring(map_seen_towards(&[0.0, FRAC_PI_2]), [1.0, 0.0, 0.0]);
+        let aim = policy(CameraMode::Active).act(&obs).camera;
+        assert!(aim.yaw_rad < -0.5, "{aim:?}");
+    }
+
+    #[test]
+    fn the_exploring_gaze_looks_where_the_vehicle_goes_while_the_way_is_unknown() {
+        // Nothing seen; flying north-east at 45 degrees: the camera looks that way first.
+        let obs = exploring(map_seen_towards(&[]), [0.7, 0.7, 0.0]);
+        let aim = policy(CameraMode::Active).act(&obs).camera;
+        assert!(
+            (aim.yaw_rad - std::f32::consts::FRAC_PI_4).abs() < 1e-3,
+            "{aim:?}"
+        );
+        assert_eq!(aim.pitch_rad, 0.0);
+        // Hovering, the goal's bearing (straight ahead) is the way.
+        let hover = exploring(map_seen_towards(&[]), [0.0, 0.0, 0.0]);
+        let aim = policy(CameraMode::Active).act(&hover).camera;
+        assert!(aim.yaw_rad.abs() < 1e-3, "{aim:?}");
+    }
+
+    #[test]
+    fn the_exploring_gaze_follows_saliency_where_the_map_is_no_reason_to_turn() {
+        // Seen on every side, and the gimbal's pitch kept within what the walls' frames saw
+        // (the map has no floor): no volumetric gain anywhere, so GazeLNN's salient region
+        // (the image's right edge) decides.
+        let yaws = [0.0, FRAC_PI_2, -FRAC_PI_2, std::f32::consts::PI];
+        let mut obs = exploring(map_seen_towards(&yaws), [1.0, 0.0, 0.0]);
+        for v in 20..34 {
+            for u in 80..90 {
+                obs.heatmap[v * 96 + u] = 1.0;
+            }
+        }
+        let level = ActionLimits {
+            camera_pitch_limit_deg: 10.0,
+            ..ActionLimits::default()
+        };
+        let mut exploring_policy =
+            SplitPolicy::reactive(ReactiveConfig::default(), level, CameraMode::Active).unwrap();
+        let aim = exploring_policy.act(&obs).camera;
+        assert!(aim.yaw_rad > 0.3, "{aim:?}");
+        // With exploration off the map changes nothing: the saliency-only gaze aims alike.
+        let config = ReactiveConfig {
+            exploration_gain: 0.0,
+            ..ReactiveConfig::default()
+        };
+        let mut saliency_only =
+            SplitPolicy::reactive(config, ActionLimits::default(), CameraMode::Active).unwrap();
+        let mut no_map = obs.clone();
+        no_map.map = None;
+        assert_eq!(
+            saliency_only.act(&obs).camera,
+            policy(CameraMode::Active).act(&no_map).camera
+        );
     }
 }

@@ -1,0 +1,665 @@
+//! A volumetric map of what the camera has seen: voxels marked free, occupied or unknown by ray
+//! casting every depth frame from the camera's pose, in a window that scrolls with the vehicle.
+//!
+//! After OctoMap's occupancy update (a hit raises a voxel's evidence, a ray passing through
+//! lowers it) on a dense ring buffer, as Voxblox's and the NTNU active-perception work's local
+//! maps are: the window is `extent_m` wide around the vehicle, world-aligned (NED, voxel
+//! `floor(p / resolution)`), and voxels that leave it are forgotten. Memory is fixed (one byte a
+//! voxel) and a frame costs one DDA walk (Amanatides & Woo) per depth cell, no allocation.
+//!
+//! The policy reads the map through the 2-D occupancy grid cut from it
+//! ([`VoxelMap::cut_occupancy`]), through [`VoxelMap::unknown_along`] (is the way ahead known?)
+//! and through the gaze controller's volumetric gain ([`VoxelMap::unknown_in_view`]).
+
+use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::camera_model::{PinholeIntrinsics, RayTable};
+use super::depth::DepthFrame;
+use super::occupancy::OccupancyGrid;
+use super::PerceptionError;
+use crate::bus::{Checker, Validate};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MapConfig {
+    /// Off: the occupancy grid is rebuilt from each depth frame alone (memoryless).
+    pub enabled: bool,
+    /// Voxel edge, metres.
+    pub resolution_m: f32,
+    /// The window around the vehicle, metres: `[north-south, east-west, up-down]`.
+    pub extent_m: [f32; 3],
+    /// Along a depth cell with no return, space up to this range counts as free (0: such
+    /// cells tell nothing, as a RealSense hole may be a surface too close to measure).
+    pub no_return_free_m: f32,
+    /// Depth cells skipped between rays, in each direction (1: every cell).
+    pub ray_stride: u32,
+}
+
+impl Default for MapConfig {
+    /// 0.1 m voxels in a 16 x 16 x 6 m window (1.5 MB), every cell of the 96x54 depth frame.
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            resolution_m: 0.1,
+            extent_m: [16.0, 16.0, 6.0],
+            no_return_free_m: 0.0,
+            ray_stride: 1,
+        }
+    }
+}
+
+impl Validate for MapConfig {
+    fn check(&self, check: &mut Checker<'_>) {
+        check.range("resolution_m", self.resolution_m, 0.02, 1.0);
+        let mut extents_ok = true;
+        for (axis, extent) in ["extent_m[0]", "extent_m[1]", "extent_m[2]"]
+            .into_iter()
+            .zip(self.extent_m)
+        {
+            extents_ok &= check.range(axis, extent, 1.0, 200.0);
+        }
+        if extents_ok && self.resolution_m > 0.0 {
+            let voxels: f32 = self
+                .extent_m
+                .iter()
+                .map(|e| (e / self.resolution_m).ceil())
+                .product();
+            check.expect(
+                voxels <= 64e6,
+                "extent_m",
+                format!("{:?}", self.extent_m),
+                format!(
+                    "a window of at most 64 million voxels of resolution_m = {} (64 MB)",
+                    self.resolution_m
+                ),
+            );
+        }
+        check.range("no_return_free_m", self.no_return_free_m, 0.0, 50.0);
+        check.range("ray_stride", self.ray_stride, 1, 16);
+    }
+}
+
+/// What the map knows of a voxel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VoxelState {
+    Unknown,
+    Free,
+    Occupied,
+}
+
+/// Evidence per voxel: 0 unknown, else `EVEN + hits * HIT - misses * MISS`, clamped to
+/// `[1, 255]` so a seen voxel never reads unknown again. Occupied above `EVEN`.
+const EVEN: u8 = 128;
+/// A hit outweighs two misses: thin obstacles seen at a slant survive rays grazing them.
+const HIT: u8 = 24;
+const MISS: u8 = 10;
+
+/// Known voxels counted by [`VoxelMap::counts`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct MapCounts {
+    pub free: usize,
+    pub occupied: usize,
+}
+
+/// The volumetric map; see the module docs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoxelMap {
+    config: MapConfig,
+    /// Window size in voxels per axis.
+    dims: [i32; 3],
+    /// World voxel index of the window's lowest corner.
+    origin: [i32; 3],
+    /// Ring buffer: world voxel `k` lives at `k.rem_euclid(dims)` on each axis.
+    evidence: Vec<u8>,
+    rays: RayTable,
+}
+
+impl VoxelMap {
+    /// `depth` are the intrinsics of the depth frames it will integrate.
+    pub fn new(
+        config: MapConfig,
+        depth: &PinholeIntrinsics,
+    ) -> Result<Self, crate::bus::ConfigIssues> {
+        config.validate()?;
+        let dims = config
+            .extent_m
+            .map(|extent| (extent / config.resolution_m).ceil() as i32);
+        let len = dims.iter().map(|&d| d as usize).product();
+        Ok(Self {
+            config,
+            dims,
+            origin: [-dims[0] / 2, -dims[1] / 2, -dims[2] / 2],
+            evidence: vec![0; len],
+            rays: RayTable::new(depth),
+        })
+    }
+
+    pub fn config(&self) -> &MapConfig {
+        &self.config
+    }
+
+    pub fn resolution_m(&self) -> f32 {
+        self.config.resolution_m
+    }
+
+    /// Forgets everything (a new flight or episode); the window is re-centred on `centre_ned`.
+    pub fn clear(&mut self, centre_ned: &Vector3<f32>) {
+        self.evidence.fill(0);
+        let centre = self.index_of(centre_ned);
+        self.origin = std::array::from_fn(|a| centre[a] - self.dims[a] / 2);
+    }
+
+    /// The world voxel holding `p` (NED metres).
+    pub fn index_of(&self, p: &Vector3<f32>) -> [i32; 3] {
+        let r = self.config.resolution_m;
+        [
+            (p.x / r).floor() as i32,
+            (p.y / r).floor() as i32,
+            (p.z / r).floor() as i32,
+        ]
+    }
+
+    fn slot(&self, k: [i32; 3]) -> Option<usize> {
+        let mut slot = 0usize;
+        for a in 0..3 {
+            if k[a] < self.origin[a] || k[a] >= self.origin[a] + self.dims[a] {
+                return None;
+            }
+            slot = slot * self.dims[a] as usize + k[a].rem_euclid(self.dims[a]) as usize;
+        }
+        Some(slot)
+    }
+
+    /// What the map knows of world voxel `k`; outside the window, unknown.
+    pub fn state(&self, k: [i32; 3]) -> VoxelState {
+        match self.slot(k).map(|s| self.evidence[s]) {
+            None | Some(0) => VoxelState::Unknown,
+            Some(e) if e > EVEN => VoxelState::Occupied,
+            Some(_) => VoxelState::Free,
+        }
+    }
+
+    /// The state of the voxel holding `p` (NED metres).
+    pub fn state_at(&self, p: &Vector3<f32>) -> VoxelState {
+        self.state(self.index_of(p))
+    }
+
+    /// Known voxels in the window.
+    pub fn counts(&self) -> MapCounts {
+        let mut counts = MapCounts::default();
+        for &e in &self.evidence {
+            match e {
+                0 => {}
+                e if e > EVEN => counts.occupied += 1,
+                _ => counts.free += 1,
+            }
+        }
+        counts
+    }
+
+    /// Moves the window so that `centre_ned` lies in its middle half, forgetting the voxels
+    /// that leave it.
+    pub fn recentre(&mut self, centre_ned: &Vector3<f32>) {
+        let centre = self.index_of(centre_ned);
+        for axis in 0..3 {
+            let (dim, lo) = (self.dims[axis], self.origin[axis]);
+            let offset = centre[axis] - lo;
+            if offset >= dim / 4 && offset < dim - dim / 4 {
+                continue;
+            }
+            let new_lo = centre[axis] - dim / 2;
+            // World indices in the old window but not the new one: their slots are reused.
+            let leaving = match new_lo > lo {
+                true => lo..(new_lo.min(lo + dim)),
+                false => (new_lo + dim).max(lo)..(lo + dim),
+            };
+            for k in leaving {
+                self.clear_plane(axis, k.rem_euclid(dim) as usize);
+            }
+            self.origin[axis] = new_lo;
+        }
+    }
+
+    fn clear_plane(&mut self, axis: usize, ring: usize) {
+        let [nx, ny, nz] = self.dims.map(|d| d as usize);
+        match axis {
+            0 => self.evidence[ring * ny * nz..(ring + 1) * ny * nz].fill(0),
+            1 => {
+                for x in 0..nx {
+                    let start = (x * ny + ring) * nz;
+                    self.evidence[start..start + nz].fill(0);
+                }
+            }
+            _ => {
+                for xy in 0..nx * ny {
+                    self.evidence[xy * nz + ring] = 0;
+                }
+            }
+        }
+    }
+
+    fn update(&mut self, k: [i32; 3], hit: bool) {
+        if let Some(slot) = self.slot(k) {
+            let e = &mut self.evidence[slot];
+            let base = if *e == 0 { EVEN } else { *e };
+            *e = match hit {
+                true => base.saturating_add(HIT),
+                false => base.saturating_sub(MISS).max(1),
+            };
+        }
+    }
+
+    /// Integrates one depth frame taken with the camera at `camera_to_world` (optical frame to
+    /// NED): free along every ray, occupied where it returned. The window first re-centres on
+    /// the camera.
+    pub fn integrate(
+        &mut self,
+        depth: &DepthFrame,
+        camera_to_world: &Isometry3<f32>,
+    ) -> Result<(), PerceptionError> {
+        if (depth.width(), depth.height()) != (self.rays.width(), self.rays.height()) {
+            return Err(PerceptionError::FrameSize {
+                what: "depth frame for the map",
+                got_width: depth.width(),
+                got_height: depth.height(),
+                expected_width: self.rays.width(),
+                expected_height: self.rays.height(),
+            });
+        }
+        let origin = camera_to_world.translation.vector;
+        self.recentre(&origin);
+        let rotation = camera_to_world.rotation.to_rotation_matrix();
+        let (width, stride) = (depth.width() as usize, self.config.ray_stride as usize);
+        for i in 0..self.rays.rays().len() {
+            if (i % width) % stride != 0 || (i / width) % stride != 0 {
+                continue;
+            }
+            let ray = self.rays.rays()[i];
+            let (hit, z) = (depth.hit[i], depth.metres[i]);
+            let length = match hit {
+                true => z,
+                false if self.config.no_return_free_m > 0.0 => self.config.no_return_free_m,
+                false => continue,
+            };
+            // The ray table's rays have z = 1, so depth z reaches `ray * z`.
+            let end = origin + rotation * (ray * length);
+            self.cast(&origin, &end, hit);
+        }
+        Ok(())
+    }
+
+    /// Walks the voxels from `from` to `to`: free on the way, the last occupied when `hit`.
+    /// Free space stops one voxel edge short of a return: a ray meeting a wall at a slant
+    /// crosses the wall's neighbouring voxels just before its end, and would erase them.
+    fn cast(&mut self, from: &Vector3<f32>, to: &Vector3<f32>, hit: bool) {
+        let r = self.config.resolution_m;
+        let end = self.index_of(to);
+        let length = (to - from).norm();
+        let free_to = match hit {
+            true if length > r => from + (to - from) * (1.0 - r / length),
+            true => *from,
+            false => *to,
+        };
+        for k in VoxelWalk::new(from, &free_to, r) {
+            if k == end {
+                break;
+            }
+            self.update(k, false);
+        }
+        self.update(end, hit);
+    }
+
+    /// The fraction of the voxels on the segment `from -> to` (NED metres) that are unknown,
+    /// up to the first occupied one (what lies behind an obstacle does not matter here).
+    pub fn unknown_along(&self, from: &Vector3<f32>, to: &Vector3<f32>) -> f32 {
+        let (mut unknown, mut all) = (0u32, 0u32);
+        for k in VoxelWalk::new(from, to, self.config.resolution_m) {
+            match self.state(k) {
+                VoxelState::Occupied => break,
+                VoxelState::Unknown => unknown += 1,
+                VoxelState::Free => {}
+            }
+            all += 1;
+        }
+        match all {
+            0 => 0.0,
+            _ => unknown as f32 / all as f32,
+        }
+    }
+
+    /// Volumetric gain (after gbplanner's): the unknown voxels a camera at `camera_to_world`
+    /// would see along `directions` (optical-frame rays), each followed to `range_m` or to the
+    /// first occupied voxel, counting only voxels within `half_height_m` of the camera's
+    /// height (the space the vehicle flies through, not the floor and ceiling's air).
+    pub fn unknown_in_view(
+        &self,
+        camera_to_world: &Isometry3<f32>,
+        directions: &[Vector3<f32>],
+        range_m: f32,
+        half_height_m: f32,
+    ) -> u32 {
+        let origin = camera_to_world.translation.vector;
+        let r = self.config.resolution_m;
+        let (top, bottom) = (
+            ((origin.z - half_height_m) / r).floor() as i32,
+            ((origin.z + half_height_m) / r).floor() as i32,
+        );
+        let mut unknown = 0;
+        for d in directions {
+            let end = origin + camera_to_world.rotation * (d.normalize() * range_m);
+            for k in VoxelWalk::new(&origin, &end, r) {
+                match self.state(k) {
+                    VoxelState::Occupied => break,
+                    VoxelState::Unknown if (top..=bottom).contains(&k[2]) => unknown += 1,
+                    _ => {}
+                }
+            }
+        }
+        unknown
+    }
+
+    /// Cuts the 2-D occupancy grid from the map: a grid cell is occupied when a voxel in it,
+    /// within the height band `[low, high]` (metres up from the vehicle), is occupied. The grid
+    /// is in the yaw-only vehicle frame of a vehicle at `position_ned` heading `yaw_rad`; cells
+    /// already marked in `grid` (the current frame's) stay marked.
+    pub fn cut_occupancy(
+        &self,
+        position_ned: &Vector3<f32>,
+        yaw_rad: f32,
+        height_band_m: [f32; 2],
+        grid: &mut OccupancyGrid,
+    ) {
+        let r = self.config.resolution_m;
+        let half_x = grid.cells_forward() as f32 * grid.resolution_m() / 2.0;
+        let half_y = grid.cells_lateral() as f32 * grid.resolution_m() / 2.0;
+        let reach = (half_x * half_x + half_y * half_y).sqrt();
+        let lo = self.index_of(&(position_ned - Vector3::new(reach, reach, height_band_m[1])));
+        let hi = self.index_of(&(position_ned + Vector3::new(reach, reach, -height_band_m[0])));
+        // Only the window holds anything.
+        let lo: [i32; 3] = std::array::from_fn(|a| lo[a].max(self.origin[a]));
+        let hi: [i32; 3] = std::array::from_fn(|a| hi[a].min(self.origin[a] + self.dims[a] - 1));
+        let (sin, cos) = yaw_rad.sin_cos();
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                let occupied =
+                    (lo[2]..=hi[2]).any(|z| self.state([x, y, z]) == VoxelState::Occupied);
+                if !occupied {
+                    continue;
+                }
+                let north = (x as f32 + 0.5) * r - position_ned.x;
+                let east = (y as f32 + 0.5) * r - position_ned.y;
+                // World -> yaw-only vehicle frame: the inverse yaw rotation.
+                grid.mark_occupied(cos * north + sin * east, -sin * north + cos * east);
+            }
+        }
+    }
+}
+
+/// The voxels a segment passes through, in order (Amanatides & Woo's traversal).
+struct VoxelWalk {
+    current: [i32; 3],
+    step: [i32; 3],
+    /// Ray parameter (0 at the start, 1 at the end) of the next boundary on each axis.
+    next: [f32; 3],
+    /// Ray parameter across one voxel on each axis.
+    delta: [f32; 3],
+    left: u32,
+}
+
+impl VoxelWalk {
+    fn new(from: &Vector3<f32>, to: &Vector3<f32>, resolution: f32) -> Self {
+        let a = from / resolution;
+        let b = to / resolution;
+        let current = [a.x.floor() as i32, a.y.floor() as i32, a.z.floor() as i32];
+        let last = [b.x.floor() as i32, b.y.floor() as i32, b.z.floor() as i32];
+        let d = b - a;
+        let mut step = [0; 3];
+        let mut next = [f32::INFINITY; 3];
+        let mut delta = [f32::INFINITY; 3];
+        for axis in 0..3 {
+            if d[axis] > 0.0 {
+                step[axis] = 1;
+                delta[axis] = 1.0 / d[axis];
+                next[axis] = ((current[axis] + 1) as f32 - a[axis]) * delta[axis];
+            } else if d[axis] < 0.0 {
+                step[axis] = -1;
+                delta[axis] = -1.0 / d[axis];
+                next[axis] = (a[axis] - current[axis] as f32) * delta[axis];
+            }
+        }
+        let left = (0..3).map(|i| current[i].abs_diff(last[i])).sum::<u32>() + 1;
+        Self {
+            current,
+            step,
+            next,
+            delta,
+            // A NaN segment walks nowhere.
+            left: if d.iter().all(|v| v.is_finite()) {
+                left
+            } else {
+                0
+            },
+        }
+    }
+}
+
+impl Iterator for VoxelWalk {
+    type Item = [i32; 3];
+
+    fn next(&mut self) -> Option<[i32; 3]> {
+        if self.left == 0 {
+            return None;
+        }
+        self.left -= 1;
+        let here = self.current;
+        let axis = match (
+            self.next[0] < self.next[1],
+            self.next[0] < self.next[2],
+            self.next[1] < self.next[2],
+        ) {
+            (true, true, _) => 0,
+            (false, _, true) => 1,
+            _ => 2,
+        };
+        self.current[axis] += self.step[axis];
+        self.next[axis] += self.delta[axis];
+        Some(here)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
+    use proptest::prelude::*;
+
+    use crate::perception::occupancy::OccupancyConfig;
+
+    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
+        width: 96,
+        height: 54,
+        fx: 48.0,
+        fy: 48.0,
+        cx: 47.5,
+        cy: 26.5,
+    };
+
+    /// A camera at `at` (NED) looking north, level: optical x east, y down, z north.
+    fn looking_north(at: Vector3<f32>) -> Isometry3<f32> {
+        let r = Rotation3::from_matrix_unchecked(Matrix3::new(
+            0.0, 0.0, 1.0, //
+            1.0, 0.0, 0.0, //
+            0.0, 1.0, 0.0,
+        ));
+        Isometry3::from_parts(
+            Translation3::from(at),
+            UnitQuaternion::from_rotation_matrix(&r),
+        )
+    }
+
+    fn wall(metres: f32) -> DepthFrame {
+        let mut frame = DepthFrame::new(96, 54, 0.4, 8.0);
+        frame.metres.fill(metres);
+        frame.hit.fill(true);
+        frame
+    }
+
+    fn map() -> VoxelMap {
+        VoxelMap::new(MapConfig::default(), &CAMERA).unwrap()
+    }
+
+    #[test]
+    fn a_wall_is_occupied_the_space_before_it_free_and_behind_it_unknown() {
+        let mut map = map();
+        let pose = looking_north(Vector3::new(0.05, 0.05, -1.05));
+        map.integrate(&wall(3.0), &pose).unwrap();
+        let at = |north: f32| map.state_at(&Vector3::new(north, 0.05, -1.05));
+        assert_eq!(at(1.0), VoxelState::Free);
+        assert_eq!(at(2.5), VoxelState::Free);
+        assert_eq!(at(3.06), VoxelState::Occupied);
+        assert_eq!(at(3.5), VoxelState::Unknown);
+        assert_eq!(at(-1.0), VoxelState::Unknown, "behind the camera");
+        let counts = map.counts();
+        assert!(
+            counts.occupied > 100 && counts.free > 5 * counts.occupied,
+            "{counts:?}"
+        );
+    }
+
+    #[test]
+    fn rays_through_a_voxel_seen_once_do_not_erase_a_surface_seen_often() {
+        let mut map = map();
+        let pose = looking_north(Vector3::new(0.05, 0.05, -1.05));
+        for _ in 0..5 {
+            map.integrate(&wall(3.0), &pose).unwrap();
+        }
+        map.integrate(&wall(5.0), &pose).unwrap();
+        assert_eq!(
+            map.state_at(&Vector3::new(3.06, 0.05, -1.05)),
+            VoxelState::Occupied
+        );
+        for _ in 0..20 {
+            map.integrate(&wall(5.0), &pose).unwrap();
+        }
+        assert_eq!(
+            map.state_at(&Vector3::new(3.06, 0.05, -1.05)),
+            VoxelState::Free,
+            "a surface that moved away is cleared"
+        );
+    }
+
+    #[test]
+    fn the_window_scrolls_with_the_vehicle_and_forgets_what_it_leaves() {
+        let mut map = map();
+        map.integrate(&wall(3.0), &looking_north(Vector3::new(0.05, 0.05, -1.05)))
+            .unwrap();
+        let wall_voxel = Vector3::new(3.06, 0.05, -1.05);
+        // 2 m on: still within the window's middle half, nothing forgotten.
+        map.recentre(&Vector3::new(0.0, 2.0, -1.0));
+        assert_eq!(map.state_at(&wall_voxel), VoxelState::Occupied);
+        // 30 m east: the wall left the window.
+        map.recentre(&Vector3::new(0.0, 30.0, -1.0));
+        assert_eq!(map.state_at(&wall_voxel), VoxelState::Unknown);
+        assert_eq!(map.counts(), MapCounts::default());
+        // Back again: the slots it reused hold nothing stale.
+        map.recentre(&Vector3::new(0.0, 0.0, -1.0));
+        assert_eq!(map.counts(), MapCounts::default());
+    }
+
+    #[test]
+    fn unknown_along_and_in_view_tell_seen_space_from_unseen() {
+        let mut map = map();
+        let pose = looking_north(Vector3::new(0.05, 0.05, -1.05));
+        let ahead = Vector3::new(2.0, 0.05, -1.05);
+        assert_eq!(map.unknown_along(&pose.translation.vector, &ahead), 1.0);
+        map.integrate(&wall(3.0), &pose).unwrap();
+        assert_eq!(map.unknown_along(&pose.translation.vector, &ahead), 0.0);
+        let behind = Vector3::new(-2.0, 0.05, -1.05);
+        // All but the camera's own voxel, which every ray crosses.
+        assert!(map.unknown_along(&pose.translation.vector, &behind) > 0.9);
+        let rays: Vec<Vector3<f32>> = (-2..=2)
+            .flat_map(|i| (-1..=1).map(move |j| Vector3::new(i as f32 * 0.2, j as f32 * 0.2, 1.0)))
+            .collect();
+        let seen = map.unknown_in_view(&pose, &rays, 6.0, 2.0);
+        let turned =
+            pose * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f32::consts::PI);
+        let unseen = map.unknown_in_view(&turned, &rays, 6.0, 2.0);
+        assert_eq!(seen, 0, "the wall ends every ray inside seen space");
+        assert!(unseen > 15 * 50, "{unseen}");
+        // Looking straight up, only the band's 0.5 m of each ray counts.
+        let up =
+            pose * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2);
+        let above = map.unknown_in_view(&up, &rays, 6.0, 0.5);
+        assert!(above < 15 * 7, "{above}");
+    }
+
+    #[test]
+    fn the_occupancy_grid_cut_from_the_map_follows_the_vehicle_s_heading() {
+        let mut map = map();
+        map.integrate(&wall(3.0), &looking_north(Vector3::new(0.05, 0.05, -1.05)))
+            .unwrap();
+        let config = OccupancyConfig::default();
+        let mut grid = OccupancyGrid::new(&config);
+        // Facing east, the wall 3 m north is on the left.
+        let position = Vector3::new(0.0, 0.0, -1.0);
+        map.cut_occupancy(
+            &position,
+            std::f32::consts::FRAC_PI_2,
+            config.height_band_m,
+            &mut grid,
+        );
+        let nearest = grid.nearest_obstacle().unwrap();
+        assert!(nearest.position_m.x.abs() < 0.3, "{nearest:?}");
+        assert!((nearest.position_m.y + 3.1).abs() < 0.3, "{nearest:?}");
+        // Out of the height band (the vehicle 3 m higher), the wall is not an obstacle.
+        let mut high = OccupancyGrid::new(&config);
+        map.cut_occupancy(
+            &Vector3::new(0.0, 0.0, -4.0),
+            0.0,
+            config.height_band_m,
+            &mut high,
+        );
+        assert!(high.nearest_obstacle().is_none());
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        let mut config = MapConfig {
+            resolution_m: 0.0,
+            ..MapConfig::default()
+        };
+        assert_eq!(config.validate().unwrap_err()[0].key, "resolution_m");
+        config.resolution_m = 0.02;
+        config.extent_m = [200.0, 200.0, 10.0];
+        let err = config.validate().unwrap_err();
+        assert_eq!(err[0].key, "extent_m", "{err}");
+        assert!(err.to_string().contains("64 million"), "{err}");
+        let frame = DepthFrame::new(10, 10, 0.4, 8.0);
+        assert!(matches!(
+            map().integrate(&frame, &Isometry3::identity()),
+            Err(PerceptionError::FrameSize { got_width: 10, .. })
+        ));
+    }
+
+    proptest! {
+        #[test]
+        fn a_walk_steps_face_to_face_from_the_start_voxel_to_the_end_voxel(
+            a in prop::array::uniform3(-5.0f32..5.0),
+            b in prop::array::uniform3(-5.0f32..5.0),
+        ) {
+            let (a, b) = (Vector3::from(a), Vector3::from(b));
+            let voxels: Vec<[i32; 3]> = VoxelWalk::new(&a, &b, 0.1).collect();
+            let floor = |p: Vector3<f32>| [(p.x / 0.1).floor() as i32, (p.y / 0.1).floor() as i32, (p.z / 0.1).floor() as i32];
+            prop_assert_eq!(voxels[0], floor(a));
+            for pair in voxels.windows(2) {
+                let steps: u32 = (0..3).map(|i| pair[0][i].abs_diff(pair[1][i])).sum();
+                prop_assert_eq!(steps, 1);
+            }
+            // Rounding at a voxel corner may end one voxel short or beside it, never farther.
+            let last = *voxels.last().unwrap();
+            let off: u32 = (0..3).map(|i| last[i].abs_diff(floor(b)[i])).sum();
+            prop_assert!(off <= 1, "{:?} vs {:?}", last, floor(b));
+        }
+    }
+}
