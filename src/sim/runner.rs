@@ -75,6 +75,8 @@ pub struct SimSettings {
     /// Heatmap value (peak 1) above which a pixel counts as fixated.
     pub fixation_threshold: f32,
     pub servo_max_speed_counts_s: f64,
+    /// The servos' first-order lag (0: none), seconds.
+    pub servo_time_constant_s: f64,
     pub servo_noise_std_counts: f64,
     /// Frames written to the strip with `--out`.
     pub strip_frames: u32,
@@ -85,6 +87,7 @@ impl SimSettings {
     pub fn servo_params(&self) -> ServoParams {
         ServoParams {
             max_speed_counts_s: self.servo_max_speed_counts_s,
+            time_constant_s: self.servo_time_constant_s,
             noise_std_counts: self.servo_noise_std_counts,
         }
     }
@@ -105,6 +108,7 @@ impl Default for SimSettings {
             voxel_size_m: 0.2,
             fixation_threshold: 0.5,
             servo_max_speed_counts_s: 1000.0,
+            servo_time_constant_s: 0.0,
             servo_noise_std_counts: 1.0,
             strip_frames: 6,
         }
@@ -127,13 +131,10 @@ pub struct SimConfig {
 }
 
 impl SimConfig {
+    /// Parses and validates a sim config, naming every unknown key, wrong type and
+    /// out-of-range value at once (the runtime's config loader).
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        let config: Self =
-            toml::from_str(text).with_context(|| format!("parsing sim config {origin}"))?;
-        config
-            .validate()
-            .with_context(|| format!("sim config {origin}"))?;
-        Ok(config)
+        Ok(crate::config::from_toml(text, std::path::Path::new(origin))?)
     }
 
     pub fn default_config() -> Result<Self> {

@@ -21,6 +21,9 @@ pub struct ServoParams {
     /// Largest speed in counts per second (an SCS15 at 6 V: about 0.16 s per 60 degrees,
     /// about 1280 counts/s; a loaded head is slower).
     pub max_speed_counts_s: f64,
+    /// First-order lag of the loaded head, seconds: the servo closes `1 - exp(-dt / tau)` of
+    /// the distance to its goal each step (then the speed limit applies); 0: none.
+    pub time_constant_s: f64,
     /// Standard deviation of the potentiometer noise, counts.
     pub noise_std_counts: f64,
 }
@@ -29,6 +32,7 @@ impl Default for ServoParams {
     fn default() -> Self {
         Self {
             max_speed_counts_s: 1000.0,
+            time_constant_s: 0.0,
             noise_std_counts: 1.0,
         }
     }
@@ -38,6 +42,12 @@ impl Default for ServoParams {
 impl Validate for ServoParams {
     fn check(&self, check: &mut Checker<'_>) {
         check.positive("servo_max_speed_counts_s", self.max_speed_counts_s, 1e6);
+        check.range_in(
+            "servo_time_constant_s",
+            self.time_constant_s,
+            [0.0, 5.0],
+            "seconds (0: no lag)",
+        );
         check.range_in(
             "servo_noise_std_counts",
             self.noise_std_counts,
@@ -72,8 +82,14 @@ impl ServoMotion {
     /// Moves toward `goal` for `dt` seconds at most at the rate limit.
     pub fn step(&mut self, goal: u16, dt: f64) {
         let goal = f64::from(goal.min(POSITION_MAX));
-        let max_step = self.params.max_speed_counts_s * dt.max(0.0);
-        self.position += (goal - self.position).clamp(-max_step, max_step);
+        let dt = dt.max(0.0);
+        let max_step = self.params.max_speed_counts_s * dt;
+        let tau = self.params.time_constant_s;
+        let share = match tau > 0.0 {
+            true => 1.0 - (-dt / tau).exp(),
+            false => 1.0,
+        };
+        self.position += ((goal - self.position) * share).clamp(-max_step, max_step);
     }
 
     /// A potentiometer reading: the position plus Gaussian noise, rounded into 0..=1023.
@@ -153,6 +169,7 @@ mod tests {
     fn motion_is_rate_limited_and_reaches_the_goal() {
         let params = ServoParams {
             max_speed_counts_s: 100.0,
+            time_constant_s: 0.0,
             noise_std_counts: 0.0,
         };
         let mut servo = ServoMotion::new(512, params, 1);
@@ -168,6 +185,7 @@ mod tests {
     fn readings_are_noisy_seeded_and_in_range() {
         let params = ServoParams {
             max_speed_counts_s: 100.0,
+            time_constant_s: 0.0,
             noise_std_counts: 3.0,
         };
         let read = |seed| {
@@ -187,6 +205,7 @@ mod tests {
     fn bad_params_are_rejected_by_name() {
         let params = ServoParams {
             max_speed_counts_s: -1.0,
+            time_constant_s: 0.0,
             noise_std_counts: 1.0,
         };
         let error = params.validate().unwrap_err().to_string();
@@ -196,5 +215,43 @@ mod tests {
             ..params
         };
         assert!(too_fast.validate().is_err(), "a bound of 1e6 counts/s");
+    }
+
+    #[test]
+    fn a_lagging_servo_closes_a_share_of_the_distance_each_step_within_the_speed_limit() {
+        let params = ServoParams {
+            max_speed_counts_s: 400.0,
+            time_constant_s: 0.25,
+            noise_std_counts: 0.0,
+        };
+        let mut servo = ServoMotion::new(500, params, 1);
+        // Far from the goal the speed limit binds: 400 counts/s * 0.02 s.
+        servo.step(900, 0.02);
+        assert!(
+            (servo.position() - 508.0).abs() < 1e-9,
+            "{}",
+            servo.position()
+        );
+        // Near it the lag does: 1 - exp(-0.02 / 0.25) of the 10 counts left.
+        let mut near = ServoMotion::new(890, params, 1);
+        near.step(900, 0.02);
+        let expected = 890.0 + 10.0 * (1.0 - (-0.08f64).exp());
+        assert!(
+            (near.position() - expected).abs() < 1e-9,
+            "{}",
+            near.position()
+        );
+        // After 3 s (1 s at the speed limit, then the lag's tail) it is within a count.
+        for _ in 0..150 {
+            servo.step(900, 0.02);
+        }
+        assert!(
+            (servo.position() - 900.0).abs() < 1.0,
+            "{}",
+            servo.position()
+        );
+        let mut bad = params;
+        bad.time_constant_s = -1.0;
+        assert_eq!(bad.validate().unwrap_err()[0].key, "servo_time_constant_s");
     }
 }
