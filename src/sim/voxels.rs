@@ -7,14 +7,14 @@
 //! are left out by default: they fill most of every frame whichever way the camera looks, and
 //! would drown the difference that looking around makes.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::hash::{BuildHasherDefault, Hasher};
 
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use super::render::{CameraPose, Intrinsics, RenderedFrame};
-use super::world::{SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
+use super::render::{CameraPose, Intrinsics, RenderedFrame, Renderer};
+use super::world::{World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
 use super::SimError;
 use crate::bus::ConfigIssue;
 
@@ -50,13 +50,13 @@ impl Hasher for VoxelHasher {
     }
 }
 
-type VoxelMap = HashMap<[i32; 3], u32, BuildHasherDefault<VoxelHasher>>;
+type HitCounts = HashMap<[i32; 3], u32, BuildHasherDefault<VoxelHasher>>;
 
 /// Sparse voxel grid of hit counts.
 #[derive(Debug, Clone)]
 pub struct VoxelGrid {
     size: f64,
-    counts: VoxelMap,
+    counts: HitCounts,
 }
 
 impl VoxelGrid {
@@ -68,7 +68,7 @@ impl VoxelGrid {
         }
         Ok(Self {
             size,
-            counts: VoxelMap::default(),
+            counts: HitCounts::default(),
         })
     }
 
@@ -95,6 +95,15 @@ impl VoxelGrid {
 
     pub fn add_point(&mut self, p: &Vector3<f64>) {
         *self.counts.entry(self.index_of(p)).or_insert(0) += 1;
+    }
+
+    /// Adds `other`'s hit counts to this one's, each voxel of `other` to the voxel of this
+    /// grid that holds its centre (the same voxel when the sizes are the same).
+    pub fn merge(&mut self, other: &VoxelGrid) {
+        for (index, hits) in other.iter() {
+            let here = self.index_of(&other.center(index));
+            *self.counts.entry(here).or_insert(0) += hits;
+        }
     }
 
     /// Number of voxels hit at least once.
@@ -228,49 +237,17 @@ impl VoxelStatistics {
 
     /// Adds a rendered frame, using its surface ids to leave out floor and ceiling.
     pub fn add_frame(&mut self, frame: &RenderedFrame, heatmap: Option<&HeatmapMask>) {
-        let include_planes = self.include_floor_and_ceiling;
-        let surface = &frame.surface;
-        self.add_depth_filtered(
-            &frame.depth_mm,
-            &frame.intrinsics,
-            &frame.pose,
-            heatmap,
-            |i| match surface[i] {
-                SURFACE_NONE => false,
-                SURFACE_FLOOR | SURFACE_CEILING => include_planes,
-                _ => true,
-            },
+        let (w, h) = (
+            frame.intrinsics.width as usize,
+            frame.intrinsics.height as usize,
         );
-    }
-
-    fn add_depth_filtered(
-        &mut self,
-        depth_mm: &[u16],
-        k: &Intrinsics,
-        pose: &CameraPose,
-        heatmap: Option<&HeatmapMask>,
-        keep: impl Fn(usize) -> bool,
-    ) {
-        let (right, down, forward) = pose.basis();
-        let (w, h) = (k.width as usize, k.height as usize);
-        for v in 0..h {
-            let b = (v as f64 + 0.5 - k.cy) / k.fy;
-            for u in 0..w {
-                let i = v * w + u;
-                let d = depth_mm[i];
-                if d == 0 || !keep(i) {
-                    continue;
-                }
-                let a = (u as f64 + 0.5 - k.cx) / k.fx;
-                let ray = forward + right * a + down * b;
-                let z = f64::from(d) / 1000.0;
-                let point = pose.position + ray * z + ray.normalize() * SURFACE_NUDGE;
-                self.all.add_point(&point);
-                if heatmap.is_some_and(|m| m.fixated(u, v, w, h)) {
-                    self.fixation.add_point(&point);
-                }
+        let (all, fixation) = (&mut self.all, &mut self.fixation);
+        for_each_surface_point(frame, self.include_floor_and_ceiling, |point, u, v| {
+            all.add_point(point);
+            if heatmap.is_some_and(|m| m.fixated(u, v, w, h)) {
+                fixation.add_point(point);
             }
-        }
+        });
     }
 
     pub fn summary(&self) -> VoxelSummary {
@@ -281,11 +258,180 @@ impl VoxelStatistics {
     }
 }
 
+/// The 360-degree oracle: what a camera looking everywhere would have seen along the same
+/// path, the physical limit of what pointing the camera could add to the full grid.
+///
+/// From the position of every frame the camera took, depth is rendered in four level views
+/// 90 degrees wide round the vertical (the level faces of a cube: 90 degrees high at their
+/// centres, 70 at their edges, where the camera has 58) with the camera's focal length and
+/// depth range, and counted by the full grid's rules (voxel size, floor and ceiling left out).
+/// Along the routes of the three named worlds, with 0.2 m voxels:
+/// - coarser views miss far voxels that the camera's pixels hit: views of 96 and 64 pixels a
+///   side found 89 % and 83 % of what views of 256 found along the warehouse's route, these
+///   (195 at the default resolution) 96 %;
+/// - the cube's top and bottom faces, which would add the gimbal's full tilt, added 0.1 to
+///   0.4 % for half again the cost: what lies steeply above or below the vehicle is seen at a
+///   lower angle from farther along the path.
+///
+/// The views turn round the vertical by the golden ratio's fraction of a view at each position,
+/// so that successive positions sample different directions, as a turning camera would. A
+/// position in a cell of half a voxel that a view was already taken from is skipped: the
+/// oracle is a figure of the places on the path, not of how long the vehicle stayed there (a
+/// stall at a door would add samples from one spot, a patrol's every lap the same views). The
+/// views are rendered after the flight, on every core ([`Oracle::look`]), so that they do not
+/// slow the flight.
+///
+/// There is no oracle for the fixation grid: the heatmap exists only for the views the camera
+/// took, and one for a view it did not take would be made up.
+#[derive(Debug, Clone)]
+pub struct Oracle {
+    face: Renderer,
+    voxel_size: f64,
+    positions: Vec<Vector3<f64>>,
+    /// The cells of half a voxel that `positions` lie in.
+    cells: HashSet<[i32; 3], BuildHasherDefault<VoxelHasher>>,
+    /// Count floor and ceiling pixels too (off, as in [`VoxelStatistics`]).
+    pub include_floor_and_ceiling: bool,
+}
+
+impl Oracle {
+    /// An oracle for the camera that `camera` renders: faces with its focal length (so as
+    /// many pixels a radian as its image centre; at least 8 and at most 1024 a side) and its
+    /// depth range.
+    pub fn new(voxel_size: f64, camera: &Renderer) -> Result<Self, SimError> {
+        VoxelGrid::new(voxel_size)?;
+        let focal = camera.intrinsics.fx.max(camera.intrinsics.fy);
+        let side = (2.0 * focal).ceil().clamp(8.0, 1024.0);
+        let half = side / 2.0;
+        // A focal length of half the side: 90 degrees across.
+        let intrinsics = Intrinsics {
+            width: side as u32,
+            height: side as u32,
+            fx: half,
+            fy: half,
+            cx: half,
+            cy: half,
+        };
+        Ok(Self {
+            face: Renderer::new(intrinsics, camera.settings),
+            voxel_size,
+            positions: Vec::new(),
+            cells: HashSet::default(),
+            include_floor_and_ceiling: false,
+        })
+    }
+
+    /// The side of the cube's faces, pixels.
+    pub fn face_px(&self) -> u32 {
+        self.face.intrinsics.width
+    }
+
+    /// Adds a position the camera took a frame from (world NED).
+    pub fn add_position(&mut self, position: &Vector3<f64>) {
+        let cell = position.map(|c| (c / (self.voxel_size / 2.0)).floor() as i32);
+        if self.cells.insert(cell.into()) {
+            self.positions.push(*position);
+        }
+    }
+
+    /// Positions that will be viewed.
+    pub fn positions(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Renders the views from every position added, the positions split between the cores.
+    pub fn look(&self, world: &World) -> Result<VoxelGrid, SimError> {
+        let threads = std::thread::available_parallelism().map_or(1, usize::from);
+        let chunk = self.positions.len().div_ceil(threads).max(1);
+        let grids = std::thread::scope(|scope| {
+            let workers: Vec<_> = self
+                .positions
+                .chunks(chunk)
+                .enumerate()
+                .map(|(k, positions)| {
+                    scope.spawn(move || self.look_from(world, k * chunk, positions))
+                })
+                .collect();
+            let joined = workers.into_iter().map(|worker| worker.join());
+            joined
+                .map(|result| result.unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+                .collect::<Result<Vec<_>, _>>()
+        })?;
+        let mut all = VoxelGrid::new(self.voxel_size)?;
+        for grid in &grids {
+            all.merge(grid);
+        }
+        Ok(all)
+    }
+
+    /// The views from `positions`, the first of which is the `first`-th position added.
+    fn look_from(
+        &self,
+        world: &World,
+        first: usize,
+        positions: &[Vector3<f64>],
+    ) -> Result<VoxelGrid, SimError> {
+        use std::f64::consts::FRAC_PI_2;
+        let mut grid = VoxelGrid::new(self.voxel_size)?;
+        let mut frame = self.face.new_frame();
+        for (k, position) in positions.iter().enumerate() {
+            let turn = ((first + k) as f64 * 0.618_033_988_749_895).fract() * FRAC_PI_2;
+            for view in 0..4 {
+                let pose = CameraPose {
+                    position: *position,
+                    yaw: turn + f64::from(view) * FRAC_PI_2,
+                    pitch: 0.0,
+                };
+                self.face.render_depth_into(world, &pose, &mut frame)?;
+                for_each_surface_point(&frame, self.include_floor_and_ceiling, |point, _, _| {
+                    grid.add_point(point)
+                });
+            }
+        }
+        Ok(grid)
+    }
+}
+
+/// Calls `visit` with the surface point (world NED) and the pixel (u, v) of every valid depth
+/// pixel of `frame`; floor and ceiling pixels only when `include_planes`.
+fn for_each_surface_point(
+    frame: &RenderedFrame,
+    include_planes: bool,
+    mut visit: impl FnMut(&Vector3<f64>, usize, usize),
+) {
+    let k = &frame.intrinsics;
+    let pose = &frame.pose;
+    let (right, down, forward) = pose.basis();
+    let (w, h) = (k.width as usize, k.height as usize);
+    for v in 0..h {
+        let b = (v as f64 + 0.5 - k.cy) / k.fy;
+        for u in 0..w {
+            let i = v * w + u;
+            let d = frame.depth_mm[i];
+            let keep = match frame.surface[i] {
+                SURFACE_NONE => false,
+                SURFACE_FLOOR | SURFACE_CEILING => include_planes,
+                _ => true,
+            };
+            if d == 0 || !keep {
+                continue;
+            }
+            let a = (u as f64 + 0.5 - k.cx) / k.fx;
+            let ray = forward + right * a + down * b;
+            let z = f64::from(d) / 1000.0;
+            visit(
+                &(pose.position + ray * z + ray.normalize() * SURFACE_NUDGE),
+                u,
+                v,
+            );
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::render::{RenderSettings, Renderer};
-    use crate::sim::world::World;
+    use crate::sim::render::RenderSettings;
     use crate::sim::world::WorldBuilder;
 
     /// Whether a voxel touches an object: its centre is within half a diagonal of one.
@@ -374,5 +520,86 @@ mod tests {
         assert!(with_planes.all.len() > stats.all.len());
         assert_eq!(with_planes.fixation.len(), 0);
         assert!(HeatmapMask::new(&heat, 3, 3, 0.5).is_err());
+    }
+
+    /// An empty room 10 x 4 x 3 m (interior x 0..10, y 0..4).
+    fn room() -> World {
+        WorldBuilder::room(0.0, 0.0, 10.0, 4.0, 3.0).finish("room", 0)
+    }
+
+    /// A level camera at mid-height on the room's centre line.
+    fn level(x: f64, yaw: f64) -> CameraPose {
+        CameraPose {
+            position: Vector3::new(x, 2.0, -1.5),
+            yaw,
+            pitch: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_oracle_sees_what_the_forward_camera_sees_and_the_wall_behind_it() {
+        let world = room();
+        let camera = Renderer::new(Intrinsics::default(), RenderSettings::default());
+        let mut frame = camera.new_frame();
+        let mut forward = VoxelStatistics::new(0.2).unwrap();
+        let mut oracle = Oracle::new(0.2, &camera).unwrap();
+        // East along the room from x = 3 to x = 7, the camera held forward.
+        for k in 0..=20 {
+            let pose = level(3.0 + 0.2 * f64::from(k), 0.0);
+            camera.render_depth_into(&world, &pose, &mut frame).unwrap();
+            forward.add_frame(&frame, None);
+            oracle.add_position(&pose.position);
+        }
+        assert_eq!(oracle.positions(), 21);
+        let seen = oracle.look(&world).unwrap();
+        let missed: Vec<_> = forward
+            .all
+            .iter()
+            .filter(|&(i, _)| seen.count(i) == 0)
+            .collect();
+        assert!(missed.is_empty(), "the oracle missed {missed:?}");
+        assert!(
+            seen.len() > forward.all.len() * 3 / 2,
+            "{} against {}",
+            seen.len(),
+            forward.all.len()
+        );
+        // The west wall behind the start (its face x = 0 marks voxel layer x index -1): the
+        // forward camera never saw it, the oracle saw every voxel of its 4 x 3 m face.
+        assert!(forward.all.iter().all(|(i, _)| i[0] != -1));
+        for (y, z) in (0..20).flat_map(|y| (-15..0).map(move |z| (y, z))) {
+            assert!(seen.count([-1, y, z]) > 0, "west wall voxel y {y} z {z}");
+        }
+        // Floor and ceiling are left out unless asked for, as in the full grid.
+        let mut planes = oracle.clone();
+        planes.include_floor_and_ceiling = true;
+        assert!(planes.look(&world).unwrap().len() > seen.len());
+        for (index, _) in seen.iter() {
+            assert!(voxel_is_at_a_surface(&world, &seen, index), "{index:?}");
+        }
+    }
+
+    #[test]
+    fn the_oracle_views_a_spot_once_and_merges_by_voxel_centre() {
+        let camera = Renderer::new(Intrinsics::default(), RenderSettings::default());
+        let mut oracle = Oracle::new(0.2, &camera).unwrap();
+        assert_eq!(
+            oracle.face_px(),
+            195,
+            "the camera's focal length, 97.4 px, across 90 degrees"
+        );
+        // Cells of half a voxel: 5.0 to 5.1 m, 5.1 to 5.2 m, then back in the first.
+        for x in [5.01, 5.04, 5.09, 5.12, 5.05] {
+            oracle.add_position(&Vector3::new(x, 2.05, -1.45));
+        }
+        assert_eq!(oracle.positions(), 2);
+        assert!(Oracle::new(f64::NAN, &camera).is_err());
+        let mut coarse = VoxelGrid::new(0.2).unwrap();
+        let mut fine = VoxelGrid::new(0.1).unwrap();
+        fine.add_point(&Vector3::new(0.05, 0.05, -0.05));
+        fine.add_point(&Vector3::new(0.15, 0.05, -0.05));
+        coarse.add_point(&Vector3::new(0.1, 0.1, -0.1));
+        coarse.merge(&fine);
+        assert_eq!((coarse.len(), coarse.count([0, 0, -1])), (1, 3));
     }
 }
