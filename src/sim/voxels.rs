@@ -10,13 +10,17 @@
 use std::collections::{HashMap, HashSet};
 use std::hash::{BuildHasherDefault, Hasher};
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
+use super::camera::pinhole;
 use super::render::{CameraPose, Intrinsics, RenderedFrame, Renderer};
-use super::world::{World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE};
+use super::world::{World, SURFACE_CEILING, SURFACE_FLOOR, SURFACE_NONE, WALL_THICKNESS};
 use super::SimError;
 use crate::bus::ConfigIssue;
+use crate::perception::{
+    DepthConfig, DepthFrame, DepthImageRef, DepthProcessor, MapConfig, MapCounts, VoxelMap,
+};
 
 /// Back-projected points are moved this far along the ray, into the surface, so that a
 /// surface lying exactly on a voxel boundary marks the voxel of the solid behind it and not
@@ -392,6 +396,92 @@ impl Oracle {
     }
 }
 
+/// Known voxels, the coverage measure of volumetric exploration: voxels the camera has observed
+/// as free or occupied, in a [`VoxelMap`] that covers the whole world (the runtime's map scrolls
+/// with the vehicle and forgets what leaves it, so its counts are not the flight's).
+///
+/// It is fed what the runtime's map is fed: the camera's depth through the runtime's depth
+/// processing (`[perception.depth]`: the observation's 96x54 cells and range) and the map's
+/// `[perception.map]` settings, but with the simulator's voxel size and the camera's true pose.
+/// Floor and ceiling count here: the rays that reach them cross free space, and the measure is
+/// of the volume known, not of the surfaces seen.
+#[derive(Debug, Clone)]
+pub struct KnownVoxels {
+    /// The camera's frame size.
+    size: (u32, u32),
+    depth: DepthProcessor,
+    cells: DepthFrame,
+    map: VoxelMap,
+}
+
+impl KnownVoxels {
+    /// For frames of `camera` in `world`; `map` gives every setting but the resolution
+    /// (`voxel_size`) and the extent (the world's).
+    pub fn new(
+        world: &World,
+        voxel_size: f64,
+        camera: &Intrinsics,
+        depth: DepthConfig,
+        map: &MapConfig,
+    ) -> Result<Self, SimError> {
+        let processor = DepthProcessor::new(depth, camera.width, camera.height)?;
+        let cells = processor.new_frame();
+        let intrinsics = pinhole(camera).scaled_to(cells.width(), cells.height());
+        // The map re-centres its window on the camera when the camera leaves the window's
+        // middle half: twice the world and a margin keep every camera position in that half.
+        let b = &world.bounds;
+        let size = b.max - b.min;
+        let margin = 2.0 * (WALL_THICKNESS + voxel_size);
+        let config = MapConfig {
+            enabled: true,
+            resolution_m: voxel_size as f32,
+            extent_m: [size.x, size.y, size.z].map(|e| (2.0 * (e + margin)) as f32),
+            ..*map
+        };
+        // Only the voxel size and the world's size can make the window too large.
+        let mut map = VoxelMap::new(config, &intrinsics).map_err(|issues| {
+            let what = format!("a voxel size the world {:?} fits in ({issues})", world.name);
+            SimError::Invalid(ConfigIssue::expected("voxel_size_m", voxel_size, what).into())
+        })?;
+        map.clear(&((b.min + b.max) / 2.0).cast::<f32>());
+        Ok(Self {
+            size: (camera.width, camera.height),
+            depth: processor,
+            cells,
+            map,
+        })
+    }
+
+    /// Integrates one frame at its pose; the frame must have the camera's size.
+    pub fn add_frame(&mut self, frame: &RenderedFrame) -> Result<(), SimError> {
+        let k = &frame.intrinsics;
+        let size = self.size;
+        let mismatch = move |_| SimError::FrameMismatch {
+            frame: (k.width, k.height),
+            renderer: size,
+        };
+        let image = DepthImageRef::new(k.width, k.height, &frame.depth_mm).map_err(mismatch)?;
+        self.depth
+            .process(image, &mut self.cells)
+            .map_err(mismatch)?;
+        let (right, down, forward) = frame.pose.basis();
+        let rotation = Rotation3::from_basis_unchecked(&[right, down, forward].map(|a| a.cast()));
+        let camera_to_world = Isometry3::from_parts(
+            Translation3::from(frame.pose.position.cast::<f32>()),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        );
+        // The cells come from this processor, so they fit the map's rays.
+        self.map
+            .integrate(&self.cells, &camera_to_world)
+            .map_err(mismatch)
+    }
+
+    /// Free and occupied voxels so far.
+    pub fn counts(&self) -> MapCounts {
+        self.map.counts()
+    }
+}
+
 /// Calls `visit` with the surface point (world NED) and the pixel (u, v) of every valid depth
 /// pixel of `frame`; floor and ceiling pixels only when `include_planes`.
 fn for_each_surface_point(
@@ -601,5 +691,100 @@ mod tests {
         coarse.add_point(&Vector3::new(0.1, 0.1, -0.1));
         coarse.merge(&fine);
         assert_eq!((coarse.len(), coarse.count([0, 0, -1])), (1, 3));
+    }
+
+    fn known_in_room(world: &World) -> (KnownVoxels, Renderer) {
+        let camera = Renderer::new(Intrinsics::default(), RenderSettings::default());
+        let known = KnownVoxels::new(
+            world,
+            0.2,
+            &camera.intrinsics,
+            DepthConfig::default(),
+            &MapConfig::default(),
+        )
+        .unwrap();
+        (known, camera)
+    }
+
+    #[test]
+    fn known_voxels_grow_when_the_camera_turns_to_unseen_space() {
+        let world = room();
+        let (mut known, camera) = known_in_room(&world);
+        let mut frame = camera.new_frame();
+        let mut look = |pose: CameraPose| {
+            camera.render_depth_into(&world, &pose, &mut frame).unwrap();
+            known.add_frame(&frame).unwrap();
+            let counts = known.counts();
+            counts.free + counts.occupied
+        };
+        let east = look(level(5.0, 0.0));
+        // The east half: the space before the wall 5 m away free, the wall's layer occupied.
+        assert!(east > 2000, "{east}");
+        assert_eq!(
+            look(level(5.0, 0.0)),
+            east,
+            "the same view again knows nothing new"
+        );
+        let west = look(level(5.0, std::f64::consts::PI));
+        assert!(west > east * 3 / 2, "turned west: {west} against {east}");
+        let counts = known.counts();
+        assert!(
+            counts.occupied > 0 && counts.free > counts.occupied,
+            "{counts:?}"
+        );
+    }
+
+    #[test]
+    fn known_voxels_cover_the_whole_world_and_forget_nothing_along_a_long_flight() {
+        // The corridor is 32 m long, twice the runtime map's window: flown end to end looking
+        // ahead, what was known at the start stays known.
+        let world = World::generate("corridor", 1).unwrap();
+        let (mut known, camera) = known_in_room(&world);
+        let mut frame = camera.new_frame();
+        let mut last = 0;
+        for k in 0..=28 {
+            let pose = CameraPose {
+                position: Vector3::new(2.0 + f64::from(k), 1.6, -1.5),
+                yaw: 0.0,
+                pitch: 0.0,
+            };
+            camera.render_depth_into(&world, &pose, &mut frame).unwrap();
+            known.add_frame(&frame).unwrap();
+            let counts = known.counts();
+            let total = counts.free + counts.occupied;
+            assert!(
+                total >= last,
+                "{total} after {last} at x = {}",
+                pose.position.x
+            );
+            last = total;
+        }
+        let start = known.map.state_at(&Vector3::new(3.0, 1.6, -1.5));
+        assert_eq!(
+            start,
+            crate::perception::VoxelState::Free,
+            "the start is still known"
+        );
+        // A voxel size the map cannot hold the world in is named.
+        let warehouse = World::generate("warehouse", 1).unwrap();
+        let error = KnownVoxels::new(
+            &warehouse,
+            0.05,
+            &camera.intrinsics,
+            DepthConfig::default(),
+            &MapConfig::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            error.contains("voxel_size_m = 0.05") && error.contains("64 million"),
+            "{error}"
+        );
+        let mut small = RenderedFrame::new(Intrinsics::d455(96, 54).unwrap());
+        small.pose = level(5.0, 0.0);
+        assert!(matches!(
+            known.add_frame(&small),
+            Err(SimError::FrameMismatch { .. })
+        ));
     }
 }
