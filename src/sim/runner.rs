@@ -25,7 +25,7 @@ use crate::camera::Frame as CameraFrame;
 use crate::config::{AttentionSection, Config, FailsafeConfig, LogConfig, RuntimeConfig};
 use crate::flight::FlightConfig;
 use crate::gimbal::GimbalConfig;
-use crate::perception::{CameraModelConfig, MountConfig, PerceptionConfig};
+use crate::perception::{CameraModelConfig, MapCounts, MountConfig, PerceptionConfig};
 use crate::policy::{CameraMode, PolicyConfig, PolicyKind};
 use crate::recording::{FoxgloveConfig, RecordingSummary};
 use crate::time::Stopwatch;
@@ -36,9 +36,10 @@ use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Rendere
 use super::route::Route;
 use super::servos::{ServoMotion, ServoParams};
 use super::soak::{RssSampler, SoakFigures, SoakReport};
+use super::sweep::ratio;
 use super::topdown::{save_topdown, TopDownLayers};
 use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
-use super::voxels::{HeatmapMask, HitSummary, VoxelStatistics};
+use super::voxels::{HeatmapMask, HitSummary, KnownVoxels, Oracle, VoxelStatistics};
 use super::world::World;
 
 /// The embedded default config, so `gazepilot sim` works from any directory.
@@ -297,6 +298,15 @@ pub struct SimSummary {
     pub fixation_voxels: usize,
     pub voxels: HitSummary,
     pub fixation: HitSummary,
+    /// Voxels of the full grid a camera looking everywhere would have seen from the same
+    /// positions (the 360-degree [`Oracle`]; there is none for the fixation grid).
+    pub oracle_voxels: usize,
+    /// `oracle_voxels / voxels_total`: what the path had to show over what this camera saw.
+    pub oracle_ratio: f64,
+    /// Voxels the camera observed free or occupied ([`KnownVoxels`]): `known.free +
+    /// known.occupied`.
+    pub known_voxels: usize,
+    pub known: MapCounts,
     /// The MCAP recording, when `--record` asked for one.
     pub recording: Option<RecordingSummary>,
     pub wall_s: f64,
@@ -371,6 +381,9 @@ pub(super) fn runtime_config(
 /// through; the voxel statistics take them in order.
 pub struct VoxelFeed {
     stats: VoxelStatistics,
+    /// Where the frames were taken, for a camera looking everywhere.
+    oracle: Oracle,
+    known: KnownVoxels,
     pending: VecDeque<TruthFrame>,
     /// The newest heatmap: frames GazeLNN skipped are counted through it (real time).
     mask: Option<Vec<f32>>,
@@ -411,6 +424,8 @@ impl VoxelFeed {
             None => None,
         };
         self.stats.add_frame(frame, mask.as_ref());
+        self.oracle.add_position(&frame.pose.position);
+        self.known.add_frame(frame)?;
         Ok(())
     }
 
@@ -522,6 +537,16 @@ impl Mission {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         let heatmap_size = config.attention.heatmap_size();
+        let intrinsics = Intrinsics::d455(s.camera_width, s.camera_height)?;
+        let oracle = Oracle::new(s.voxel_size_m, &camera_renderer(intrinsics))?;
+        let known = KnownVoxels::new(
+            &world,
+            s.voxel_size_m,
+            &intrinsics,
+            config.perception.depth,
+            &config.perception.map,
+        )
+        .context("the known-voxel statistic ([sim] voxel_size_m)")?;
         Ok(Self {
             world,
             world_name,
@@ -529,6 +554,8 @@ impl Mission {
             vehicle,
             feed: VoxelFeed {
                 stats: VoxelStatistics::new(s.voxel_size_m)?,
+                oracle,
+                known,
                 pending: VecDeque::new(),
                 mask: None,
                 threshold: s.fixation_threshold,
@@ -542,7 +569,7 @@ impl Mission {
             max_preroll_steps: (30.0 * stream_hz) as u64,
             policy,
             settings: s.clone(),
-            intrinsics: Intrinsics::d455(s.camera_width, s.camera_height)?,
+            intrinsics,
             mount: GimbalMount::default(),
             route,
             patrol: options.patrol,
@@ -566,7 +593,7 @@ impl Mission {
     }
 
     pub fn renderer(&self) -> Renderer {
-        Renderer::new(self.intrinsics, RenderSettings::default())
+        camera_renderer(self.intrinsics)
     }
 
     pub fn camera_model(&self) -> CameraModelConfig {
@@ -731,6 +758,12 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         .trajectory
         .push(mission.vehicle.state().position);
     let summary = mission.feed.stats.summary();
+    let mut oracle = mission.feed.oracle.look(&mission.world)?;
+    // What the camera saw, a camera looking everywhere saw too (the camera's pixels off its
+    // image centre may hit a far voxel that the faces' pixels pass by).
+    oracle.merge(&mission.feed.stats.all);
+    let oracle_voxels = oracle.len();
+    let known = mission.feed.known.counts();
     let r = &flown.runtime;
     let result = SimSummary {
         world: mission.world_name.clone(),
@@ -785,6 +818,10 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         fixation_voxels: summary.fixation.voxels,
         voxels: summary.all,
         fixation: summary.fixation,
+        oracle_voxels,
+        oracle_ratio: ratio(oracle_voxels, summary.all.voxels),
+        known_voxels: known.free + known.occupied,
+        known,
         recording: flown.recording.clone(),
         wall_s: wall.elapsed().as_secs_f64(),
     };
@@ -798,6 +835,11 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         )?;
     }
     Ok(result)
+}
+
+/// The simulated camera's renderer.
+fn camera_renderer(intrinsics: Intrinsics) -> Renderer {
+    Renderer::new(intrinsics, RenderSettings::default())
 }
 
 /// The calibration's raw-to-angle for a fractional (true) servo position.
@@ -892,6 +934,8 @@ pub fn format_summary(s: &SimSummary) -> String {
          latency: render {}; attention {}; policy {}; frame to setpoint {}\n\
          full grid:     {}\n\
          fixation grid: {}\n\
+         360 oracle:    {} voxels, {:.2}x the full grid's (no oracle for the fixation grid)\n\
+         known voxels:  {} (free {}, occupied {})\n\
          wall time {:.1} s",
         s.world,
         s.seed,
@@ -922,6 +966,11 @@ pub fn format_summary(s: &SimSummary) -> String {
         lat(&s.latency.end_to_end),
         hits(&s.voxels),
         hits(&s.fixation),
+        s.oracle_voxels,
+        s.oracle_ratio,
+        s.known_voxels,
+        s.known.free,
+        s.known.occupied,
         s.wall_s,
     ) + &s.soak.as_ref().map_or(String::new(), |soak| format_soak(s.laps, soak))
 }
@@ -956,7 +1005,7 @@ pub fn format_comparison(stat: &SimSummary, active: &SimSummary) -> String {
         }
     };
     type Figure = fn(&SimSummary) -> f64;
-    let figures: [(&str, Figure); 8] = [
+    let figures: [(&str, Figure); 10] = [
         ("time s", |s| s.time_s),
         ("path length m", |s| s.path_length_m),
         ("collisions", |s| f64::from(s.collisions)),
@@ -964,6 +1013,8 @@ pub fn format_comparison(stat: &SimSummary, active: &SimSummary) -> String {
         ("voxel hits mean", |s| s.voxels.mean),
         ("fixation voxels", |s| s.fixation_voxels as f64),
         ("fixation hits mean", |s| s.fixation.mean),
+        ("360 oracle voxels", |s| s.oracle_voxels as f64),
+        ("known voxels", |s| s.known_voxels as f64),
         ("max setpoint gap ms", |s| s.max_setpoint_gap_ms),
     ];
     let rows = figures.map(|(name, figure)| (name, figure(stat), figure(active)));
@@ -978,6 +1029,12 @@ pub fn format_comparison(stat: &SimSummary, active: &SimSummary) -> String {
     for (name, a, b) in rows {
         out += &format!("{name:<22}{a:>12.1}{b:>12.1}{:>10}\n", ratio(b, a));
     }
+    // The oracle along the static camera's path bounds what pointing the camera could add.
+    out += &format!(
+        "voxels total: 360 oracle / static {:.2}x, active / static {:.2}x\n",
+        stat.oracle_ratio,
+        super::sweep::ratio(active.voxels_total, stat.voxels_total)
+    );
     out
 }
 
@@ -1005,5 +1062,61 @@ mod tests {
         let text = issues.to_string();
         assert!(text.contains("sim.servo_noise_std_counts = 60"), "{text}");
         assert!(text.contains("0..=50 counts"), "{text}");
+    }
+
+    #[test]
+    fn a_flight_reports_the_oracle_and_the_known_voxels_in_its_summary_and_tables() {
+        let config = SimConfig::default_config().unwrap();
+        let options = RunOptions {
+            camera: Some(CameraMode::Static),
+            seconds: Some(3.0),
+            ..RunOptions::default()
+        };
+        let s = fly(&config, &options).unwrap();
+        // The corridor's static camera looks ahead; the oracle sees the wall behind too.
+        assert!(s.voxels_total > 0);
+        assert!(s.oracle_voxels > s.voxels_total, "{s:?}");
+        assert_eq!(
+            s.oracle_ratio,
+            s.oracle_voxels as f64 / s.voxels_total as f64
+        );
+        assert_eq!(s.known_voxels, s.known.free + s.known.occupied);
+        assert!(
+            s.known.free > s.known.occupied && s.known.occupied > 0,
+            "{s:?}"
+        );
+        let json = serde_json::to_value(&s).unwrap();
+        for key in ["oracle_voxels", "oracle_ratio", "known_voxels"] {
+            assert!(json[key].is_number(), "{key} in {json}");
+        }
+        assert_eq!(json["known"]["free"], s.known.free);
+        let oracle = format!("360 oracle:    {} voxels", s.oracle_voxels);
+        assert!(
+            format_summary(&s).contains(&oracle),
+            "{}",
+            format_summary(&s)
+        );
+        let table = format_comparison(&s, &s);
+        let line = format!(
+            "360 oracle / static {:.2}x, active / static 1.00x",
+            s.oracle_ratio
+        );
+        assert!(
+            table.contains(&line) && table.contains("known voxels"),
+            "{table}"
+        );
+        let pair = crate::sim::sweep::ComparedPair {
+            world: s.world.clone(),
+            seed: s.seed,
+            stat: s.clone(),
+            active: s.clone(),
+        };
+        let sweep = crate::sim::sweep::format_sweep(&[pair]);
+        let known = format!("{0} / {0}", s.known_voxels);
+        let columns = format!("{:>7}  {:>5.2}x", s.oracle_voxels, s.oracle_ratio);
+        assert!(
+            sweep.contains(&known) && sweep.contains(&columns),
+            "{sweep}"
+        );
     }
 }

@@ -26,9 +26,21 @@ impl ComparedPair {
     pub fn total_ratio(&self) -> f64 {
         ratio(self.active.voxels_total, self.stat.voxels_total)
     }
+
+    /// The 360-degree oracle along the static camera's path over the static camera's voxels:
+    /// the most that pointing the camera could have made of [`Self::total_ratio`] on that path.
+    pub fn oracle_ratio(&self) -> f64 {
+        ratio(self.stat.oracle_voxels, self.stat.voxels_total)
+    }
+
+    /// Active over static known voxels.
+    pub fn known_ratio(&self) -> f64 {
+        ratio(self.active.known_voxels, self.stat.known_voxels)
+    }
 }
 
-fn ratio(a: usize, b: usize) -> f64 {
+/// `a / b` for counts: infinite when only `b` is 0, 1 when both are.
+pub fn ratio(a: usize, b: usize) -> f64 {
     let (a, b) = (a as f64, b as f64);
     if b > 0.0 {
         a / b
@@ -60,19 +72,23 @@ pub fn parse_list(text: &str, what: &str) -> Result<Vec<String>, String> {
 pub fn format_sweep(pairs: &[ComparedPair]) -> String {
     let yes_no = |b: bool| if b { "yes" } else { "no" };
     let mut out = format!(
-        "{:<10} {:>5}  {:>11}  {:>10}  {:>17}  {:>7}  {:>17}  {:>7}\n",
+        "{:<10} {:>5}  {:>11}  {:>10}  {:>15}  {:>6}  {:>7}  {:>6}  {:>15}  {:>6}  {:>17}  {:>6}\n",
         "world",
         "seed",
         "goal s / a",
         "coll s / a",
         "voxels s / a",
-        "ratio",
+        "a / s",
+        "oracle",
+        "o / s",
         "fixation s / a",
-        "ratio"
+        "a / s",
+        "known s / a",
+        "a / s"
     );
     for p in pairs {
         out += &format!(
-            "{:<10} {:>5}  {:>11}  {:>10}  {:>17}  {:>6.2}x  {:>17}  {:>6.2}x\n",
+            "{:<10} {:>5}  {:>11}  {:>10}  {:>15}  {:>5.2}x  {:>7}  {:>5.2}x  {:>15}  {:>5.2}x  {:>17}  {:>5.2}x\n",
             p.world,
             p.seed,
             format!(
@@ -83,10 +99,16 @@ pub fn format_sweep(pairs: &[ComparedPair]) -> String {
             format!("{} / {}", p.stat.collisions, p.active.collisions),
             format!("{} / {}", p.stat.voxels_total, p.active.voxels_total),
             p.total_ratio(),
+            p.stat.oracle_voxels,
+            p.oracle_ratio(),
             format!("{} / {}", p.stat.fixation_voxels, p.active.fixation_voxels),
             p.fixation_ratio(),
+            format!("{} / {}", p.stat.known_voxels, p.active.known_voxels),
+            p.known_ratio(),
         );
     }
+    out += "(oracle: the 360-degree oracle along the static camera's path; o / s: it over the \
+            static camera's voxels)\n";
     let mut worlds: Vec<&str> = pairs.iter().map(|p| p.world.as_str()).collect();
     worlds.dedup();
     let mut groups: Vec<(String, Vec<&ComparedPair>)> = worlds
@@ -101,16 +123,21 @@ pub fn format_sweep(pairs: &[ComparedPair]) -> String {
     if worlds.len() > 1 {
         groups.push(("all".into(), pairs.iter().collect()));
     }
-    out += "\nmedian active/static ratios (pairs where active saw more fixation voxels)\n";
+    out += "\nmedian ratios (pairs where active saw more fixation voxels)\n";
     for (name, group) in groups {
-        let mut total: Vec<f64> = group.iter().map(|p| p.total_ratio()).collect();
-        let mut fixation: Vec<f64> = group.iter().map(|p| p.fixation_ratio()).collect();
+        let median_of = |figure: fn(&ComparedPair) -> f64| {
+            let mut values: Vec<f64> = group.iter().map(|p| figure(p)).collect();
+            median(&mut values).unwrap_or(f64::NAN)
+        };
+        let total = median_of(ComparedPair::total_ratio);
+        let oracle = median_of(ComparedPair::oracle_ratio);
+        let fixation = median_of(ComparedPair::fixation_ratio);
+        let known = median_of(ComparedPair::known_ratio);
         let wins = group.iter().filter(|p| p.fixation_ratio() > 1.0).count();
         out += &format!(
-            "{:<10} voxels {:>6.2}x  fixation voxels {:>6.2}x  ({wins} of {})\n",
-            name,
-            median(&mut total).unwrap_or(f64::NAN),
-            median(&mut fixation).unwrap_or(f64::NAN),
+            "{name:<10} voxels a / s {total:>5.2}x (oracle / s {oracle:>5.2}x)  \
+             fixation voxels a / s {fixation:>5.2}x  known voxels a / s {known:>5.2}x  \
+             ({wins} of {})\n",
             group.len()
         );
     }
