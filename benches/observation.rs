@@ -136,10 +136,10 @@ fn observation(c: &mut Criterion) {
         })
     });
 
-    let mut builder = ObservationBuilder::new(&config).unwrap();
-    let mut memoryless = PerceptionConfig::default();
-    memoryless.map.enabled = false;
-    let mut builder_without_map = ObservationBuilder::new(&memoryless).unwrap();
+    let mut with_map = PerceptionConfig::default();
+    with_map.map.enabled = true;
+    let mut builder = ObservationBuilder::new(&with_map).unwrap();
+    let mut builder_without_map = ObservationBuilder::new(&config).unwrap();
     let inputs = ObservationInputs {
         depth: depth_image,
         heatmap: Some(heatmap_ref),

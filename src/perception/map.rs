@@ -23,7 +23,9 @@ use crate::bus::{Checker, Validate};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MapConfig {
-    /// Off: the occupancy grid is rebuilt from each depth frame alone (memoryless).
+    /// Off (the default): the occupancy grid is rebuilt from each depth frame alone and the
+    /// active camera follows saliency only. On, the reactive navigator stalls at the office's
+    /// doors (the remembered jambs crowd its potential field; docs/simulator.md).
     pub enabled: bool,
     /// Voxel edge, metres.
     pub resolution_m: f32,
@@ -40,7 +42,7 @@ impl Default for MapConfig {
     /// 0.1 m voxels in a 16 x 16 x 6 m window (1.5 MB), every cell of the 96x54 depth frame.
     fn default() -> Self {
         Self {
-            enabled: true,
+            enabled: false,
             resolution_m: 0.1,
             extent_m: [16.0, 16.0, 6.0],
             no_return_free_m: 0.0,

@@ -329,7 +329,8 @@ impl TrainEnv {
         )?;
         config.perception.camera = camera_model(&intrinsics);
         // The committed learned policy was trained on each frame's own occupancy grid, and the
-        // map's ray casting would cost every env step: the env flies without it.
+        // map's ray casting would cost every env step: the env flies without it, whatever the
+        // sim config says.
         config.perception.map.enabled = false;
         let builder = observation_builder(&config.perception)?;
         let shaper = config
