@@ -135,7 +135,10 @@ impl SimConfig {
     /// Parses and validates a sim config, naming every unknown key, wrong type and
     /// out-of-range value at once (the runtime's config loader).
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        Ok(crate::config::from_toml(text, std::path::Path::new(origin))?)
+        Ok(crate::config::from_toml(
+            text,
+            std::path::Path::new(origin),
+        )?)
     }
 
     pub fn default_config() -> Result<Self> {
