@@ -164,11 +164,11 @@ impl VoxelMap {
 
     fn slot(&self, k: [i32; 3]) -> Option<usize> {
         let mut slot = 0usize;
-        for a in 0..3 {
-            if k[a] < self.origin[a] || k[a] >= self.origin[a] + self.dims[a] {
+        for ((&k, &lo), &dim) in k.iter().zip(&self.origin).zip(&self.dims) {
+            if k < lo || k >= lo + dim {
                 return None;
             }
-            slot = slot * self.dims[a] as usize + k[a].rem_euclid(self.dims[a]) as usize;
+            slot = slot * dim as usize + k.rem_euclid(dim) as usize;
         }
         Some(slot)
     }
@@ -204,13 +204,13 @@ impl VoxelMap {
     /// that leave it.
     pub fn recentre(&mut self, centre_ned: &Vector3<f32>) {
         let centre = self.index_of(centre_ned);
-        for axis in 0..3 {
+        for (axis, &middle) in centre.iter().enumerate() {
             let (dim, lo) = (self.dims[axis], self.origin[axis]);
-            let offset = centre[axis] - lo;
+            let offset = middle - lo;
             if offset >= dim / 4 && offset < dim - dim / 4 {
                 continue;
             }
-            let new_lo = centre[axis] - dim / 2;
+            let new_lo = middle - dim / 2;
             // World indices in the old window but not the new one: their slots are reused.
             let leaving = match new_lo > lo {
                 true => lo..(new_lo.min(lo + dim)),
