@@ -762,8 +762,8 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         .push(mission.vehicle.state().position);
     let summary = mission.feed.stats.summary();
     let mut oracle = mission.feed.oracle.look(&mission.world)?;
-    // What the camera saw, a camera looking everywhere saw too (the camera's pixels off its
-    // image centre may hit a far voxel that the faces' pixels pass by).
+    // What the camera saw, a camera looking everywhere saw too (the oracle's coarser pixels
+    // may pass by a far voxel that the camera's hit).
     oracle.merge(&mission.feed.stats.all);
     let oracle_voxels = oracle.len();
     let known = mission.feed.known.counts();

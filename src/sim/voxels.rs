@@ -267,12 +267,14 @@ impl VoxelStatistics {
 ///
 /// From the position of every frame the camera took, depth is rendered in four level views
 /// 90 degrees wide round the vertical (the level faces of a cube: 90 degrees high at their
-/// centres, 70 at their edges, where the camera has 58) with the camera's focal length and
-/// depth range, and counted by the full grid's rules (voxel size, floor and ceiling left out).
-/// Along the routes of the three named worlds, with 0.2 m voxels:
-/// - coarser views miss far voxels that the camera's pixels hit: views of 96 and 64 pixels a
-///   side found 89 % and 83 % of what views of 256 found along the warehouse's route, these
-///   (195 at the default resolution) 96 %;
+/// centres, 70 at their edges, where the camera has 58) with two thirds of the camera's focal
+/// length and its depth range, and counted by the full grid's rules (voxel size, floor and
+/// ceiling left out). Measured along the routes of corridor, office and warehouse (seed 1),
+/// 0.2 m voxels:
+/// - coarser views miss far voxels that finer pixels hit: views of 130 pixels a side (these,
+///   at the default resolution) found 99.9, 96.7 and 93.1 % of what views of 256 found; at the
+///   camera's own focal length (195) 99.9, 98.0 and 96.3 %, for 2.1 to 3.4 times the cost; of
+///   96 pixels 99.9, 95.3 and 90.3 %;
 /// - the cube's top and bottom faces, which would add the gimbal's full tilt, added 0.1 to
 ///   0.4 % for half again the cost: what lies steeply above or below the vehicle is seen at a
 ///   lower angle from farther along the path.
@@ -298,13 +300,15 @@ pub struct Oracle {
     pub include_floor_and_ceiling: bool,
 }
 
+/// The oracle's focal length over the camera's (see [`Oracle`]).
+pub const ORACLE_FOCAL_SHARE: f64 = 2.0 / 3.0;
+
 impl Oracle {
-    /// An oracle for the camera that `camera` renders: faces with its focal length (so as
-    /// many pixels a radian as its image centre; at least 8 and at most 1024 a side) and its
-    /// depth range.
+    /// An oracle for the camera that `camera` renders: views with [`ORACLE_FOCAL_SHARE`] of
+    /// its focal length (at least 8 and at most 1024 pixels a side) and its depth range.
     pub fn new(voxel_size: f64, camera: &Renderer) -> Result<Self, SimError> {
         VoxelGrid::new(voxel_size)?;
-        let focal = camera.intrinsics.fx.max(camera.intrinsics.fy);
+        let focal = camera.intrinsics.fx.max(camera.intrinsics.fy) * ORACLE_FOCAL_SHARE;
         let side = (2.0 * focal).ceil().clamp(8.0, 1024.0);
         let half = side / 2.0;
         // A focal length of half the side: 90 degrees across.
@@ -647,7 +651,13 @@ mod tests {
             .iter()
             .filter(|&(i, _)| seen.count(i) == 0)
             .collect();
-        assert!(missed.is_empty(), "the oracle missed {missed:?}");
+        // Its coarser pixels may pass by a corner voxel that a few of the camera's hit (the
+        // runner counts the camera's own voxels into the oracle for that).
+        assert!(
+            missed.len() * 200 <= forward.all.len(),
+            "the oracle missed {missed:?} of {}",
+            forward.all.len()
+        );
         assert!(
             seen.len() > forward.all.len() * 3 / 2,
             "{} against {}",
@@ -675,8 +685,8 @@ mod tests {
         let mut oracle = Oracle::new(0.2, &camera).unwrap();
         assert_eq!(
             oracle.face_px(),
-            195,
-            "the camera's focal length, 97.4 px, across 90 degrees"
+            130,
+            "two thirds of the camera's focal length, 97.4 px, across 90 degrees"
         );
         // Cells of half a voxel: 5.0 to 5.1 m, 5.1 to 5.2 m, then back in the first.
         for x in [5.01, 5.04, 5.09, 5.12, 5.05] {
