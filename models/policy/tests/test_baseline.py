@@ -11,7 +11,10 @@ def test_the_baseline_counts_whole_episodes() -> None:
     result = run(episodes=3, envs=2, threads=1, seed=20)
     assert result.episodes == 3
     assert 0.0 <= result.success_rate <= 1.0 and 0.0 <= result.crash_rate <= 1.0
-    assert result.success_rate + result.crash_rate <= 1.0
+    # Rates of whole episodes: whole counts out of 3. The env flies through collisions, so an
+    # episode may both touch something and reach the goal: the rates need not add up to 1.
+    for rate in (result.success_rate, result.crash_rate):
+        assert abs(rate * 3 - round(rate * 3)) < 1e-9
     assert result.steps_per_s > 0
 
 
