@@ -1116,10 +1116,7 @@ mod tests {
         };
         let sweep = crate::sim::sweep::format_sweep(&[pair]);
         let known = format!("{0} / {0}", s.known_voxels);
-        let columns = format!("{:>7}  {:>5.2}x", s.oracle_voxels, s.oracle_ratio);
-        assert!(
-            sweep.contains(&known) && sweep.contains(&columns),
-            "{sweep}"
-        );
+        let oracle = format!("{0} / {0}  {1:>5.2}x", s.oracle_voxels, s.oracle_ratio);
+        assert!(sweep.contains(&known) && sweep.contains(&oracle), "{sweep}");
     }
 }

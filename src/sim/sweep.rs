@@ -28,7 +28,9 @@ impl ComparedPair {
     }
 
     /// The 360-degree oracle along the static camera's path over the static camera's voxels:
-    /// the most that pointing the camera could have made of [`Self::total_ratio`] on that path.
+    /// the most that pointing the camera could have made of [`Self::total_ratio`] on that path
+    /// (an active flight on another path, one that gets through a door the static one stops
+    /// at, can pass it).
     pub fn oracle_ratio(&self) -> f64 {
         ratio(self.stat.oracle_voxels, self.stat.voxels_total)
     }
@@ -72,14 +74,14 @@ pub fn parse_list(text: &str, what: &str) -> Result<Vec<String>, String> {
 pub fn format_sweep(pairs: &[ComparedPair]) -> String {
     let yes_no = |b: bool| if b { "yes" } else { "no" };
     let mut out = format!(
-        "{:<10} {:>5}  {:>11}  {:>10}  {:>15}  {:>6}  {:>7}  {:>6}  {:>15}  {:>6}  {:>17}  {:>6}\n",
+        "{:<10} {:>5}  {:>11}  {:>10}  {:>15}  {:>6}  {:>15}  {:>6}  {:>15}  {:>6}  {:>17}  {:>6}\n",
         "world",
         "seed",
         "goal s / a",
         "coll s / a",
         "voxels s / a",
         "a / s",
-        "oracle",
+        "oracle s / a",
         "o / s",
         "fixation s / a",
         "a / s",
@@ -88,7 +90,7 @@ pub fn format_sweep(pairs: &[ComparedPair]) -> String {
     );
     for p in pairs {
         out += &format!(
-            "{:<10} {:>5}  {:>11}  {:>10}  {:>15}  {:>5.2}x  {:>7}  {:>5.2}x  {:>15}  {:>5.2}x  {:>17}  {:>5.2}x\n",
+            "{:<10} {:>5}  {:>11}  {:>10}  {:>15}  {:>5.2}x  {:>15}  {:>5.2}x  {:>15}  {:>5.2}x  {:>17}  {:>5.2}x\n",
             p.world,
             p.seed,
             format!(
@@ -99,7 +101,7 @@ pub fn format_sweep(pairs: &[ComparedPair]) -> String {
             format!("{} / {}", p.stat.collisions, p.active.collisions),
             format!("{} / {}", p.stat.voxels_total, p.active.voxels_total),
             p.total_ratio(),
-            p.stat.oracle_voxels,
+            format!("{} / {}", p.stat.oracle_voxels, p.active.oracle_voxels),
             p.oracle_ratio(),
             format!("{} / {}", p.stat.fixation_voxels, p.active.fixation_voxels),
             p.fixation_ratio(),
@@ -107,8 +109,9 @@ pub fn format_sweep(pairs: &[ComparedPair]) -> String {
             p.known_ratio(),
         );
     }
-    out += "(oracle: the 360-degree oracle along the static camera's path; o / s: it over the \
-            static camera's voxels)\n";
+    out += "oracle: the 360-degree oracle along each camera's path; o / s: the static path's \
+            over the static camera's voxels, the most that pointing the camera could gain on that \
+            path (an active flight that gets farther can pass it)\n";
     let mut worlds: Vec<&str> = pairs.iter().map(|p| p.world.as_str()).collect();
     worlds.dedup();
     let mut groups: Vec<(String, Vec<&ComparedPair>)> = worlds
