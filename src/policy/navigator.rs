@@ -102,6 +102,27 @@ impl PotentialField {
             }
             velocity -= toward * (approach - cap);
         }
+        // Contact guard: no approach at all to what lies within the safety radius, whatever
+        // its bearing. The braking cone looks ahead only, and a vehicle cutting a door's corner
+        // meets the jamb beside it (in the office, with the map on, one stayed pressed there).
+        for _ in 0..BRAKING_PASSES {
+            let mut pushed = false;
+            for cell in grid.occupied_cells() {
+                let distance = cell.norm();
+                if distance >= c.safety_radius_m || distance < 1e-6 {
+                    continue;
+                }
+                let toward = cell / distance;
+                let approach = velocity.dot(&toward);
+                if approach > 0.0 {
+                    velocity -= toward * approach;
+                    pushed = true;
+                }
+            }
+            if !pushed {
+                break;
+            }
+        }
         let speed = velocity.norm();
         if speed > c.cruise_speed_m_s {
             velocity * (c.cruise_speed_m_s / speed)

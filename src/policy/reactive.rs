@@ -404,6 +404,19 @@ mod tests {
     }
 
     #[test]
+    fn a_jamb_beside_the_vehicle_is_never_approached() {
+        // A long wall 1.2 m to the left centres the vehicle rightward (beside the path, it
+        // pushes sideways), toward a jamb 0.4 m to its right and level with it: outside the
+        // braking cone ahead, inside the safety radius. The vehicle goes on, not into it.
+        let mut obs = observation([3.0, 0.5, 0.0], 0.0);
+        add_wall(&mut obs, [-2.0, -1.2], [2.0, -1.2]);
+        add_wall(&mut obs, [-0.2, 0.4], [0.0, 0.4]);
+        let velocity = policy(CameraMode::Static).act(&obs).velocity_m_s;
+        assert!(velocity.y <= 1e-6, "toward the jamb: {velocity:?}");
+        assert!(velocity.x > 0.3, "stalled: {velocity:?}");
+    }
+
+    #[test]
     fn obstacles_behind_do_not_slow_the_vehicle() {
         let mut obs = observation([10.0, 0.0, 0.0], 0.0);
         add_wall(&mut obs, [-1.5, -3.0], [-1.5, 3.0]);
