@@ -11,7 +11,7 @@
 //! ([`VoxelMap::cut_occupancy`]), through [`VoxelMap::unknown_along`] (is the way ahead known?)
 //! and through the gaze controller's volumetric gain ([`VoxelMap::unknown_in_view`]).
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::camera_model::{PinholeIntrinsics, RayTable};
@@ -361,6 +361,43 @@ impl VoxelMap {
         unknown
     }
 
+    /// The occupied voxels whose centres lie within `radius_m` of `centre_ned` horizontally
+    /// and `half_height_m` vertically, as horizontal (north, east) offsets from it, metres: what
+    /// a vehicle there could touch, at the map's resolution rather than the occupancy grid's.
+    pub fn occupied_near(
+        &self,
+        centre_ned: &Vector3<f32>,
+        radius_m: f32,
+        half_height_m: f32,
+    ) -> Vec<Vector2<f32>> {
+        let r = self.config.resolution_m;
+        let reach = Vector3::new(radius_m, radius_m, half_height_m);
+        let (lo, hi) = (
+            self.index_of(&(centre_ned - reach)),
+            self.index_of(&(centre_ned + reach)),
+        );
+        let mut near = Vec::new();
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                let offset = Vector2::new(
+                    (x as f32 + 0.5) * r - centre_ned.x,
+                    (y as f32 + 0.5) * r - centre_ned.y,
+                );
+                if offset.norm() > radius_m {
+                    continue;
+                }
+                let occupied = (lo[2]..=hi[2]).any(|z| {
+                    ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m
+                        && self.state([x, y, z]) == VoxelState::Occupied
+                });
+                if occupied {
+                    near.push(offset);
+                }
+            }
+        }
+        near
+    }
+
     /// Cuts the 2-D occupancy grid from the map: a grid cell is occupied when a voxel in it,
     /// within the height band `[low, high]` (metres up from the vehicle), is occupied. The grid
     /// is in the yaw-only vehicle frame of a vehicle at `position_ned` heading `yaw_rad`; cells
@@ -623,6 +660,30 @@ mod tests {
             &mut high,
         );
         assert!(high.nearest_obstacle().is_none());
+    }
+
+    #[test]
+    fn occupied_voxels_near_the_vehicle_are_listed_at_the_map_s_resolution() {
+        let mut map = map();
+        map.integrate(&wall(3.0), &looking_north(Vector3::new(0.05, 0.05, -1.05)))
+            .unwrap();
+        // The wall's face is at 3.0 m north; 0.4 m short of it, the wall is within 0.5 m.
+        let near = map.occupied_near(&Vector3::new(2.6, 0.05, -1.05), 0.5, 0.5);
+        assert!(!near.is_empty());
+        for offset in &near {
+            assert!(offset.norm() <= 0.5, "{offset:?}");
+            assert!(
+                offset.x > 0.35 && offset.x < 0.5,
+                "north of the vehicle: {offset:?}"
+            );
+        }
+        // 0.7 m short of it, or 3 m above it, nothing is.
+        assert!(map
+            .occupied_near(&Vector3::new(2.3, 0.05, -1.05), 0.5, 0.5)
+            .is_empty());
+        assert!(map
+            .occupied_near(&Vector3::new(2.6, 0.05, -4.05), 0.5, 0.5)
+            .is_empty());
     }
 
     #[test]

@@ -26,6 +26,10 @@ pub trait Navigator {
 /// Braking passes per step (see `horizontal_velocity`).
 const BRAKING_PASSES: usize = 3;
 
+/// Obstacles this far above or below the vehicle's centre can touch it (the occupancy grid's
+/// default height band).
+const CONTACT_HALF_HEIGHT_M: f32 = 0.5;
+
 /// Head-on, one side must carry this much less obstacle weight (relative) to be "freer".
 const SIDE_MARGIN: f32 = 0.2;
 
@@ -59,6 +63,7 @@ impl PotentialField {
         to_goal: Vector2<f32>,
         arrived: bool,
         grid: &OccupancyGrid,
+        contacts: &[Vector2<f32>],
     ) -> Vector2<f32> {
         let c = self.config;
         let distance = to_goal.norm();
@@ -107,12 +112,12 @@ impl PotentialField {
         // meets the jamb beside it (in the office, with the map on, one stayed pressed there).
         for _ in 0..BRAKING_PASSES {
             let mut pushed = false;
-            for cell in grid.occupied_cells() {
-                let distance = cell.norm();
-                if distance >= c.safety_radius_m || distance < 1e-6 {
+            for &point in contacts {
+                let distance = point.norm();
+                if distance < 1e-6 {
                     continue;
                 }
-                let toward = cell / distance;
+                let toward = point / distance;
                 let approach = velocity.dot(&toward);
                 if approach > 0.0 {
                     velocity -= toward * approach;
@@ -235,8 +240,13 @@ impl Navigator for PotentialField {
         let c = self.config;
         let to_goal = obs.goal_in_vehicle_frame();
         let arrived = to_goal.norm() <= c.arrival_radius_m;
-        let horizontal =
-            self.horizontal_velocity(Vector2::new(to_goal.x, to_goal.y), arrived, &obs.occupancy);
+        let contacts = contact_points(obs, c.safety_radius_m);
+        let horizontal = self.horizontal_velocity(
+            Vector2::new(to_goal.x, to_goal.y),
+            arrived,
+            &obs.occupancy,
+            &contacts,
+        );
         let vertical = if arrived {
             0.0
         } else {
@@ -253,5 +263,26 @@ impl Navigator for PotentialField {
             velocity_m_s: Vector3::new(horizontal.x, horizontal.y, vertical),
             yaw_rate_rad_s: yaw_rate,
         }
+    }
+}
+
+/// What lies within `radius_m` of the vehicle (yaw-only vehicle frame): the map's occupied
+/// voxels where there is a map (0.1 m: a 0.25 m grid cell's centre may lie a cell's half
+/// diagonal from the surface, too coarse to both pass a door and keep off its jambs), else the
+/// grid's occupied cells.
+fn contact_points(obs: &Observation, radius_m: f32) -> Vec<Vector2<f32>> {
+    match &obs.map {
+        Some(map) => {
+            let (sin, cos) = obs.state.yaw_rad.sin_cos();
+            map.occupied_near(&obs.state.position_ned_m, radius_m, CONTACT_HALF_HEIGHT_M)
+                .into_iter()
+                .map(|ne| Vector2::new(cos * ne.x + sin * ne.y, -sin * ne.x + cos * ne.y))
+                .collect()
+        }
+        None => obs
+            .occupancy
+            .occupied_cells()
+            .filter(|cell| cell.norm() < radius_m)
+            .collect(),
     }
 }

@@ -417,6 +417,41 @@ mod tests {
     }
 
     #[test]
+    fn with_a_map_the_contact_guard_keeps_off_what_the_map_holds_out_of_view() {
+        use crate::perception::{MapConfig, VoxelMap};
+        use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+        // A wall seen earlier by a camera looking north: its face 0.45 m north of the vehicle,
+        // which now faces east with the wall on its left and nothing in its grid. The goal is
+        // ahead and to the left: the vehicle goes ahead, not into the wall.
+        let z = -1.05;
+        let mut map = VoxelMap::new(MapConfig::default(), &CAMERA).unwrap();
+        let optical_to_ned = Rotation3::from_matrix_unchecked(Matrix3::new(
+            0.0, 0.0, 1.0, //
+            1.0, 0.0, 0.0, //
+            0.0, 1.0, 0.0,
+        ));
+        let pose = Isometry3::from_parts(
+            Translation3::new(-2.55, 0.05, z),
+            UnitQuaternion::from_rotation_matrix(&optical_to_ned),
+        );
+        let mut wall = DepthFrame::new(96, 54, 0.4, 8.0);
+        wall.metres.fill(3.0);
+        wall.hit.fill(true);
+        map.integrate(&wall, &pose).unwrap();
+        let mut obs = observation([2.0, 3.0, z], FRAC_PI_2);
+        obs.state.position_ned_m = Vector3::new(0.0, 0.0, z);
+        let blind = policy(CameraMode::Static).act(&obs).velocity_m_s;
+        assert!(
+            blind.y < -0.1,
+            "without the map it heads for the wall: {blind:?}"
+        );
+        obs.map = Some(map);
+        let velocity = policy(CameraMode::Static).act(&obs).velocity_m_s;
+        assert!(velocity.y >= -1e-6, "toward the wall: {velocity:?}");
+        assert!(velocity.x > 0.5, "stalled: {velocity:?}");
+    }
+
+    #[test]
     fn obstacles_behind_do_not_slow_the_vehicle() {
         let mut obs = observation([10.0, 0.0, 0.0], 0.0);
         add_wall(&mut obs, [-1.5, -3.0], [-1.5, 3.0]);
