@@ -17,6 +17,12 @@ use crate::perception::{CameraAngles, VoxelMap};
 pub trait GazeController {
     fn aim(&mut self, obs: &Observation) -> CameraAngles;
 
+    /// How far from facing the goal the last aim wants the body turned (radians, positive
+    /// right) so that a look beyond the gimbal's yaw range can be had; 0 by default.
+    fn heading_offset_rad(&self) -> f32 {
+        0.0
+    }
+
     /// Forgets any state carried between steps.
     fn reset(&mut self) {}
 }
@@ -42,6 +48,8 @@ pub struct ActiveGaze {
     /// it is given up. Saccades are ballistic: the heatmaps of a camera in motion do not
     /// redirect them.
     saccade: Option<(CameraAngles, u32)>,
+    /// The body turn the last exploring aim asked for (see [`GazeController::heading_offset_rad`]).
+    heading_offset_rad: f32,
 }
 
 impl GazeController for ActiveGaze {
@@ -49,9 +57,14 @@ impl GazeController for ActiveGaze {
         self.aim_camera(obs)
     }
 
+    fn heading_offset_rad(&self) -> f32 {
+        self.heading_offset_rad
+    }
+
     fn reset(&mut self) {
         self.recent_aims.clear();
         self.saccade = None;
+        self.heading_offset_rad = 0.0;
     }
 }
 
@@ -63,6 +76,7 @@ impl ActiveGaze {
             limits,
             recent_aims: VecDeque::new(),
             saccade: None,
+            heading_offset_rad: 0.0,
         }
     }
 
@@ -106,6 +120,7 @@ impl ActiveGaze {
     /// would look at nothing new (see the module docs); the current angles when the heatmap is
     /// empty.
     fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
+        self.heading_offset_rad = 0.0;
         if self.config.exploration_gain > 0.0 {
             if let Some(map) = obs.map.as_ref() {
                 return self.aim_exploring(obs, map);
@@ -223,11 +238,17 @@ impl ActiveGaze {
             self.limits.camera_yaw_limit_deg.to_radians(),
             self.limits.camera_pitch_limit_deg.to_radians(),
         );
+        // Beyond the gimbal's range, the body turns the rest of the way (up to the offset).
+        let max_offset = c.max_heading_offset_deg.to_radians();
+        let (reach, yaw_steps) = (
+            yaw_limit + max_offset,
+            gain_yaw_steps(yaw_limit, max_offset),
+        );
         let mut best = (f32::NEG_INFINITY, current);
-        for i in 0..=GAIN_YAW_STEPS {
+        for i in 0..=yaw_steps {
             for j in 0..=GAIN_PITCH_STEPS {
                 let aim = CameraAngles {
-                    yaw_rad: -yaw_limit + 2.0 * yaw_limit * i as f32 / GAIN_YAW_STEPS as f32,
+                    yaw_rad: -reach + 2.0 * reach * i as f32 / yaw_steps as f32,
                     pitch_rad: -pitch_limit
                         + 2.0 * pitch_limit * j as f32 / GAIN_PITCH_STEPS as f32,
                 };
@@ -251,9 +272,14 @@ impl ActiveGaze {
                 }
             }
         }
-        let aim = best.1;
-        self.remember_aim(world_axis(aim, yaw));
-        aim
+        let wanted = best.1;
+        self.remember_aim(world_axis(wanted, yaw));
+        // Facing the goal, how far past the gimbal's reach the wanted look lies.
+        let goal = obs.goal_in_vehicle_frame();
+        let off_goal = wanted.yaw_rad - goal.y.atan2(goal.x);
+        self.heading_offset_rad =
+            (off_goal - off_goal.clamp(-yaw_limit, yaw_limit)).clamp(-max_offset, max_offset);
+        self.limits.clamp_camera(wanted).0
     }
 
     /// Launches an exploratory saccade to the least attended aim.
@@ -330,9 +356,20 @@ fn sparse_view(obs: &Observation) -> [Vector3<f32>; GAIN_RAYS_U * GAIN_RAYS_V] {
 /// Below this horizontal speed the vehicle counts as hovering (its heading is the goal's).
 const HOVER_SPEED_M_S: f32 = 0.3;
 
-/// Candidate aims of the exploring gaze: a grid over the gimbal's range (+1 on each axis).
+/// Candidate aims of the exploring gaze: a grid over the gimbal's range (+1 on each axis),
+/// widened in yaw by the body's turn at the same spacing.
 const GAIN_YAW_STEPS: usize = 8;
 const GAIN_PITCH_STEPS: usize = 4;
+
+/// Yaw steps over the gimbal's range widened by `max_offset` on each side (radians), spaced
+/// as [`GAIN_YAW_STEPS`] space the gimbal's range alone.
+fn gain_yaw_steps(yaw_limit: f32, max_offset: f32) -> usize {
+    if yaw_limit <= 0.0 {
+        return GAIN_YAW_STEPS;
+    }
+    let widened = (yaw_limit + max_offset) / yaw_limit * GAIN_YAW_STEPS as f32;
+    (widened.round() as usize).max(GAIN_YAW_STEPS)
+}
 
 /// Rays per candidate view (across x down) and how far each counts unknown voxels: the depth
 /// camera's useful range.

@@ -6,6 +6,7 @@ use nalgebra::{Vector2, Vector3};
 
 use super::observation::Observation;
 use super::reactive::ReactiveConfig;
+use crate::perception::frames::wrap_angle;
 use crate::perception::OccupancyGrid;
 
 /// The vehicle's part of an action, in the yaw-only vehicle frame.
@@ -17,7 +18,9 @@ pub struct Motion {
 
 /// Turns an observation into body velocity and yaw rate.
 pub trait Navigator {
-    fn navigate(&mut self, obs: &Observation) -> Motion;
+    /// `heading_offset_rad`: how far from facing the goal the gaze wants the body (positive
+    /// right); the velocity does not depend on it.
+    fn navigate(&mut self, obs: &Observation, heading_offset_rad: f32) -> Motion;
 
     /// Forgets any state carried between steps.
     fn reset(&mut self) {}
@@ -236,7 +239,7 @@ impl Navigator for PotentialField {
         self.passing_side = None;
     }
 
-    fn navigate(&mut self, obs: &Observation) -> Motion {
+    fn navigate(&mut self, obs: &Observation, heading_offset_rad: f32) -> Motion {
         let c = self.config;
         let to_goal = obs.goal_in_vehicle_frame();
         let arrived = to_goal.norm() <= c.arrival_radius_m;
@@ -255,7 +258,7 @@ impl Navigator for PotentialField {
         };
         let goal_far_enough_to_face = to_goal.x.hypot(to_goal.y) > c.arrival_radius_m;
         let yaw_rate = if goal_far_enough_to_face {
-            c.yaw_gain_per_s * to_goal.y.atan2(to_goal.x)
+            c.yaw_gain_per_s * wrap_angle(to_goal.y.atan2(to_goal.x) + heading_offset_rad)
         } else {
             0.0
         };

@@ -13,7 +13,9 @@
 //! - braking: the speed of approach to the nearest obstacle in the direction of travel is capped,
 //!   falling to 0 at the stop distance, so the vehicle never drives into what it sees while it
 //!   may still slide along it;
-//! - yaw toward the goal; the camera at the heatmap's weighted centre (active) or forward (static).
+//! - yaw toward the goal (with the map and `max_heading_offset_deg`, up to that far off it when
+//!   the exploring gaze wants to look beyond the gimbal's reach); the camera at the heatmap's
+//!   weighted centre (active) or forward (static).
 //!   The active camera keeps an inhibition of return in the world frame, as human gaze does:
 //!   heatmap cells whose world direction lies near one of the last aims are discounted, so the
 //!   camera moves on to salient regions it has not looked at instead of tracking one object.
@@ -94,6 +96,10 @@ pub struct ReactiveConfig {
     /// When more than this share of the voxels on the way ahead (to `slow_down_distance_m`)
     /// is unknown, the camera looks where the vehicle goes before anything else.
     pub unknown_ahead_fraction: f32,
+    /// The exploring gaze may turn the body this far from facing the goal (degrees) to look
+    /// beyond the gimbal's yaw range; the vehicle flies the same path, sideways. 0: the body
+    /// always faces the goal.
+    pub max_heading_offset_deg: f32,
 }
 
 impl Default for ReactiveConfig {
@@ -121,6 +127,7 @@ impl Default for ReactiveConfig {
             fixation_attraction: 0.2,
             turn_cost: 0.03,
             unknown_ahead_fraction: 0.3,
+            max_heading_offset_deg: 0.0,
         }
     }
 }
@@ -182,6 +189,12 @@ impl Validate for ReactiveConfig {
         check.range("fixation_attraction", self.fixation_attraction, 0.0, 100.0);
         check.range("turn_cost", self.turn_cost, 0.0, 100.0);
         check.range(
+            "max_heading_offset_deg",
+            self.max_heading_offset_deg,
+            0.0,
+            135.0,
+        );
+        check.range(
             "unknown_ahead_fraction",
             self.unknown_ahead_fraction,
             0.0,
@@ -227,11 +240,13 @@ impl Policy for SplitPolicy {
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
-        let motion = self.navigator.navigate(obs);
+        // The gaze first: it may ask the body to turn so that it can look where it wants.
+        let camera = self.gaze.aim(obs);
+        let motion = self.navigator.navigate(obs, self.gaze.heading_offset_rad());
         Action {
             velocity_m_s: motion.velocity_m_s,
             yaw_rate_rad_s: motion.yaw_rate_rad_s,
-            camera: self.gaze.aim(obs),
+            camera,
         }
     }
 }
@@ -243,7 +258,7 @@ mod tests {
     use crate::perception::{CameraAngles, OccupancyGrid};
     use crate::policy::observation::RobotState;
     use nalgebra::Vector3;
-    use std::f32::consts::FRAC_PI_2;
+    use std::f32::consts::{FRAC_PI_2, FRAC_PI_4};
 
     const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
         width: 96,
@@ -668,6 +683,37 @@ mod tests {
         let obs = exploring(map_seen_towards(&[0.0, FRAC_PI_2]), [1.0, 0.0, 0.0]);
         let aim = policy(CameraMode::Active).act(&obs).camera;
         assert!(aim.yaw_rad < -0.5, "{aim:?}");
+    }
+
+    #[test]
+    fn the_exploring_gaze_turns_the_body_to_look_beyond_the_gimbal_s_reach() {
+        // Seen: ahead, both sides at 45 degrees and the left; unseen: the right, beyond the
+        // gimbal's 45 degrees (a wall 3 m away fills a 90-degree view).
+        let seen = [0.0, -FRAC_PI_4, FRAC_PI_4, -FRAC_PI_2];
+        let turning = |offset_deg: f32| {
+            let config = ReactiveConfig {
+                max_heading_offset_deg: offset_deg,
+                ..ReactiveConfig::default()
+            };
+            let limits = ActionLimits {
+                camera_yaw_limit_deg: 45.0,
+                ..ActionLimits::default()
+            };
+            let mut policy = SplitPolicy::reactive(config, limits, CameraMode::Active).unwrap();
+            policy.act(&exploring(map_seen_towards(&seen), [1.0, 0.0, 0.0]))
+        };
+        // Facing the goal (north), the body holds its heading: the gimbal is all it has.
+        let facing = turning(0.0);
+        assert!(facing.yaw_rate_rad_s.abs() < 1e-6, "{facing:?}");
+        // Allowed to turn, the body yaws right with the camera at the right limit.
+        let turned = turning(90.0);
+        assert!(turned.yaw_rate_rad_s > 0.2, "{turned:?}");
+        assert!(
+            (turned.camera.yaw_rad - FRAC_PI_4).abs() < 1e-4,
+            "{turned:?}"
+        );
+        // The velocity still points at the goal.
+        assert!(turned.velocity_m_s.x > 0.9 && turned.velocity_m_s.y.abs() < 1e-4);
     }
 
     #[test]
