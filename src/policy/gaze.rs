@@ -10,7 +10,9 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use super::action::ActionLimits;
 use super::observation::Observation;
 use super::reactive::ReactiveConfig;
-use crate::perception::frames::{gimbal_rotation, optical_to_gimbal, vehicle_to_local_ned};
+use crate::perception::frames::{
+    gimbal_rotation, optical_to_gimbal, vehicle_to_local_ned, wrap_angle,
+};
 use crate::perception::{CameraAngles, VoxelMap};
 
 /// Turns an observation into camera angles (vehicle frame).
@@ -244,11 +246,16 @@ impl ActiveGaze {
             yaw_limit + max_offset,
             gain_yaw_steps(yaw_limit, max_offset),
         );
+        // Looks around the goal's bearing when the body may turn, so that it turns at most
+        // `max_offset` off the goal and never keeps facing backwards; else around the body.
+        let goal = obs.goal_in_vehicle_frame();
+        let goal_bearing = goal.y.atan2(goal.x);
+        let centre = if max_offset > 0.0 { goal_bearing } else { 0.0 };
         let mut best = (f32::NEG_INFINITY, current);
         for i in 0..=yaw_steps {
             for j in 0..=GAIN_PITCH_STEPS {
                 let aim = CameraAngles {
-                    yaw_rad: -reach + 2.0 * reach * i as f32 / yaw_steps as f32,
+                    yaw_rad: centre - reach + 2.0 * reach * i as f32 / yaw_steps as f32,
                     pitch_rad: -pitch_limit
                         + 2.0 * pitch_limit * j as f32 / GAIN_PITCH_STEPS as f32,
                 };
@@ -275,8 +282,7 @@ impl ActiveGaze {
         let wanted = best.1;
         self.remember_aim(world_axis(wanted, yaw));
         // Facing the goal, how far past the gimbal's reach the wanted look lies.
-        let goal = obs.goal_in_vehicle_frame();
-        let off_goal = wanted.yaw_rad - goal.y.atan2(goal.x);
+        let off_goal = wrap_angle(wanted.yaw_rad - goal_bearing);
         self.heading_offset_rad =
             (off_goal - off_goal.clamp(-yaw_limit, yaw_limit)).clamp(-max_offset, max_offset);
         self.limits.clamp_camera(wanted).0
