@@ -38,6 +38,7 @@ pub mod runner;
 pub mod servos;
 pub mod sil;
 pub mod soak;
+pub mod strip;
 pub mod sweep;
 pub mod texture;
 pub mod topdown;

@@ -36,6 +36,7 @@ use super::render::{CameraPose, GimbalMount, Intrinsics, RenderSettings, Rendere
 use super::route::Route;
 use super::servos::{ServoMotion, ServoParams};
 use super::soak::{RssSampler, SoakFigures, SoakReport};
+use super::strip::EvenSample;
 use super::sweep::ratio;
 use super::topdown::{save_topdown, TopDownLayers};
 use super::vehicle::{Vehicle, VehicleParams, VelocitySetpoint};
@@ -497,7 +498,8 @@ pub struct Mission {
     returning: bool,
     rss: RssSampler,
     recording: Recording,
-    strip_every: u64,
+    /// The strip's frames, spread over the flight however long it turns out.
+    strip: EvenSample<RgbImage>,
     out_dir: Option<PathBuf>,
     record: Option<PathBuf>,
     live: Option<String>,
@@ -580,8 +582,7 @@ impl Mission {
             returning: false,
             rss: RssSampler::default(),
             recording: Recording::default(),
-            strip_every: (max_mission_steps / steps_per_tick / u64::from(s.strip_frames.max(1)))
-                .max(1),
+            strip: EvenSample::new(s.strip_frames as usize),
             out_dir: options.out_dir.clone(),
             record: options.record.clone(),
             live: options.live.clone(),
@@ -691,13 +692,10 @@ impl Mission {
         tick: u64,
     ) -> Result<()> {
         self.feed.attended(seq, heatmap)?;
-        if self.out_dir.is_some()
-            && self.recording.strip.len() < self.settings.strip_frames as usize
-            && tick.is_multiple_of(self.strip_every)
-        {
-            self.recording
-                .strip
-                .push(strip_row(frame, fixations, heatmap, self.heatmap_size));
+        if self.out_dir.is_some() {
+            let size = self.heatmap_size;
+            self.strip
+                .offer(tick, || strip_row(frame, fixations, heatmap, size));
         }
         Ok(())
     }
@@ -760,6 +758,7 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         .recording
         .trajectory
         .push(mission.vehicle.state().position);
+    mission.recording.strip = std::mem::replace(&mut mission.strip, EvenSample::new(0)).finish();
     let summary = mission.feed.stats.summary();
     let mut oracle = mission.feed.oracle.look(&mission.world)?;
     // What the camera saw, a camera looking everywhere saw too (the oracle's coarser pixels
