@@ -6,7 +6,7 @@ use nalgebra::{Vector2, Vector3};
 
 use super::observation::Observation;
 use super::reactive::ReactiveConfig;
-use crate::perception::frames::wrap_angle;
+use crate::perception::frames::{vehicle_to_local_ned, wrap_angle};
 use crate::perception::OccupancyGrid;
 
 /// The vehicle's part of an action, in the yaw-only vehicle frame.
@@ -276,10 +276,10 @@ impl Navigator for PotentialField {
 fn contact_points(obs: &Observation, radius_m: f32) -> Vec<Vector2<f32>> {
     match &obs.map {
         Some(map) => {
-            let (sin, cos) = obs.state.yaw_rad.sin_cos();
+            let world_to_vehicle = vehicle_to_local_ned(obs.state.yaw_rad).inverse();
             map.occupied_near(&obs.state.position_ned_m, radius_m, CONTACT_HALF_HEIGHT_M)
                 .into_iter()
-                .map(|ne| Vector2::new(cos * ne.x + sin * ne.y, -sin * ne.x + cos * ne.y))
+                .map(|ne| (world_to_vehicle * Vector3::new(ne.x, ne.y, 0.0)).xy())
                 .collect()
         }
         None => obs

@@ -321,7 +321,8 @@ pub struct SimSummary {
 struct Recording {
     trajectory: Vec<Vector3<f64>>,
     headings: Vec<(Vector3<f64>, f64)>,
-    strip: Vec<RgbImage>,
+    /// The strip's frames, spread over the flight however long it turns out.
+    strip: EvenSample<RgbImage>,
 }
 
 /// The runtime's own config for a flight against the simulator: the sim file's runtime
@@ -498,8 +499,6 @@ pub struct Mission {
     returning: bool,
     rss: RssSampler,
     recording: Recording,
-    /// The strip's frames, spread over the flight however long it turns out.
-    strip: EvenSample<RgbImage>,
     out_dir: Option<PathBuf>,
     record: Option<PathBuf>,
     live: Option<String>,
@@ -581,8 +580,10 @@ impl Mission {
             laps: 0,
             returning: false,
             rss: RssSampler::default(),
-            recording: Recording::default(),
-            strip: EvenSample::new(s.strip_frames as usize),
+            recording: Recording {
+                strip: EvenSample::new(s.strip_frames as usize),
+                ..Recording::default()
+            },
             out_dir: options.out_dir.clone(),
             record: options.record.clone(),
             live: options.live.clone(),
@@ -694,7 +695,8 @@ impl Mission {
         self.feed.attended(seq, heatmap)?;
         if self.out_dir.is_some() {
             let size = self.heatmap_size;
-            self.strip
+            self.recording
+                .strip
                 .offer(tick, || strip_row(frame, fixations, heatmap, size));
         }
         Ok(())
@@ -758,7 +760,6 @@ pub fn fly(config: &SimConfig, options: &RunOptions) -> Result<SimSummary> {
         .recording
         .trajectory
         .push(mission.vehicle.state().position);
-    mission.recording.strip = std::mem::replace(&mut mission.strip, EvenSample::new(0)).finish();
     let summary = mission.feed.stats.summary();
     let mut oracle = mission.feed.oracle.look(&mission.world)?;
     // What the camera saw, a camera looking everywhere saw too (the oracle's coarser pixels
@@ -902,11 +903,12 @@ fn write_outputs(
         },
         20.0,
     )?;
-    if let Some(first) = recording.strip.first() {
+    let rows: Vec<&RgbImage> = recording.strip.picked().collect();
+    if let Some(first) = rows.first() {
         let (w, h) = first.dimensions();
-        let mut strip = RgbImage::new(w, h * recording.strip.len() as u32);
-        for (i, row) in recording.strip.iter().enumerate() {
-            image::imageops::replace(&mut strip, row, 0, i64::from(h) * i as i64);
+        let mut strip = RgbImage::new(w, h * rows.len() as u32);
+        for (i, row) in rows.iter().enumerate() {
+            image::imageops::replace(&mut strip, *row, 0, i64::from(h) * i as i64);
         }
         let path = dir.join(format!("frames-{tag}.png"));
         strip

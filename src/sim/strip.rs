@@ -38,22 +38,23 @@ impl<T> EvenSample<T> {
         }
     }
 
-    /// The `wanted` items (fewer if fewer were offered), evenly spaced, first and last kept.
-    pub fn finish(self) -> Vec<T> {
-        let n = self.kept.len();
-        if n <= self.wanted {
-            return self.kept;
-        }
-        let picks: Vec<usize> = match self.wanted {
+    /// The `wanted` items (fewer if fewer were offered), evenly spaced, the first and the last
+    /// kept among them.
+    pub fn picked(&self) -> impl Iterator<Item = &T> + '_ {
+        let (n, wanted) = (self.kept.len(), self.wanted);
+        let picks: Vec<usize> = match wanted {
+            _ if n <= wanted => (0..n).collect(),
             1 => vec![0],
             w => (0..w).map(|i| i * (n - 1) / (w - 1)).collect(),
         };
-        self.kept
-            .into_iter()
-            .enumerate()
-            .filter(|(i, _)| picks.contains(i))
-            .map(|(_, item)| item)
-            .collect()
+        picks.into_iter().map(move |i| &self.kept[i])
+    }
+}
+
+impl<T> Default for EvenSample<T> {
+    /// Keeps nothing.
+    fn default() -> Self {
+        Self::new(0)
     }
 }
 
@@ -66,7 +67,7 @@ mod tests {
         for i in 0..offered {
             s.offer(i, || i);
         }
-        s.finish()
+        s.picked().copied().collect()
     }
 
     #[test]
