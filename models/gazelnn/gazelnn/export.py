@@ -21,6 +21,7 @@ import onnxruntime as ort
 import torch
 
 from . import RECIPE_VERSION
+from .fold import fold_model
 from .model import (
     DEFAULT_BACKBONE,
     DEFAULT_INPUT,
@@ -90,18 +91,23 @@ def export_graphs(model: GazeLNN, out: Path, meta: dict) -> None:
         feats, frame = ExportEncoder(model)(image)
     step_inputs = (feats, frame, centre_map(1), torch.zeros(1, HIDDEN), torch.ones(1, 1))
     # PRESERVE keeps BatchNorm as its own op, so initialisers keep the PyTorch names that
-    # warm starts match on; tract folds it into the convolution when it optimises the plan.
+    # warm starts match on; gazelnn.fold then folds it into its convolution under those names.
     common = dict(opset_version=OPSET, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE)
-    # No constant folding here: it would fold the coordinates' product into one vector and drop
-    # w_coords, which warm starts need. tract and onnxruntime fold it when they load the graph.
+    # No constant folding in torch: it would fold the coordinates' product into one vector and
+    # drop w_coords, which warm starts need. gazelnn.fold folds everything but parameters.
     torch.onnx.export(ExportEncoder(model), (image,), str(out / "encoder.onnx"),
                       input_names=["image"], output_names=["features", "frame"],
                       do_constant_folding=False, **common)
     torch.onnx.export(ExportStep(model.step), step_inputs, str(out / "step.onnx"),
                       input_names=["features", "frame", "prev_map", "hidden", "dt"],
                       output_names=["map", "hidden_out"], **common)
-    add_metadata(out / "encoder.onnx", metadata("encoder", model, meta))
-    add_metadata(out / "step.onnx", metadata("step", model, meta))
+    for role in ("encoder", "step"):
+        path = out / f"{role}.onnx"
+        graph = onnx.load(str(path))
+        folded = fold_model(graph)
+        print(f"{path.name} folded: " + ", ".join(f"{n} {what}" for what, n in folded.items()))
+        onnx.save(graph, str(path))
+        add_metadata(path, metadata(role, model, meta))
     manifest = {
         "recipe_version": RECIPE_VERSION,
         "files": {

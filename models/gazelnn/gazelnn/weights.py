@@ -68,6 +68,21 @@ def exported_parameters(folder: Path) -> dict[str, dict[str, torch.Tensor]]:
     return {"encoder": encoder, "step": step_params}
 
 
+def unfold_batch_norms(module: torch.nn.Module, loaded: dict[str, torch.Tensor]) -> None:
+    """A graph folded by gazelnn.fold holds each batch norm's scale in its convolution's weight
+    and its shift as the batch norm's bias: the batch norms it lacks are read as that shift
+    alone (scale 1, mean 0, variance 1 - eps), which computes what the folded graph computes."""
+    for name, bn in module.named_modules():
+        if not isinstance(bn, torch.nn.BatchNorm2d):
+            continue
+        key = f"{name}." if name else ""
+        if f"{key}running_var" in loaded or f"{key}bias" not in loaded:
+            continue
+        loaded[f"{key}weight"] = torch.ones(bn.num_features)
+        loaded[f"{key}running_mean"] = torch.zeros(bn.num_features)
+        loaded[f"{key}running_var"] = torch.full((bn.num_features,), 1.0 - bn.eps)
+
+
 def load_onnx_weights(
     model: GazeLNN, folder: Path, parts: tuple[str, ...] = ("encoder", "step")
 ) -> None:
@@ -77,6 +92,7 @@ def load_onnx_weights(
     exported = exported_parameters(folder)
     for part in parts:
         module, loaded = modules[part], exported[part]
+        unfold_batch_norms(module, loaded)
         state = module.state_dict()
         optional = NEWER_STEP_PARAMETERS if part == "step" else set()
         missing = [k for k in state

@@ -47,11 +47,20 @@ def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) 
     o_feats, o_maps = export.run_onnxruntime(out, image.numpy(), 1.0)
     assert np.abs(t_maps - o_maps).max() < 1e-5 and np.abs(t_feats - o_feats).max() < 1e-5
 
-    # A warm start from the export reproduces the trained weights.
+    # The graphs are folded: no batch norm, cast, shape arithmetic or pad left.
+    for name in ("encoder.onnx", "step.onnx"):
+        ops = {n.op_type for n in onnx.load(str(out / name)).graph.node}
+        assert not ops & {"BatchNormalization", "Cast", "Constant", "Shape", "Pad"}, name
+
+    # A warm start from the folded export computes what the trained model computes; every
+    # weight outside the trunk's convolutions and batch norms is the trained one exactly.
     fresh = GazeLNN()
     load_onnx_weights(fresh, out)
+    fresh.eval()
+    f_feats, f_maps = export.run_torch(fresh, image, 1.0)
+    assert np.abs(t_maps - f_maps).max() < 1e-5 and np.abs(t_feats - f_feats).max() < 1e-4
     for (name, a), b in zip(model.state_dict().items(), fresh.state_dict().values()):
-        if "num_batches_tracked" not in name:
+        if "num_batches_tracked" not in name and not name.startswith("encoder.backbone."):
             assert torch.equal(a, b), name
 
 
