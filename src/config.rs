@@ -67,6 +67,8 @@ pub struct AttentionSection {
     /// Heatmap size handed to the policy (it registers it into the depth frame).
     pub heatmap_width: u32,
     pub heatmap_height: u32,
+    /// Threads for GazeLNN's matrix products (1: the camera thread alone).
+    pub threads: usize,
 }
 
 impl Default for AttentionSection {
@@ -79,6 +81,7 @@ impl Default for AttentionSection {
             heatmap_sigma: model.heatmap_sigma,
             heatmap_width: 96,
             heatmap_height: 54,
+            threads: model.threads,
         }
     }
 }
@@ -88,6 +91,7 @@ impl AttentionSection {
         AttentionConfig {
             dt: self.dt,
             heatmap_sigma: self.heatmap_sigma,
+            threads: self.threads,
             ..AttentionConfig::default()
         }
     }
@@ -434,7 +438,7 @@ impl Validate for Config {
 
 impl Validate for AttentionSection {
     fn check(&self, check: &mut Checker<'_>) {
-        // dt and heatmap_sigma, as the model checks them.
+        // dt, heatmap_sigma and threads, as the model checks them.
         self.model_config().check(check);
         check.range("heatmap_width", self.heatmap_width, 1, 1024);
         check.range("heatmap_height", self.heatmap_height, 1, 1024);

@@ -134,6 +134,37 @@ fn predictions_are_in_image_pixels_and_repeatable() {
     assert!((peak - 1.0).abs() < 1e-6);
 }
 
+#[test]
+fn a_thread_pool_predicts_what_one_thread_predicts() {
+    let image =
+        image::open(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/osie-samples/1005.jpg"))
+            .unwrap()
+            .to_rgb8();
+    let scanpath = |threads| {
+        let config = AttentionConfig {
+            threads,
+            ..AttentionConfig::default()
+        };
+        let mut model = GazeLnn::load(&ModelSource::Embedded, config).unwrap();
+        let mut maps = Vec::new();
+        model.predict(&image).unwrap();
+        model
+            .run_maps(|_, map| maps.extend_from_slice(map))
+            .unwrap();
+        (model.predict(&image).unwrap().clone(), maps)
+    };
+    let (one, one_maps) = scanpath(1);
+    let (pool, pool_maps) = scanpath(2);
+    assert_eq!(one, pool);
+    // Splitting a product over threads may reorder its sums, never change what it computes.
+    let largest = one_maps
+        .iter()
+        .zip(&pool_maps)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(largest < 1e-5, "maps differ by {largest}");
+}
+
 fn gazepilot(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_gazepilot"))
         .args(args)

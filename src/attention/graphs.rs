@@ -4,6 +4,7 @@
 use super::AttentionError;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use tract_linalg::multithread::{self, multithread_tract_scope, Executor};
 use tract_onnx::prelude::*;
 
 mod embedded {
@@ -75,10 +76,31 @@ pub(super) struct Graphs {
     pub frame_units: usize,
     encoder: TypedSimpleState,
     step: TypedSimpleState,
+    /// Runs the plans' matrix products: on the calling thread, or on this model's own pool
+    /// (scoped to each run, so two models in one process never share or fight over one).
+    executor: Executor,
 }
 
+/// The executor for `threads` (1: the calling thread). tract's gates for splitting work are
+/// sized for large models: at their defaults (64 matrix panels, 32768 elements) GazeLNN's
+/// 32x48-map convolutions never split and a second thread only adds dispatch (12.2 ms against
+/// 10.7 ms for the encoder on the 2-core AMD EPYC host). A pool lowers them to what measured
+/// best there (8 panels, 4096 elements: 8.2 ms); they are process-wide, and only pools read them.
+fn executor(threads: usize) -> Executor {
+    if threads <= 1 {
+        return Executor::SingleThread;
+    }
+    multithread::set_threading_panel_threshold(POOL_PANEL_THRESHOLD);
+    multithread::set_threading_element_threshold(POOL_ELEMENT_THRESHOLD);
+    Executor::multithread_with_name(threads, "gazelnn")
+}
+
+const POOL_PANEL_THRESHOLD: usize = 8;
+const POOL_ELEMENT_THRESHOLD: usize = 4096;
+
 impl Graphs {
-    pub fn load(source: &ModelSource) -> Result<Self, AttentionError> {
+    /// `threads`: 1 for the calling thread alone, more for a pool of that many.
+    pub fn load(source: &ModelSource, threads: usize) -> Result<Self, AttentionError> {
         let (encoder_bytes, step_bytes, origin) = match source {
             ModelSource::Embedded => (
                 embedded::ENCODER_ONNX.to_vec(),
@@ -115,13 +137,15 @@ impl Graphs {
             frame_units,
             encoder: encoder.spawn().map_err(AttentionError::Tract)?,
             step: step.spawn().map_err(AttentionError::Tract)?,
+            executor: executor(threads),
         })
     }
 
     /// image [1,3,H,W] -> the frame's encoding: features [1,1,map_h,map_w] and the step's
     /// frame-constant term.
     pub fn encode(&mut self, image: TValue) -> Result<Encoded, AttentionError> {
-        let mut out = self.encoder.run(tvec![image])?;
+        let encoder = &mut self.encoder;
+        let mut out = multithread_tract_scope(self.executor.clone(), || encoder.run(tvec![image]))?;
         let frame = out.pop().expect("the encoder graph has two outputs");
         let features = out.pop().expect("the encoder graph has two outputs");
         Ok(Encoded { features, frame })
@@ -142,7 +166,8 @@ impl Graphs {
             hidden,
             dt
         ];
-        let mut out = self.step.run(inputs)?;
+        let step = &mut self.step;
+        let mut out = multithread_tract_scope(self.executor.clone(), || step.run(inputs))?;
         let hidden = out.pop().expect("the step graph has two outputs");
         let map = out.pop().expect("the step graph has two outputs");
         Ok((map, hidden))
@@ -191,14 +216,14 @@ impl Graphs {
             })?;
             Ok(())
         };
-        for _ in 0..runs {
-            timed("encoder", &mut self.encoder, tvec![image.clone()])?;
-            timed(
-                "step",
-                &mut self.step,
-                step_inputs.iter().cloned().collect(),
-            )?;
-        }
+        let (encoder, step) = (&mut self.encoder, &mut self.step);
+        multithread_tract_scope(self.executor.clone(), || -> Result<(), AttentionError> {
+            for _ in 0..runs {
+                timed("encoder", encoder, tvec![image.clone()])?;
+                timed("step", step, step_inputs.iter().cloned().collect())?;
+            }
+            Ok(())
+        })?;
         times.sort_by_key(|t| std::cmp::Reverse(t.total));
         Ok(times)
     }

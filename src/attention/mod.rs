@@ -50,6 +50,9 @@ pub struct AttentionConfig {
     /// How many of the latest fixations inhibit: older ones may be fixated again, as people
     /// return to what they looked at a while before.
     pub inhibition_memory: usize,
+    /// Threads for the graphs' matrix products (tract's thread pool). 1 runs them on the
+    /// calling thread; the Jetson Orin NX has 6 to 8 cores to share with the rest.
+    pub threads: usize,
 }
 
 impl Default for AttentionConfig {
@@ -59,6 +62,7 @@ impl Default for AttentionConfig {
             heatmap_sigma: 0.05,
             inhibition_radius: INHIBITION_RADIUS_DEFAULT,
             inhibition_memory: INHIBITION_MEMORY_DEFAULT,
+            threads: 1,
         }
     }
 }
@@ -86,8 +90,17 @@ impl Validate for AttentionConfig {
             self.inhibition_memory,
             "a number of fixations in [1, 64]",
         );
+        check.expect(
+            (1..=MAX_THREADS).contains(&self.threads),
+            "threads",
+            self.threads,
+            "a number of threads in [1, 64]",
+        );
     }
 }
+
+/// More threads than any companion computer has cores.
+const MAX_THREADS: usize = 64;
 
 /// Chosen on the OSIE validation split (models/gazelnn/MODEL.md): without it the trained model
 /// tends to repeat one fixation, as the KL-DTW loss lets one prediction align to many targets.
@@ -136,7 +149,7 @@ impl GazeLnn {
                 what: "attention config".into(),
                 detail: issues.to_string(),
             })?;
-        let graphs = Graphs::load(source)?;
+        let graphs = Graphs::load(source, config.threads)?;
         let meta = graphs.meta.clone();
         let image = Tensor::zero::<f32>(&[1, 3, meta.input_height, meta.input_width])
             .map_err(AttentionError::Tract)?;
@@ -440,6 +453,18 @@ mod tests {
         };
         let keys = ["attention.dt", "attention.inhibition_radius"];
         assert_eq!(issues(two_bad).keys(), keys, "every issue, not the first");
+        for threads in [0, 65] {
+            let bad = AttentionConfig {
+                threads,
+                ..Default::default()
+            };
+            let found = issues(bad).to_string();
+            assert!(
+                found.contains(&format!("attention.threads = {threads}")),
+                "{found}"
+            );
+            assert!(found.contains("[1, 64]"), "{found}");
+        }
         assert!(AttentionConfig::default().validate().is_ok());
     }
 }

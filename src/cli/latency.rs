@@ -19,6 +19,9 @@ pub struct LatencyArgs {
     /// Also time every node of the optimised plans and print the N slowest (0: all).
     #[arg(long, value_name = "N")]
     profile: Option<usize>,
+    /// Threads for the graphs' matrix products (`[attention] threads`).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    threads: usize,
 }
 
 pub fn run(args: LatencyArgs) -> Result<()> {
@@ -27,8 +30,11 @@ pub fn run(args: LatencyArgs) -> Result<()> {
         .model
         .clone()
         .map_or(ModelSource::Embedded, ModelSource::Dir);
-    let mut model =
-        GazeLnn::load(&source, AttentionConfig::default()).context("loading GazeLNN")?;
+    let config = AttentionConfig {
+        threads: args.threads,
+        ..AttentionConfig::default()
+    };
+    let mut model = GazeLnn::load(&source, config).context("loading GazeLNN")?;
     let frame = image::RgbImage::from_fn(800, 600, |x, y| {
         image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x + y) % 239) as u8])
     });
@@ -62,10 +68,14 @@ pub fn run(args: LatencyArgs) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs})
+            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs, "threads": args.threads})
         );
     } else {
-        println!("GazeLNN latency (median of {} runs, one thread)", args.runs);
+        let threads = match args.threads {
+            1 => "one thread".to_string(),
+            n => format!("{n} threads"),
+        };
+        println!("GazeLNN latency (median of {} runs, {threads})", args.runs);
         println!("  encoder          {encoder_ms:8.2} ms");
         println!("  one CfC step     {step_ms:8.2} ms");
         println!("  8-fixation frame {frame_ms:8.2} ms  (the graphs: encoder + 8 steps)");

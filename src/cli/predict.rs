@@ -42,6 +42,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         heatmap_sigma: args.sigma,
         inhibition_radius: args.inhibition_radius,
         inhibition_memory: args.inhibition_memory,
+        ..AttentionConfig::default()
     };
     let mut model = GazeLnn::load(&source, config).context("loading the GazeLNN model")?;
     if source == ModelSource::Embedded {

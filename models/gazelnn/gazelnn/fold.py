@@ -10,7 +10,10 @@ can be refolded anywhere):
 
 - each BatchNormalization that follows a Conv becomes that Conv's weights and bias;
 - every node computed from constants and static shapes only becomes an initialiser;
-- a zero Pad in front of a Conv becomes the Conv's own padding.
+- a zero Pad in front of a Conv becomes the Conv's own padding;
+- a bilinear Resize of static shape becomes two MatMuls by constant interpolation matrices
+  (bilinear resizing is separable and linear), which runtimes multiply with their fastest,
+  threaded kernels instead of a generic resampling loop.
 
 Parameters stay where they are (initialisers are never folded into each other), so warm
 starts still find every trained weight under its PyTorch name: a folded convolution keeps its
@@ -190,6 +193,65 @@ def fold_pads(graph: onnx.GraphProto) -> int:
     return len(folded)
 
 
+def linear_resize_matrix(size_in: int, size_out: int) -> np.ndarray:
+    """[size_out, size_in]: one axis of ONNX Resize's linear mode with half_pixel coordinates
+    (PyTorch's bilinear, align_corners=False): each output blends its two nearest inputs, the
+    source coordinate clamped to the edges."""
+    matrix = np.zeros((size_out, size_in))
+    for i in range(size_out):
+        source = (i + 0.5) * size_in / size_out - 0.5
+        source = min(max(source, 0.0), size_in - 1.0)
+        low = int(np.floor(source))
+        high = min(low + 1, size_in - 1)
+        matrix[i, low] += 1.0 - (source - low)
+        matrix[i, high] += source - low
+    return matrix
+
+
+def resizes_to_matmuls(model: onnx.ModelProto) -> int:
+    """Rewrites each Resize of a 4-D tensor in linear mode, half_pixel coordinates and static
+    sizes (batch and channels kept) as Rows @ X @ Columns^T; returns how many were rewritten."""
+    graph = model.graph
+    shapes, tensors = _static_shapes(model), _initialisers(graph)
+    rewritten = 0
+    for position, node in reversed(list(enumerate(graph.node))):
+        if (node.op_type != "Resize" or _attribute(node, "mode", b"nearest") not in (b"linear",)
+                or _attribute(node, "coordinate_transformation_mode", b"half_pixel")
+                not in (b"half_pixel",) or _attribute(node, "antialias", 0)
+                or any(node.input[1:3]) or len(node.input) < 4
+                or node.input[3] not in tensors or node.input[0] not in shapes):
+            continue
+        shape_in = shapes[node.input[0]]
+        shape_out = tuple(int(v) for v in numpy_helper.to_array(tensors[node.input[3]]))
+        if len(shape_in) != 4 or len(shape_out) != 4 or shape_in[:2] != shape_out[:2]:
+            continue
+        (h, w), (rows, cols) = shape_in[2:], shape_out[2:]
+        dtype = np.float32
+        x, out = node.input[0], node.output[0]
+        replacement = []
+        if cols != w:
+            columns = f"{out}.columns"
+            _set_tensor(graph, columns, linear_resize_matrix(w, cols).T.astype(dtype))
+            wide = f"{out}.wide" if rows != h else out
+            replacement.append(helper_node("MatMul", [x, columns], [wide], f"{node.name}.columns"))
+            x = wide
+        if rows != h:
+            rows_name = f"{out}.rows"
+            _set_tensor(graph, rows_name, linear_resize_matrix(h, rows).astype(dtype))
+            replacement.append(helper_node("MatMul", [rows_name, x], [out], f"{node.name}.rows"))
+        if not replacement:
+            replacement.append(helper_node("Identity", [x], [out], node.name))
+        graph.node.remove(node)
+        for offset, new in enumerate(replacement):
+            graph.node.insert(position + offset, new)
+        rewritten += 1
+    return rewritten
+
+
+def helper_node(op: str, inputs: list[str], outputs: list[str], name: str) -> onnx.NodeProto:
+    return onnx.helper.make_node(op, inputs, outputs, name=name)
+
+
 def drop_unused_initialisers(graph: onnx.GraphProto) -> int:
     uses = _consumers(graph)
     unused = [tensor for tensor in graph.initializer if not uses[tensor.name]]
@@ -203,6 +265,7 @@ def fold_model(model: onnx.ModelProto) -> dict[str, int]:
     graph = model.graph
     report = {"batch_norms": fold_batch_norms(graph), "constant_nodes": fold_constants(model),
               "pads": fold_pads(graph)}
+    report["resizes"] = resizes_to_matmuls(model)
     report["unused_initialisers"] = drop_unused_initialisers(graph)
     del graph.value_info[:]  # stale after the rewrite; runtimes infer their own
     onnx.checker.check_model(model)

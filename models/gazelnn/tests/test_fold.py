@@ -10,12 +10,15 @@ import onnx
 import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
 
+import pytest
+import torch
+
 from gazelnn.fold import fold_model
 
 EXPORT = Path(__file__).resolve().parents[1] / "export"
 # What torch's export leaves and a folded graph must not hold.
 FOLDED_AWAY = {"BatchNormalization", "Cast", "Constant", "Shape", "Gather", "Pad",
-               "ConstantOfShape"}
+               "ConstantOfShape", "Resize"}
 
 
 def torch_like_block(rng: np.random.Generator) -> onnx.ModelProto:
@@ -97,3 +100,27 @@ def test_the_committed_graphs_are_folded() -> None:
         assert not FOLDED_AWAY & set(ops), f"{name} still holds {FOLDED_AWAY & set(ops)}"
     encoder = Counter(n.op_type for n in onnx.load(str(EXPORT / "encoder.onnx")).graph.node)
     assert encoder["Conv"] == 52  # every convolution kept, each with its batch norm inside
+
+
+@pytest.mark.parametrize("size_in", [(4, 6), (8, 12), (5, 7), (32, 48), (64, 96)])
+def test_a_bilinear_resize_becomes_matmuls_that_compute_torchs_resize(
+        size_in: tuple[int, int]) -> None:
+    """Upsampling by whole and fractional factors, the identity, downsampling: the matrices
+    reproduce torch's bilinear resize (align_corners=False), as exported."""
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((1, 3, *size_in)).astype(np.float32)
+    sizes = numpy_helper.from_array(np.array([1, 3, 32, 48], np.int64), "sizes")
+    node = helper.make_node("Resize", ["x", "", "", "sizes"], ["y"], mode="linear",
+                            coordinate_transformation_mode="half_pixel")
+    graph = helper.make_graph(
+        [node], "resize", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, *size_in])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 32, 48])], [sizes])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    before = run(model, x)
+    assert fold_model(model)["resizes"] == 1
+    assert "Resize" not in {n.op_type for n in model.graph.node}
+    after = run(model, x)
+    expected = torch.nn.functional.interpolate(torch.from_numpy(x), size=(32, 48),
+                                               mode="bilinear", align_corners=False).numpy()
+    assert np.abs(before - expected).max() < 1e-5
+    assert np.abs(after - expected).max() < 1e-5
