@@ -13,6 +13,7 @@ pub mod flight;
 pub mod gimbal;
 pub mod perception;
 pub mod pipeline;
+pub mod planning;
 pub mod policy;
 pub mod recording;
 pub mod sched;

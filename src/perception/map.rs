@@ -104,6 +104,44 @@ pub struct MapCounts {
     pub occupied: usize,
 }
 
+/// A horizontal grid of cells blocked or not ([`VoxelMap::block_occupied`]): cell `(i, j)`
+/// (north, east) at index `j * nx + i` spans `corner_ned_m + [i, j] * cell_m` to one cell more.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Footprint {
+    pub corner_ned_m: Vector2<f32>,
+    pub cell_m: f32,
+    pub nx: usize,
+    pub ny: usize,
+    pub blocked: Vec<bool>,
+}
+
+impl Footprint {
+    /// `nx` x `ny` cells, none blocked.
+    pub fn new(corner_ned_m: Vector2<f32>, cell_m: f32, nx: usize, ny: usize) -> Self {
+        Self {
+            corner_ned_m,
+            cell_m,
+            nx,
+            ny,
+            blocked: vec![false; nx * ny],
+        }
+    }
+
+    /// The cell holding a LOCAL_NED point (north, east), if the footprint covers it.
+    pub fn cell_of(&self, ne: Vector2<f32>) -> Option<usize> {
+        let offset = (ne - self.corner_ned_m) / self.cell_m;
+        let (i, j) = (offset.x.floor(), offset.y.floor());
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+            .then(|| j as usize * self.nx + i as usize)
+    }
+
+    /// The centre of cell `k` (LOCAL_NED north, east).
+    pub fn centre(&self, k: usize) -> Vector2<f32> {
+        let (i, j) = (k % self.nx, k / self.nx);
+        self.corner_ned_m + Vector2::new(i as f32 + 0.5, j as f32 + 0.5) * self.cell_m
+    }
+}
+
 /// The volumetric map; see the module docs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VoxelMap {
@@ -238,6 +276,15 @@ impl VoxelMap {
                     self.evidence[xy * nz + ring] = 0;
                 }
             }
+        }
+    }
+
+    /// Marks the voxels holding `points` (NED) occupied, as one depth return in each would
+    /// (hand-made maps for tests).
+    #[cfg(test)]
+    pub(crate) fn mark_occupied(&mut self, points: &[Vector3<f32>]) {
+        for p in points {
+            self.update(self.index_of(p), true);
         }
     }
 
@@ -396,6 +443,48 @@ impl VoxelMap {
             }
         }
         near
+    }
+
+    /// Blocks each cell of `footprint` that holds an occupied voxel within `half_height_m` of
+    /// `position_ned`'s height. Cells beyond the window stay as they are; unknown space never
+    /// blocks (a planner may go there, and the navigator slows for what it has not seen).
+    pub fn block_occupied(
+        &self,
+        footprint: &mut Footprint,
+        position_ned: &Vector3<f32>,
+        half_height_m: f32,
+    ) {
+        let r = self.config.resolution_m;
+        let z_lo = self.index_of(&(position_ned - Vector3::new(0.0, 0.0, half_height_m)))[2];
+        let z_hi = self.index_of(&(position_ned + Vector3::new(0.0, 0.0, half_height_m)))[2];
+        let (z_lo, z_hi) = (
+            z_lo.max(self.origin[2]),
+            z_hi.min(self.origin[2] + self.dims[2] - 1),
+        );
+        for x in self.origin[0]..self.origin[0] + self.dims[0] {
+            for y in self.origin[1]..self.origin[1] + self.dims[1] {
+                let centre = Vector2::new((x as f32 + 0.5) * r, (y as f32 + 0.5) * r);
+                let Some(cell) = footprint.cell_of(centre) else {
+                    continue;
+                };
+                if !footprint.blocked[cell]
+                    && (z_lo..=z_hi).any(|z| self.state([x, y, z]) == VoxelState::Occupied)
+                {
+                    footprint.blocked[cell] = true;
+                }
+            }
+        }
+    }
+
+    /// The window's horizontal extent (LOCAL_NED north, east): its lowest corner and its
+    /// highest.
+    pub fn window_ned_m(&self) -> (Vector2<f32>, Vector2<f32>) {
+        let r = self.config.resolution_m;
+        let low = Vector2::new(self.origin[0] as f32, self.origin[1] as f32) * r;
+        (
+            low,
+            low + Vector2::new(self.dims[0] as f32, self.dims[1] as f32) * r,
+        )
     }
 
     /// Cuts the 2-D occupancy grid from the map: a grid cell is occupied when a voxel in it,

@@ -29,7 +29,7 @@ pub use depth::{
     DepthConfig, DepthFrame, DepthImageRef, DepthProcessor, InvalidFill, PoolingMethod,
 };
 pub use frames::{BodyTilt, CameraAngles, MountConfig};
-pub use map::{MapConfig, MapCounts, VoxelMap, VoxelState};
+pub use map::{Footprint, MapConfig, MapCounts, VoxelMap, VoxelState};
 pub use occupancy::{Obstacle, ObstacleMemory, OccupancyBuilder, OccupancyConfig, OccupancyGrid};
 pub use registration::{HeatmapRef, HeatmapRegistrar};
 

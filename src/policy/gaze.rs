@@ -17,10 +17,14 @@ use crate::perception::{CameraAngles, VoxelMap};
 
 /// Turns an observation into camera angles (vehicle frame).
 pub trait GazeController {
-    fn aim(&mut self, obs: &Observation) -> CameraAngles;
+    /// `facing_rad`: the bearing (vehicle frame, positive right) the navigator will turn the
+    /// body to this step, before any offset the gaze asks for ([`Navigator::facing_rad`]).
+    ///
+    /// [`Navigator::facing_rad`]: super::navigator::Navigator::facing_rad
+    fn aim(&mut self, obs: &Observation, facing_rad: f32) -> CameraAngles;
 
-    /// How far from facing the goal the last aim wants the body turned (radians, positive
-    /// right) so that a look beyond the gimbal's yaw range can be had; 0 by default.
+    /// How far from `facing_rad` the last aim wants the body turned (radians, positive right)
+    /// so that a look beyond the gimbal's yaw range can be had; 0 by default.
     fn heading_offset_rad(&self) -> f32 {
         0.0
     }
@@ -34,7 +38,7 @@ pub trait GazeController {
 pub struct StaticGaze;
 
 impl GazeController for StaticGaze {
-    fn aim(&mut self, _obs: &Observation) -> CameraAngles {
+    fn aim(&mut self, _obs: &Observation, _facing_rad: f32) -> CameraAngles {
         CameraAngles::CENTRED
     }
 }
@@ -55,8 +59,8 @@ pub struct ActiveGaze {
 }
 
 impl GazeController for ActiveGaze {
-    fn aim(&mut self, obs: &Observation) -> CameraAngles {
-        self.aim_camera(obs)
+    fn aim(&mut self, obs: &Observation, facing_rad: f32) -> CameraAngles {
+        self.aim_camera(obs, facing_rad)
     }
 
     fn heading_offset_rad(&self) -> f32 {
@@ -121,11 +125,11 @@ impl ActiveGaze {
     /// cells on the optical axis, within the gimbal limits; an exploratory saccade when that
     /// would look at nothing new (see the module docs); the current angles when the heatmap is
     /// empty.
-    fn aim_camera(&mut self, obs: &Observation) -> CameraAngles {
+    fn aim_camera(&mut self, obs: &Observation, facing_rad: f32) -> CameraAngles {
         self.heading_offset_rad = 0.0;
         if self.config.exploration_gain > 0.0 {
             if let Some(map) = obs.map.as_ref() {
-                return self.aim_exploring(obs, map);
+                return self.aim_exploring(obs, map, facing_rad);
             }
         }
         let fallback = self.limits.clamp_camera(obs.camera).0;
@@ -210,7 +214,12 @@ impl ActiveGaze {
     /// The exploring gaze (see [`ReactiveConfig::exploration_gain`]): the way ahead first
     /// while the map does not know it, else the candidate aim with the best balance of
     /// volumetric gain, fixation attraction and turning.
-    fn aim_exploring(&mut self, obs: &Observation, map: &VoxelMap) -> CameraAngles {
+    fn aim_exploring(
+        &mut self,
+        obs: &Observation,
+        map: &VoxelMap,
+        facing_rad: f32,
+    ) -> CameraAngles {
         let c = &self.config;
         let yaw = obs.state.yaw_rad;
         let current = self.limits.clamp_camera(obs.camera).0;
@@ -246,11 +255,10 @@ impl ActiveGaze {
             yaw_limit + max_offset,
             gain_yaw_steps(yaw_limit, max_offset),
         );
-        // Looks around the goal's bearing when the body may turn, so that it turns at most
-        // `max_offset` off the goal and never keeps facing backwards; else around the body.
-        let goal = obs.goal_in_vehicle_frame();
-        let goal_bearing = goal.y.atan2(goal.x);
-        let centre = if max_offset > 0.0 { goal_bearing } else { 0.0 };
+        // Looks around the bearing the navigator faces when the body may turn, so that it
+        // turns at most `max_offset` off its course and never keeps facing backwards; else
+        // around the body.
+        let centre = if max_offset > 0.0 { facing_rad } else { 0.0 };
         let mut best = (f32::NEG_INFINITY, current);
         for i in 0..=yaw_steps {
             for j in 0..=GAIN_PITCH_STEPS {
@@ -281,10 +289,10 @@ impl ActiveGaze {
         }
         let wanted = best.1;
         self.remember_aim(world_axis(wanted, yaw));
-        // Facing the goal, how far past the gimbal's reach the wanted look lies.
-        let off_goal = wrap_angle(wanted.yaw_rad - goal_bearing);
+        // Facing the course, how far past the gimbal's reach the wanted look lies.
+        let off_course = wrap_angle(wanted.yaw_rad - facing_rad);
         self.heading_offset_rad =
-            (off_goal - off_goal.clamp(-yaw_limit, yaw_limit)).clamp(-max_offset, max_offset);
+            (off_course - off_course.clamp(-yaw_limit, yaw_limit)).clamp(-max_offset, max_offset);
         self.limits.clamp_camera(wanted).0
     }
 

@@ -17,6 +17,7 @@ pub mod gaze;
 pub mod learned;
 pub mod navigator;
 pub mod observation;
+pub mod planner;
 pub mod reactive;
 
 use serde::{Deserialize, Serialize};

@@ -5,6 +5,7 @@
 use nalgebra::{Vector2, Vector3};
 
 use super::observation::Observation;
+use super::planner::LocalPlanner;
 use super::reactive::ReactiveConfig;
 use crate::perception::frames::{vehicle_to_local_ned, wrap_angle};
 use crate::perception::OccupancyGrid;
@@ -18,8 +19,16 @@ pub struct Motion {
 
 /// Turns an observation into body velocity and yaw rate.
 pub trait Navigator {
-    /// `heading_offset_rad`: how far from facing the goal the gaze wants the body (positive
-    /// right); the velocity does not depend on it.
+    /// The bearing (vehicle frame, positive right) the body will face this step before the
+    /// gaze's offset: the goal's by default. Called before [`Navigator::navigate`] on the same
+    /// observation, which may reuse what it computed.
+    fn facing_rad(&mut self, obs: &Observation) -> f32 {
+        let goal = obs.goal_in_vehicle_frame();
+        goal.y.atan2(goal.x)
+    }
+
+    /// `heading_offset_rad`: how far from [`Navigator::facing_rad`] the gaze wants the body
+    /// (positive right); the velocity does not depend on it.
     fn navigate(&mut self, obs: &Observation, heading_offset_rad: f32) -> Motion;
 
     /// Forgets any state carried between steps.
@@ -36,6 +45,9 @@ const CONTACT_HALF_HEIGHT_M: f32 = 0.5;
 /// Head-on, one side must carry this much less obstacle weight (relative) to be "freer".
 const SIDE_MARGIN: f32 = 0.2;
 
+/// What a plan depends on besides the map: the vehicle's position and yaw and the goal.
+type PlanKey = (Vector3<f32>, f32, Vector3<f32>);
+
 /// The side of the goal direction on which an obstacle is being passed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Side {
@@ -50,6 +62,9 @@ enum Side {
 pub struct PotentialField {
     config: ReactiveConfig,
     passing_side: Option<Side>,
+    /// The point headed for (vehicle frame) as `facing_rad` planned it, and the pose and goal
+    /// it planned from, so that `navigate` on the same observation does not plan twice.
+    planned: Option<(PlanKey, Vector2<f32>)>,
 }
 
 impl PotentialField {
@@ -57,26 +72,30 @@ impl PotentialField {
         Self {
             config,
             passing_side: None,
+            planned: None,
         }
     }
 
-    /// Horizontal velocity: goal seeking plus avoidance, capped by braking and the cruise speed.
+    /// Horizontal velocity: seeking `to_target` (the goal, or the planner's waypoint on the
+    /// way there) plus avoidance, capped by braking and the cruise speed; the speed falls near
+    /// the goal, `goal_distance` away.
     fn horizontal_velocity(
         &mut self,
-        to_goal: Vector2<f32>,
+        to_target: Vector2<f32>,
+        goal_distance: f32,
         arrived: bool,
         grid: &OccupancyGrid,
         contacts: &[Vector2<f32>],
     ) -> Vector2<f32> {
         let c = self.config;
-        let distance = to_goal.norm();
+        let distance = to_target.norm();
         let goal_direction = if arrived || distance < 1e-6 {
             None
         } else {
-            Some(to_goal / distance)
+            Some(to_target / distance)
         };
         let seek = goal_direction.map_or(Vector2::zeros(), |d| {
-            d * c.cruise_speed_m_s.min(c.goal_gain_per_s * distance)
+            d * c.cruise_speed_m_s.min(c.goal_gain_per_s * goal_distance)
         });
 
         let mut velocity = seek;
@@ -234,9 +253,48 @@ impl PotentialField {
     }
 }
 
+impl PotentialField {
+    /// Where the vehicle heads this step (vehicle frame): the planner's waypoint, else the goal.
+    fn target(&mut self, obs: &Observation) -> Vector2<f32> {
+        let key = (obs.state.position_ned_m, obs.state.yaw_rad, obs.goal_ned_m);
+        if let Some((planned_for, target)) = self.planned {
+            if planned_for == key {
+                return target;
+            }
+        }
+        let goal = obs.goal_in_vehicle_frame().xy();
+        let target = self.waypoint(obs).unwrap_or(goal);
+        self.planned = Some((key, target));
+        target
+    }
+
+    /// The planner's waypoint in the vehicle frame, with the map on and a lookahead set.
+    fn waypoint(&self, obs: &Observation) -> Option<Vector2<f32>> {
+        let map = obs.map.as_ref()?;
+        if self.config.plan_lookahead_m <= 0.0 {
+            return None;
+        }
+        let planner = LocalPlanner {
+            lookahead_m: self.config.plan_lookahead_m,
+            clearance_m: self.config.plan_clearance_m,
+            half_height_m: CONTACT_HALF_HEIGHT_M,
+        };
+        let plan = planner.plan(map, &obs.state.position_ned_m, &obs.goal_ned_m)?;
+        let offset = plan.waypoint - obs.state.position_ned_m.xy();
+        let world_to_vehicle = vehicle_to_local_ned(obs.state.yaw_rad).inverse();
+        Some((world_to_vehicle * Vector3::new(offset.x, offset.y, 0.0)).xy())
+    }
+}
+
 impl Navigator for PotentialField {
     fn reset(&mut self) {
         self.passing_side = None;
+        self.planned = None;
+    }
+
+    fn facing_rad(&mut self, obs: &Observation) -> f32 {
+        let target = self.target(obs);
+        target.y.atan2(target.x)
     }
 
     fn navigate(&mut self, obs: &Observation, heading_offset_rad: f32) -> Motion {
@@ -244,8 +302,12 @@ impl Navigator for PotentialField {
         let to_goal = obs.goal_in_vehicle_frame();
         let arrived = to_goal.norm() <= c.arrival_radius_m;
         let contacts = contact_points(obs, c.safety_radius_m);
+        let goal_xy = Vector2::new(to_goal.x, to_goal.y);
+        let to_target = self.target(obs);
+        self.planned = None; // the next step plans afresh, whatever it observes
         let horizontal = self.horizontal_velocity(
-            Vector2::new(to_goal.x, to_goal.y),
+            to_target,
+            goal_xy.norm(),
             arrived,
             &obs.occupancy,
             &contacts,
@@ -256,9 +318,10 @@ impl Navigator for PotentialField {
             (c.vertical_gain_per_s * to_goal.z)
                 .clamp(-c.max_vertical_speed_m_s, c.max_vertical_speed_m_s)
         };
+        // The body faces where the vehicle is headed: the goal, or the waypoint on the way.
         let goal_far_enough_to_face = to_goal.x.hypot(to_goal.y) > c.arrival_radius_m;
-        let yaw_rate = if goal_far_enough_to_face {
-            c.yaw_gain_per_s * wrap_angle(to_goal.y.atan2(to_goal.x) + heading_offset_rad)
+        let yaw_rate = if goal_far_enough_to_face && to_target.norm() > 1e-3 {
+            c.yaw_gain_per_s * wrap_angle(to_target.y.atan2(to_target.x) + heading_offset_rad)
         } else {
             0.0
         };

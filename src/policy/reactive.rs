@@ -100,6 +100,13 @@ pub struct ReactiveConfig {
     /// beyond the gimbal's yaw range; the vehicle flies the same path, sideways. 0: the body
     /// always faces the goal.
     pub max_heading_offset_deg: f32,
+    /// With the map on, the vehicle heads for the point this far along the cheapest path to
+    /// the goal over the map's footprint (unknown space passable) instead of straight at the
+    /// goal, so no wall's potential can hold it; 0 flies straight at the goal.
+    pub plan_lookahead_m: f32,
+    /// The path keeps this far from occupied map cells where it can (it passes closer only
+    /// where nothing else leads on, at a steep cost).
+    pub plan_clearance_m: f32,
 }
 
 impl Default for ReactiveConfig {
@@ -128,6 +135,8 @@ impl Default for ReactiveConfig {
             turn_cost: 0.03,
             unknown_ahead_fraction: 0.3,
             max_heading_offset_deg: 0.0,
+            plan_lookahead_m: 1.5,
+            plan_clearance_m: 0.6,
         }
     }
 }
@@ -188,6 +197,8 @@ impl Validate for ReactiveConfig {
         check.range("exploration_gain", self.exploration_gain, 0.0, 100.0);
         check.range("fixation_attraction", self.fixation_attraction, 0.0, 100.0);
         check.range("turn_cost", self.turn_cost, 0.0, 100.0);
+        check.range("plan_lookahead_m", self.plan_lookahead_m, 0.0, 8.0);
+        check.range("plan_clearance_m", self.plan_clearance_m, 0.0, 2.0);
         check.range(
             "max_heading_offset_deg",
             self.max_heading_offset_deg,
@@ -241,7 +252,8 @@ impl Policy for SplitPolicy {
 
     fn act(&mut self, obs: &Observation) -> Action {
         // The gaze first: it may ask the body to turn so that it can look where it wants.
-        let camera = self.gaze.aim(obs);
+        let facing = self.navigator.facing_rad(obs);
+        let camera = self.gaze.aim(obs, facing);
         let motion = self.navigator.navigate(obs, self.gaze.heading_offset_rad());
         Action {
             velocity_m_s: motion.velocity_m_s,
@@ -691,8 +703,10 @@ mod tests {
         // gimbal's 45 degrees (a wall 3 m away fills a 90-degree view).
         let seen = [0.0, -FRAC_PI_4, FRAC_PI_4, -FRAC_PI_2];
         let turning = |offset_deg: f32| {
+            // Straight at the goal: the walls the map holds would bend a planned course.
             let config = ReactiveConfig {
                 max_heading_offset_deg: offset_deg,
+                plan_lookahead_m: 0.0,
                 ..ReactiveConfig::default()
             };
             let limits = ActionLimits {
@@ -714,6 +728,30 @@ mod tests {
         );
         // The velocity still points at the goal.
         assert!(turned.velocity_m_s.x > 0.9 && turned.velocity_m_s.y.abs() < 1e-4);
+    }
+
+    #[test]
+    fn with_the_map_the_vehicle_heads_and_faces_around_a_wall_it_saw_not_into_it() {
+        // A wall seen 3 m ahead, 90 degrees wide from 1 m up; the goal 10 m beyond it. The
+        // potential field alone would fly at it and brake; the planned course leaves by a side.
+        let obs = exploring(map_seen_towards(&[0.0]), [0.0, 0.0, 0.0]);
+        for mode in [CameraMode::Static, CameraMode::Active] {
+            let action = policy(mode).act(&obs);
+            let v = action.velocity_m_s;
+            assert!(v.y.abs() > 0.3 * v.x.abs(), "{mode:?}: {action:?}");
+            // The body turns the same way it flies.
+            assert!(action.yaw_rate_rad_s * v.y > 0.0, "{mode:?}: {action:?}");
+        }
+        // With no lookahead the course is the goal's: straight on.
+        let config = ReactiveConfig {
+            plan_lookahead_m: 0.0,
+            ..ReactiveConfig::default()
+        };
+        let mut straight =
+            SplitPolicy::reactive(config, ActionLimits::default(), CameraMode::Static).unwrap();
+        let action = straight.act(&obs);
+        assert!(action.velocity_m_s.y.abs() < 1e-3, "{action:?}");
+        assert!(action.yaw_rate_rad_s.abs() < 1e-6, "{action:?}");
     }
 
     #[test]

@@ -6,9 +6,6 @@
 //! returns a world with a collision-free path from start to goal for the vehicle radius it was
 //! asked for ([`World::generate`]).
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
 use nalgebra::Vector3;
 
 use super::culling::Candidate;
@@ -16,6 +13,7 @@ use super::geometry::{Aabb, Cylinder, Ray, Shape};
 use super::rng::SplitMix64;
 use super::texture::{Pattern, Rgb};
 use super::SimError;
+use crate::planning::{clearance_cells, CostField};
 
 /// The named layouts: fixed floor plans with seeded furniture, the test worlds.
 pub const LAYOUTS: &[&str] = &["corridor", "office", "warehouse"];
@@ -334,112 +332,7 @@ fn cheapest_path(
     let clearance = clearance_cells(free, nx);
     let preferred = ROUTE_PREFERRED_CLEARANCE_M / cell;
     let toll = |k: usize| 1.0 + ROUTE_CLEARANCE_WEIGHT * (1.0 - clearance[k] / preferred).max(0.0);
-    // Costs in micro-cells, so the heap orders integers.
-    let mut cost = vec![u64::MAX; free.len()];
-    let mut parent = vec![usize::MAX; free.len()];
-    let mut heap = BinaryHeap::from([Reverse((0u64, start))]);
-    cost[start] = 0;
-    parent[start] = start;
-    while let Some(Reverse((c, k))) = heap.pop() {
-        if k == goal {
-            let mut path = vec![goal];
-            while *path.last().expect("not empty") != start {
-                path.push(parent[*path.last().expect("not empty")]);
-            }
-            path.reverse();
-            return Some(path);
-        }
-        if c > cost[k] {
-            continue;
-        }
-        for (n, length) in free_neighbours(free, nx, k) {
-            let next = c + (length * toll(n) * 1e6) as u64;
-            if next < cost[n] {
-                cost[n] = next;
-                parent[n] = k;
-                heap.push(Reverse((next, n)));
-            }
-        }
-    }
-    None
-}
-
-/// The free 8-neighbours of cell `k` and the length of the move there, in cells; a diagonal
-/// move must not cut a blocked corner.
-fn free_neighbours(free: &[bool], nx: usize, k: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
-    let ny = free.len() / nx;
-    let (ci, cj) = ((k % nx) as isize, (k / nx) as isize);
-    let at = move |i: isize, j: isize| {
-        (i >= 0 && j >= 0 && (i as usize) < nx && (j as usize) < ny)
-            .then(|| j as usize * nx + i as usize)
-            .filter(|&n| free[n])
-    };
-    [
-        (1, 0),
-        (-1, 0),
-        (0, 1),
-        (0, -1),
-        (1, 1),
-        (1, -1),
-        (-1, 1),
-        (-1, -1),
-    ]
-    .into_iter()
-    .filter_map(move |(di, dj): (isize, isize)| {
-        let n = at(ci + di, cj + dj)?;
-        let diagonal = di != 0 && dj != 0;
-        if diagonal && (at(ci + di, cj).is_none() || at(ci, cj + dj).is_none()) {
-            return None;
-        }
-        Some((
-            n,
-            if diagonal {
-                std::f64::consts::SQRT_2
-            } else {
-                1.0
-            },
-        ))
-    })
-}
-
-/// Each cell's distance (cells, chamfer) to the nearest blocked cell or the grid's edge.
-fn clearance_cells(free: &[bool], nx: usize) -> Vec<f64> {
-    let ny = free.len() / nx;
-    let diagonal = std::f64::consts::SQRT_2;
-    let mut d: Vec<f64> = (0..free.len())
-        .map(|k| {
-            let (i, j) = (k % nx, k / nx);
-            match free[k] {
-                true => 1.0 + i.min(j).min(nx - 1 - i).min(ny - 1 - j) as f64,
-                false => 0.0,
-            }
-        })
-        .collect();
-    // Two passes: each cell takes the nearer of its distance and its already-visited
-    // neighbours' plus the step, first from the top-left, then from the bottom-right.
-    let before = [
-        (-1, 0, 1.0),
-        (0, -1, 1.0),
-        (-1, -1, diagonal),
-        (1, -1, diagonal),
-    ];
-    let after = before.map(|(di, dj, step)| (-di, -dj, step));
-    let mut relax = |i: usize, j: usize, neighbours: &[(isize, isize, f64)]| {
-        for &(di, dj, step) in neighbours {
-            let (ni, nj) = (i as isize + di, j as isize + dj);
-            if ni >= 0 && nj >= 0 && (ni as usize) < nx && (nj as usize) < ny {
-                let through = d[nj as usize * nx + ni as usize] + step;
-                d[j * nx + i] = d[j * nx + i].min(through);
-            }
-        }
-    };
-    for k in 0..free.len() {
-        relax(k % nx, k / nx, &before);
-    }
-    for k in (0..free.len()).rev() {
-        relax(k % nx, k / nx, &after);
-    }
-    d
+    CostField::search(free, nx, start, toll, Some(goal)).path_to(goal)
 }
 
 /// Builds worlds from walls, obstacles and decorations; public so that tests and tools can
@@ -1191,19 +1084,6 @@ mod tests {
         for [x, y] in &path {
             assert!(!world.collides(&Vector3::new(*x, *y, FLIGHT_Z), DEFAULT_VEHICLE_RADIUS));
         }
-    }
-
-    #[test]
-    fn clearance_counts_cells_to_the_nearest_blocked_one_or_the_edge() {
-        // 7 x 5 cells, one blocked in the middle.
-        let mut free = vec![true; 35];
-        free[2 * 7 + 3] = false;
-        let d = clearance_cells(&free, 7);
-        assert_eq!(d[2 * 7 + 3], 0.0);
-        assert_eq!(d[2 * 7 + 4], 1.0);
-        assert!((d[7 + 4] - std::f64::consts::SQRT_2).abs() < 1e-12);
-        // A corner cell is one cell from the edge.
-        assert_eq!(d[0], 1.0);
     }
 
     #[test]

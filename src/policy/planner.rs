@@ -1,0 +1,267 @@
+//! The local planner: where to head for on the way to the goal, from what the map holds.
+//!
+//! A potential field can hold the vehicle where the walls' pushes cancel the goal's pull (beside
+//! an office door at commit 2ab92b2). Each step this searches the map's footprint at the
+//! vehicle's height (0.2 m cells, unknown space passable, as a frontier planner treats it) for
+//! the cheapest path toward the goal, and hands the navigator the point `lookahead` along it.
+//! Paths keep `clearance` from occupied cells where they can: cells closer than that cost
+//! [`SQUEEZE_TOLL`] times their length, so the path goes there only where nothing else leads on
+//! (the vehicle itself may stand in such a cell), and the navigator's braking and contact guard
+//! stay in charge of what the vehicle touches.
+
+use nalgebra::{Vector2, Vector3};
+
+use crate::perception::{Footprint, VoxelMap};
+use crate::planning::{clearance_cells, CostField};
+
+/// The planner's cell, metres (rounded to whole voxels): fine enough for a 1 m door, coarse
+/// enough to search the 16 x 16 m window in well under a millisecond.
+const CELL_M: f32 = 0.2;
+
+/// The area searched beyond the map's window reaches this far around the goal, and at most
+/// this far a side, around the vehicle (metres).
+const GOAL_MARGIN_M: f32 = 2.0;
+const MAX_AREA_M: f32 = 60.0;
+
+/// A path keeps this much more than `clearance` from walls where there is room, and a move
+/// costs up to [`OPEN_SPACE_WEIGHT`] times more for coming closer (as routes in `sim::world`).
+const PREFERRED_EXTRA_M: f32 = 0.4;
+const OPEN_SPACE_WEIGHT: f64 = 3.0;
+
+/// The cost, per cell of length, of a cell closer than the clearance to an occupied one.
+const SQUEEZE_TOLL: f64 = 50.0;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalPlanner {
+    /// How far along the path the returned point lies (metres).
+    pub lookahead_m: f32,
+    /// Distance paths keep from occupied cells (metres).
+    pub clearance_m: f32,
+    /// Obstacles within this height of the vehicle's centre block its way.
+    pub half_height_m: f32,
+}
+
+/// One step's plan (LOCAL_NED north, east).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The point to head for.
+    pub waypoint: Vector2<f32>,
+    /// The path's cells' centres, from the vehicle's cell on.
+    pub path: Vec<Vector2<f32>>,
+}
+
+impl LocalPlanner {
+    /// The plan from `position` toward `goal` over `map`, or `None` when the vehicle is outside
+    /// the map's window or no cell leads anywhere (walled in).
+    pub fn plan(
+        &self,
+        map: &VoxelMap,
+        position: &Vector3<f32>,
+        goal: &Vector3<f32>,
+    ) -> Option<Plan> {
+        let mut footprint = planning_area(map, position.xy(), goal.xy())?;
+        map.block_occupied(&mut footprint, position, self.half_height_m);
+        let start = footprint.cell_of(position.xy())?;
+        // The vehicle is where it is: its own cell never blocks it.
+        footprint.blocked[start] = false;
+        let field = self.search(&footprint, start);
+        let goal = goal.xy();
+        // The goal's cell if the search reached it; else (the goal beyond the area, or walled
+        // off) the reached cell that leaves the least to go, counting straight on beyond it.
+        let target = footprint
+            .cell_of(goal)
+            .filter(|&k| field.cost(k).is_some())
+            .or_else(|| {
+                (0..footprint.blocked.len())
+                    .filter_map(|k| {
+                        let cost = field.cost(k)? as f32 * footprint.cell_m;
+                        Some((k, cost + (footprint.centre(k) - goal).norm()))
+                    })
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(k, _)| k)
+            })?;
+        let path: Vec<Vector2<f32>> = field
+            .path_to(target)?
+            .into_iter()
+            .map(|k| footprint.centre(k))
+            .collect();
+        let ends_at_goal = footprint.cell_of(goal) == Some(target);
+        let waypoint = along(&path, position.xy(), self.lookahead_m, goal, ends_at_goal);
+        Some(Plan { waypoint, path })
+    }
+
+    fn search(&self, footprint: &Footprint, start: usize) -> CostField {
+        let free: Vec<bool> = footprint.blocked.iter().map(|b| !b).collect();
+        let clearance = clearance_cells(&free, footprint.nx);
+        let needed = (self.clearance_m / footprint.cell_m) as f64;
+        let preferred = needed + (PREFERRED_EXTRA_M / footprint.cell_m) as f64;
+        let toll = |k: usize| {
+            if clearance[k] < needed {
+                SQUEEZE_TOLL
+            } else {
+                1.0 + OPEN_SPACE_WEIGHT * ((preferred - clearance[k]) / preferred).max(0.0)
+            }
+        };
+        CostField::search(&free, footprint.nx, start, toll, None)
+    }
+}
+
+/// The point `lookahead` along `path` from `from` (the path's first cell holds `from`); the
+/// goal itself when the path ends at the goal's cell within reach.
+/// The cells searched: the map's window and the goal with [`GOAL_MARGIN_M`] around it (space
+/// beyond the window is unknown: passable), at most [`MAX_AREA_M`] a side; `None` when the
+/// vehicle is outside the window.
+fn planning_area(map: &VoxelMap, position: Vector2<f32>, goal: Vector2<f32>) -> Option<Footprint> {
+    let (low, high) = map.window_ned_m();
+    if position.x < low.x || position.y < low.y || position.x >= high.x || position.y >= high.y {
+        return None;
+    }
+    let margin = Vector2::repeat(GOAL_MARGIN_M);
+    let reach = Vector2::repeat(MAX_AREA_M / 2.0);
+    let goal = goal.sup(&(position - reach)).inf(&(position + reach));
+    let (low, high) = (low.inf(&(goal - margin)), high.sup(&(goal + margin)));
+    // Cells on the voxel grid, so each voxel column falls in one cell.
+    let cell = (CELL_M / map.resolution_m()).round().max(1.0) * map.resolution_m();
+    let corner = (low / cell).map(f32::floor) * cell;
+    let cells = ((high - corner) / cell).map(|v| v.ceil() as usize);
+    Some(Footprint::new(corner, cell, cells.x, cells.y))
+}
+
+fn along(
+    path: &[Vector2<f32>],
+    from: Vector2<f32>,
+    lookahead: f32,
+    goal: Vector2<f32>,
+    ends_at_goal: bool,
+) -> Vector2<f32> {
+    let mut left = lookahead;
+    let mut at = from;
+    for &next in path.iter().skip(1) {
+        let step = (next - at).norm();
+        if step >= left {
+            return at + (next - at) * (left / step);
+        }
+        left -= step;
+        at = next;
+    }
+    if ends_at_goal {
+        goal
+    } else {
+        at
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::{MapConfig, PinholeIntrinsics};
+
+    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
+        width: 96,
+        height: 54,
+        fx: 48.0,
+        fy: 48.0,
+        cx: 47.5,
+        cy: 26.5,
+    };
+
+    fn empty_map(centre: &Vector3<f32>) -> VoxelMap {
+        let config = MapConfig {
+            enabled: true,
+            extent_m: [12.0, 12.0, 4.0],
+            ..MapConfig::default()
+        };
+        let mut map = VoxelMap::new(config, &CAMERA).unwrap();
+        map.clear(centre);
+        map
+    }
+
+    fn planner() -> LocalPlanner {
+        LocalPlanner {
+            lookahead_m: 1.5,
+            clearance_m: 0.45,
+            half_height_m: 0.5,
+        }
+    }
+
+    #[test]
+    fn in_open_space_it_heads_straight_for_the_goal() {
+        let position = Vector3::new(0.0, 0.0, -1.5);
+        let map = empty_map(&position);
+        let plan = planner()
+            .plan(&map, &position, &Vector3::new(4.0, 0.0, -1.5))
+            .unwrap();
+        assert!(
+            (plan.waypoint - Vector2::new(1.5, 0.0)).norm() < 0.15,
+            "{plan:?}"
+        );
+        // A goal beyond the window: the way toward it.
+        let plan = planner()
+            .plan(&map, &position, &Vector3::new(0.0, -30.0, -1.5))
+            .unwrap();
+        assert!(
+            (plan.waypoint - Vector2::new(0.0, -1.5)).norm() < 0.15,
+            "{plan:?}"
+        );
+    }
+
+    #[test]
+    fn a_wall_between_is_passed_through_its_door_with_room_to_spare() {
+        let position = Vector3::new(0.0, 0.0, -1.5);
+        let mut map = empty_map(&position);
+        // A wall 2 m ahead across the whole window, a 1.2 m door centred 2 m to the right.
+        let (door_low, door_high) = (1.4, 2.6);
+        let mut wall = Vec::new();
+        let mut east = -6.0f32;
+        while east < 6.0 {
+            if !(door_low..door_high).contains(&east) {
+                for z in [-2.0f32, -1.5, -1.0] {
+                    wall.push(Vector3::new(2.05, east + 0.05, z));
+                }
+            }
+            east += 0.1;
+        }
+        map.mark_occupied(&wall);
+        let goal = Vector3::new(5.0, 0.0, -1.5);
+        let plan = planner().plan(&map, &position, &goal).unwrap();
+        // The path crosses the wall's line inside the door, away from its jambs.
+        let crossing = plan
+            .path
+            .windows(2)
+            .find(|pair| pair[0].x < 2.05 && pair[1].x >= 2.05)
+            .expect("the path crosses the wall");
+        let east = crossing[1].y;
+        assert!(east > door_low + 0.4 && east < door_high - 0.4, "{east}");
+        // And the vehicle heads toward the door, not into the wall.
+        assert!(plan.waypoint.y > 0.5, "{plan:?}");
+    }
+
+    #[test]
+    fn walled_in_it_stays_inside_and_outside_the_window_it_has_no_plan() {
+        let position = Vector3::new(0.0, 0.0, -1.5);
+        let mut map = empty_map(&position);
+        // A closed box around the vehicle, 1 m out: no path leaves it, and the plan stays
+        // inside (the vehicle holds rather than being sent at a wall).
+        let mut walls = Vec::new();
+        for k in -10..=10 {
+            let t = k as f32 * 0.1;
+            walls.extend([
+                Vector3::new(1.05, t, -1.5),
+                Vector3::new(-1.05, t, -1.5),
+                Vector3::new(t, 1.05, -1.5),
+                Vector3::new(t, -1.05, -1.5),
+            ]);
+        }
+        map.mark_occupied(&walls);
+        let plan = planner()
+            .plan(&map, &position, &Vector3::new(5.0, 0.0, -1.5))
+            .unwrap();
+        let inside = |p: &Vector2<f32>| p.x.abs() < 1.0 && p.y.abs() < 1.0;
+        assert!(
+            inside(&plan.waypoint) && plan.path.iter().all(inside),
+            "{plan:?}"
+        );
+        let far = Vector3::new(100.0, 0.0, -1.5);
+        assert_eq!(planner().plan(&map, &far, &position), None);
+    }
+}
