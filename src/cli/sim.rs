@@ -15,7 +15,7 @@ pub struct SimArgs {
     /// Sim config (TOML); default: the embedded firmware-config/sim.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// World layout: corridor, office or warehouse, or random (a procedural room of the kind the
+    /// World layout: corridor, office, warehouse or hall, or random (a procedural room of the kind the
     /// learned policy trains in; the seed draws it) (default: the config's).
     #[arg(long)]
     pub world: Option<String>,

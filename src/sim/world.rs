@@ -16,7 +16,7 @@ use super::SimError;
 use crate::planning::{clearance_cells, CostField};
 
 /// The named layouts: fixed floor plans with seeded furniture, the test worlds.
-pub const LAYOUTS: &[&str] = &["corridor", "office", "warehouse"];
+pub const LAYOUTS: &[&str] = &["corridor", "office", "warehouse", "hall"];
 
 /// Layouts for training the learned policy, never the named test worlds: "random" draws the
 /// floor plan itself from the seed (`build_random`).
@@ -612,6 +612,7 @@ fn posters_along(
     from: f64,
     to: f64,
     faces: &[i8],
+    heights_m: (f64, f64),
 ) {
     let half = WALL_THICKNESS / 2.0;
     for &side in faces {
@@ -620,7 +621,7 @@ fn posters_along(
             if rng.chance(0.6) {
                 let width = rng.range(0.8, 1.6);
                 let height = rng.range(0.7, 1.2);
-                let z_centre = -rng.range(1.2, 1.9);
+                let z_centre = -rng.range(heights_m.0, heights_m.1);
                 let at = PosterPlacement {
                     normal: match axis {
                         WallAxis::X => [0, side],
@@ -643,12 +644,67 @@ fn posters_along(
 /// walls, then (with `west_east`) the west and east ones, in that order of random draws.
 fn outer_wall_posters(b: &mut WorldBuilder, rng: &mut SplitMix64, w: f64, d: f64, west_east: bool) {
     let half = WALL_THICKNESS / 2.0;
-    posters_along(b, rng, WallAxis::X, -half, 0.0, w, &[1]);
-    posters_along(b, rng, WallAxis::X, d + half, 0.0, w, &[-1]);
+    posters_along(
+        b,
+        rng,
+        WallAxis::X,
+        -half,
+        0.0,
+        w,
+        &[1],
+        EYE_LEVEL_POSTERS_M,
+    );
+    posters_along(
+        b,
+        rng,
+        WallAxis::X,
+        d + half,
+        0.0,
+        w,
+        &[-1],
+        EYE_LEVEL_POSTERS_M,
+    );
     if west_east {
-        posters_along(b, rng, WallAxis::Y, -half, 0.0, d, &[1]);
-        posters_along(b, rng, WallAxis::Y, w + half, 0.0, d, &[-1]);
+        posters_along(
+            b,
+            rng,
+            WallAxis::Y,
+            -half,
+            0.0,
+            d,
+            &[1],
+            EYE_LEVEL_POSTERS_M,
+        );
+        posters_along(
+            b,
+            rng,
+            WallAxis::Y,
+            w + half,
+            0.0,
+            d,
+            &[-1],
+            EYE_LEVEL_POSTERS_M,
+        );
     }
+}
+
+/// Posters' centre heights (metres up): at eye level, and high up a tall hall's walls.
+const EYE_LEVEL_POSTERS_M: (f64, f64) = (1.2, 1.9);
+const HIGH_POSTERS_M: (f64, f64) = (2.8, 3.8);
+
+/// Posters on the inner faces of all four outer walls at centre heights in `heights_m`.
+fn outer_wall_posters_at(
+    b: &mut WorldBuilder,
+    rng: &mut SplitMix64,
+    w: f64,
+    d: f64,
+    heights_m: (f64, f64),
+) {
+    let half = WALL_THICKNESS / 2.0;
+    posters_along(b, rng, WallAxis::X, -half, 0.0, w, &[1], heights_m);
+    posters_along(b, rng, WallAxis::X, d + half, 0.0, w, &[-1], heights_m);
+    posters_along(b, rng, WallAxis::Y, -half, 0.0, d, &[1], heights_m);
+    posters_along(b, rng, WallAxis::Y, w + half, 0.0, d, &[-1], heights_m);
 }
 
 /// A 32 m corridor, 3.2 m wide, with boxes and cabinets alternating along its walls, a few
@@ -660,7 +716,16 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
     b.goal = Vector3::new(length - 1.2, width / 2.0, FLIGHT_Z);
     outer_wall_posters(&mut b, rng, length, width, false);
     let east_face = length + WALL_THICKNESS / 2.0;
-    posters_along(&mut b, rng, WallAxis::Y, east_face, 0.0, width, &[-1]);
+    posters_along(
+        &mut b,
+        rng,
+        WallAxis::Y,
+        east_face,
+        0.0,
+        width,
+        &[-1],
+        EYE_LEVEL_POSTERS_M,
+    );
     let mut x = 4.0;
     let mut side = rng.below(2);
     let mut count = 0;
@@ -767,6 +832,7 @@ fn builder(name: &str) -> Result<fn(&mut SplitMix64) -> WorldBuilder, SimError> 
         "corridor" => Ok(build_corridor),
         "office" => Ok(build_office),
         "warehouse" => Ok(build_warehouse),
+        "hall" => Ok(build_hall),
         "random" => Ok(build_random),
         other => Err(SimError::UnknownWorld {
             name: other.to_string(),
@@ -809,15 +875,42 @@ fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
             .map(|s| (rng.range(s[0] + 1.2, s[1] - 1.2), door))
             .collect();
         b.wall_x(y_wall, 0.0, w, &doors);
-        posters_along(&mut b, rng, WallAxis::X, y_wall, 0.0, w, &[-1, 1]);
+        posters_along(
+            &mut b,
+            rng,
+            WallAxis::X,
+            y_wall,
+            0.0,
+            w,
+            &[-1, 1],
+            EYE_LEVEL_POSTERS_M,
+        );
     }
     for &x in &splits_south[1..splits_south.len() - 1] {
         b.wall_y(x, 0.0, corridor_lo, &[]);
-        posters_along(&mut b, rng, WallAxis::Y, x, 0.0, corridor_lo, &[-1, 1]);
+        posters_along(
+            &mut b,
+            rng,
+            WallAxis::Y,
+            x,
+            0.0,
+            corridor_lo,
+            &[-1, 1],
+            EYE_LEVEL_POSTERS_M,
+        );
     }
     for &x in &splits_north[1..splits_north.len() - 1] {
         b.wall_y(x, corridor_hi, d, &[]);
-        posters_along(&mut b, rng, WallAxis::Y, x, corridor_hi, d, &[-1, 1]);
+        posters_along(
+            &mut b,
+            rng,
+            WallAxis::Y,
+            x,
+            corridor_hi,
+            d,
+            &[-1, 1],
+            EYE_LEVEL_POSTERS_M,
+        );
     }
     outer_wall_posters(&mut b, rng, w, d, false);
     // Furniture per room: a desk (below flight height), a tall cabinet against the outer wall,
@@ -969,6 +1062,101 @@ fn build_warehouse(rng: &mut SplitMix64) -> WorldBuilder {
     b
 }
 
+/// The paper's setting: a 22 x 16 m hall, 5 m high, with no corridor or room to follow.
+/// Islands on a jittered 3.4 m grid (grey stacks with a bright box on top, pillars, tables,
+/// bright crates, or nothing) make the vehicle weave the whole way; salient things sit on every
+/// side at several heights: posters low and high on all four walls, the boxes on the stacks,
+/// and signs hanging from the ceiling above the flight height. Start and goal at opposite
+/// corners.
+fn build_hall(rng: &mut SplitMix64) -> WorldBuilder {
+    let (w, d, height) = (22.0, 16.0, 5.0);
+    let mut b = WorldBuilder::room(0.0, 0.0, w, d, height);
+    b.wall_color = [165, 160, 150];
+    b.start = Vector3::new(1.5, 1.5, FLIGHT_Z);
+    b.goal = Vector3::new(w - 1.5, d - 1.5, FLIGHT_Z);
+    let (start, goal) = (b.start, b.goal);
+    let keep_clear = |x: f64, y: f64| {
+        let near = |p: &Vector3<f64>| (p.x - x).hypot(p.y - y) < 2.5;
+        near(&start) || near(&goal)
+    };
+    let mut islands = Vec::new();
+    let mut y = 2.6;
+    while y < d - 1.5 {
+        let mut x = 3.0;
+        while x < w - 1.5 {
+            let (cx, cy) = (x + rng.range(-0.6, 0.6), y + rng.range(-0.6, 0.6));
+            islands.push((cx, cy, rng.below(6)));
+            x += 3.4;
+        }
+        y += 3.4;
+    }
+    for (cx, cy, kind) in islands {
+        if keep_clear(cx, cy) {
+            continue;
+        }
+        match kind {
+            0 | 1 => {
+                let (hx, hy) = (rng.range(0.4, 0.8), rng.range(0.4, 0.8));
+                let top = rng.range(1.2, 3.2);
+                let grey = Material::Flat([135, 135, 140]);
+                b.crate_box(cx - hx, cy - hy, cx + hx, cy + hy, top, grey);
+                if rng.chance(0.7) {
+                    let s = rng.range(0.15, 0.3);
+                    let above = top + rng.range(0.3, 0.6);
+                    b.push(
+                        Shape::Box(Aabb::from_corners(
+                            Vector3::new(cx - s, cy - s, -above),
+                            Vector3::new(cx + s, cy + s, -top),
+                        )),
+                        SurfaceKind::Salient,
+                        Material::Flat(random_bright(rng)),
+                    );
+                }
+            }
+            2 => b.pole(cx, cy, rng.range(0.2, 0.35), [140, 140, 140]),
+            3 => {
+                let s = rng.range(0.3, 0.6);
+                let material = Material::Flat(random_bright(rng));
+                b.crate_box(
+                    cx - s,
+                    cy - s,
+                    cx + s,
+                    cy + s,
+                    rng.range(0.6, 1.4),
+                    material,
+                );
+            }
+            4 => {
+                let (hx, hy) = (rng.range(0.5, 0.8), rng.range(0.3, 0.5));
+                let material = Material::Flat([150, 130, 110]);
+                b.crate_box(cx - hx, cy - hy, cx + hx, cy + hy, 0.75, material);
+            }
+            _ => {}
+        }
+    }
+    // Signs hanging 3.3 to 4.3 m up, well above the flight height.
+    for _ in 0..5 {
+        let (cx, cy) = (rng.range(3.0, w - 3.0), rng.range(3.0, d - 3.0));
+        let (hx, hy) = if rng.chance(0.5) {
+            (0.6, 0.05)
+        } else {
+            (0.05, 0.6)
+        };
+        let bottom = rng.range(3.3, 3.8);
+        b.push(
+            Shape::Box(Aabb::from_corners(
+                Vector3::new(cx - hx, cy - hy, -(bottom + 0.5)),
+                Vector3::new(cx + hx, cy + hy, -bottom),
+            )),
+            SurfaceKind::Salient,
+            random_poster_material(rng),
+        );
+    }
+    outer_wall_posters(&mut b, rng, w, d, true);
+    outer_wall_posters_at(&mut b, rng, w, d, HIGH_POSTERS_M);
+    b
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1083,6 +1271,34 @@ mod tests {
         assert!(clearance > 1.0, "{middle:?} only {clearance} m from a wall");
         for [x, y] in &path {
             assert!(!world.collides(&Vector3::new(*x, *y, FLIGHT_Z), DEFAULT_VEHICLE_RADIUS));
+        }
+    }
+
+    #[test]
+    fn the_hall_is_open_with_salient_things_on_every_side_at_several_heights() {
+        for seed in 1..=5 {
+            let world = World::generate("hall", seed).unwrap();
+            // No inner wall: the four outer ones only, so nothing lays out a way to follow.
+            let walls = world.objects.iter().filter(|o| o.kind == SurfaceKind::Wall);
+            assert_eq!(walls.count(), 4, "seed {seed}");
+            let salient: Vec<Aabb> = world
+                .objects
+                .iter()
+                .filter(|o| matches!(o.kind, SurfaceKind::Poster | SurfaceKind::Salient))
+                .map(|o| o.shape.bounds())
+                .collect();
+            // Up (NED z is negative): at flight height, and well above it.
+            let at_eye_level = salient.iter().filter(|b| b.min.z < -1.2 && b.max.z > -2.0);
+            let high = salient.iter().filter(|b| b.max.z < -2.5);
+            assert!(at_eye_level.count() >= 8, "seed {seed}");
+            assert!(high.count() >= 8, "seed {seed}");
+            // Posters on all four walls.
+            let b = &world.bounds;
+            let on = |near: &dyn Fn(&Aabb) -> bool| salient.iter().any(near);
+            assert!(on(&|p| p.max.x < b.min.x + 0.1), "west, seed {seed}");
+            assert!(on(&|p| p.min.x > b.max.x - 0.1), "east, seed {seed}");
+            assert!(on(&|p| p.max.y < b.min.y + 0.1), "south, seed {seed}");
+            assert!(on(&|p| p.min.y > b.max.y - 0.1), "north, seed {seed}");
         }
     }
 
