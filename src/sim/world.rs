@@ -609,8 +609,7 @@ fn posters_along(
     rng: &mut SplitMix64,
     axis: WallAxis,
     across: f64,
-    from: f64,
-    to: f64,
+    (from, to): (f64, f64),
     faces: &[i8],
     heights_m: (f64, f64),
 ) {
@@ -643,68 +642,28 @@ fn posters_along(
 /// Posters on the inner faces of the outer walls of a `w` x `d` floor: the south and north
 /// walls, then (with `west_east`) the west and east ones, in that order of random draws.
 fn outer_wall_posters(b: &mut WorldBuilder, rng: &mut SplitMix64, w: f64, d: f64, west_east: bool) {
-    let half = WALL_THICKNESS / 2.0;
-    posters_along(
-        b,
-        rng,
-        WallAxis::X,
-        -half,
-        0.0,
-        w,
-        &[1],
-        EYE_LEVEL_POSTERS_M,
-    );
-    posters_along(
-        b,
-        rng,
-        WallAxis::X,
-        d + half,
-        0.0,
-        w,
-        &[-1],
-        EYE_LEVEL_POSTERS_M,
-    );
-    if west_east {
-        posters_along(
-            b,
-            rng,
-            WallAxis::Y,
-            -half,
-            0.0,
-            d,
-            &[1],
-            EYE_LEVEL_POSTERS_M,
-        );
-        posters_along(
-            b,
-            rng,
-            WallAxis::Y,
-            w + half,
-            0.0,
-            d,
-            &[-1],
-            EYE_LEVEL_POSTERS_M,
-        );
-    }
+    outer_wall_posters_at(b, rng, (w, d), west_east, EYE_LEVEL_POSTERS_M);
 }
 
 /// Posters' centre heights (metres up): at eye level, and high up a tall hall's walls.
 const EYE_LEVEL_POSTERS_M: (f64, f64) = (1.2, 1.9);
 const HIGH_POSTERS_M: (f64, f64) = (2.8, 3.8);
 
-/// Posters on the inner faces of all four outer walls at centre heights in `heights_m`.
+/// [`outer_wall_posters`] with the posters' centres at heights in `heights_m`.
 fn outer_wall_posters_at(
     b: &mut WorldBuilder,
     rng: &mut SplitMix64,
-    w: f64,
-    d: f64,
+    (w, d): (f64, f64),
+    west_east: bool,
     heights_m: (f64, f64),
 ) {
     let half = WALL_THICKNESS / 2.0;
-    posters_along(b, rng, WallAxis::X, -half, 0.0, w, &[1], heights_m);
-    posters_along(b, rng, WallAxis::X, d + half, 0.0, w, &[-1], heights_m);
-    posters_along(b, rng, WallAxis::Y, -half, 0.0, d, &[1], heights_m);
-    posters_along(b, rng, WallAxis::Y, w + half, 0.0, d, &[-1], heights_m);
+    posters_along(b, rng, WallAxis::X, -half, (0.0, w), &[1], heights_m);
+    posters_along(b, rng, WallAxis::X, d + half, (0.0, w), &[-1], heights_m);
+    if west_east {
+        posters_along(b, rng, WallAxis::Y, -half, (0.0, d), &[1], heights_m);
+        posters_along(b, rng, WallAxis::Y, w + half, (0.0, d), &[-1], heights_m);
+    }
 }
 
 /// A 32 m corridor, 3.2 m wide, with boxes and cabinets alternating along its walls, a few
@@ -721,8 +680,7 @@ fn build_corridor(rng: &mut SplitMix64) -> WorldBuilder {
         rng,
         WallAxis::Y,
         east_face,
-        0.0,
-        width,
+        (0.0, width),
         &[-1],
         EYE_LEVEL_POSTERS_M,
     );
@@ -880,8 +838,7 @@ fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
             rng,
             WallAxis::X,
             y_wall,
-            0.0,
-            w,
+            (0.0, w),
             &[-1, 1],
             EYE_LEVEL_POSTERS_M,
         );
@@ -893,8 +850,7 @@ fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
             rng,
             WallAxis::Y,
             x,
-            0.0,
-            corridor_lo,
+            (0.0, corridor_lo),
             &[-1, 1],
             EYE_LEVEL_POSTERS_M,
         );
@@ -906,8 +862,7 @@ fn build_office(rng: &mut SplitMix64) -> WorldBuilder {
             rng,
             WallAxis::Y,
             x,
-            corridor_hi,
-            d,
+            (corridor_hi, d),
             &[-1, 1],
             EYE_LEVEL_POSTERS_M,
         );
@@ -1153,7 +1108,7 @@ fn build_hall(rng: &mut SplitMix64) -> WorldBuilder {
         );
     }
     outer_wall_posters(&mut b, rng, w, d, true);
-    outer_wall_posters_at(&mut b, rng, w, d, HIGH_POSTERS_M);
+    outer_wall_posters_at(&mut b, rng, (w, d), true, HIGH_POSTERS_M);
     b
 }
 
