@@ -62,24 +62,27 @@ impl LocalPlanner {
         let mut footprint = planning_area(map, position.xy(), goal.xy())?;
         map.block_occupied(&mut footprint, position, self.half_height_m);
         let start = footprint.cell_of(position.xy())?;
-        // The vehicle is where it is: its own cell never blocks it.
+        // The vehicle is where it is, and the goal where the mission puts it: neither cell
+        // blocks (a voxel of a surface the goal lies beside may share the goal's cell).
         footprint.blocked[start] = false;
-        let field = self.search(&footprint, start);
         let goal = goal.xy();
+        let goal_cell = footprint.cell_of(goal);
+        if let Some(k) = goal_cell {
+            footprint.blocked[k] = false;
+        }
+        let field = self.search(&footprint, start);
         // The goal's cell if the search reached it; else (the goal beyond the area, or walled
-        // off) the reached cell that leaves the least to go, counting straight on beyond it.
-        let target = footprint
-            .cell_of(goal)
-            .filter(|&k| field.cost(k).is_some())
-            .or_else(|| {
-                (0..footprint.blocked.len())
-                    .filter_map(|k| {
-                        let cost = field.cost(k)? as f32 * footprint.cell_m;
-                        Some((k, cost + (footprint.centre(k) - goal).norm()))
-                    })
-                    .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .map(|(k, _)| k)
-            })?;
+        // off) the reached cell nearest to it, the cheaper of equally near ones: the vehicle
+        // gets as close as it can and the way on may open as it sees more.
+        let target = goal_cell.filter(|&k| field.cost(k).is_some()).or_else(|| {
+            (0..footprint.blocked.len())
+                .filter_map(|k| {
+                    let cost = field.cost(k)?;
+                    Some((k, (footprint.centre(k) - goal).norm(), cost))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1).then(a.2.total_cmp(&b.2)))
+                .map(|(k, _, _)| k)
+        })?;
         let path: Vec<Vector2<f32>> = field
             .path_to(target)?
             .into_iter()
@@ -237,11 +240,41 @@ mod tests {
     }
 
     #[test]
-    fn walled_in_it_stays_inside_and_outside_the_window_it_has_no_plan() {
+    fn a_goal_beside_a_surface_or_walled_off_still_draws_the_vehicle_on() {
+        let position = Vector3::new(0.0, 0.0, -1.5);
+        let goal = Vector3::new(4.0, 0.0, -1.5);
+        // A voxel of a surface shares the goal's 0.2 m cell: the path still ends there.
+        let mut map = empty_map(&position);
+        map.mark_occupied(&[Vector3::new(4.05, 0.05, -1.5)]);
+        let plan = planner().plan(&map, &position, &goal).unwrap();
+        assert!(
+            (plan.path.last().unwrap() - goal.xy()).norm() < 0.2,
+            "{plan:?}"
+        );
+        // A goal inside a closed ring: the vehicle heads for the ring's nearest side.
+        let mut map = empty_map(&position);
+        let ring: Vec<Vector3<f32>> = (0..64)
+            .map(|k| {
+                let angle = k as f32 / 64.0 * std::f32::consts::TAU;
+                Vector3::new(4.0 + 0.7 * angle.cos(), 0.7 * angle.sin(), -1.5)
+            })
+            .collect();
+        map.mark_occupied(&ring);
+        let plan = planner().plan(&map, &position, &goal).unwrap();
+        assert!(
+            (plan.waypoint - Vector2::new(1.5, 0.0)).norm() < 0.3,
+            "{plan:?}"
+        );
+        let end = *plan.path.last().unwrap();
+        assert!(end.x > 2.5 && end.x < 3.4, "{plan:?}");
+    }
+
+    #[test]
+    fn walled_in_it_goes_as_near_as_it_can_and_outside_the_window_it_has_no_plan() {
         let position = Vector3::new(0.0, 0.0, -1.5);
         let mut map = empty_map(&position);
-        // A closed box around the vehicle, 1 m out: no path leaves it, and the plan stays
-        // inside (the vehicle holds rather than being sent at a wall).
+        // A closed box around the vehicle, 1 m out: no path leaves it, so the plan heads for
+        // the box's side nearest the goal and no farther.
         let mut walls = Vec::new();
         for k in -10..=10 {
             let t = k as f32 * 0.1;
