@@ -70,7 +70,11 @@ impl LocalPlanner {
         if let Some(k) = goal_cell {
             footprint.blocked[k] = false;
         }
-        let field = self.search(&footprint, start);
+        let free: Vec<bool> = footprint.blocked.iter().map(|b| !b).collect();
+        let clearance = clearance_cells(&free, footprint.nx);
+        let needed = (self.clearance_m / footprint.cell_m) as f64;
+        let preferred = needed + (PREFERRED_EXTRA_M / footprint.cell_m) as f64;
+        let field = search(&free, &clearance, footprint.nx, (needed, preferred), start);
         // The goal's cell if the search reached it; else (the goal beyond the area, or walled
         // off) the reached cell nearest to it, the cheaper of equally near ones: the vehicle
         // gets as close as it can and the way on may open as it sees more.
@@ -89,28 +93,52 @@ impl LocalPlanner {
             .map(|k| footprint.centre(k))
             .collect();
         let ends_at_goal = footprint.cell_of(goal) == Some(target);
-        let waypoint = along(&path, position.xy(), self.lookahead_m, goal, ends_at_goal);
-        Some(Plan { waypoint, path })
-    }
-
-    fn search(&self, footprint: &Footprint, start: usize) -> CostField {
-        let free: Vec<bool> = footprint.blocked.iter().map(|b| !b).collect();
-        let clearance = clearance_cells(&free, footprint.nx);
-        let needed = (self.clearance_m / footprint.cell_m) as f64;
-        let preferred = needed + (PREFERRED_EXTRA_M / footprint.cell_m) as f64;
-        let toll = |k: usize| {
-            if clearance[k] < needed {
-                SQUEEZE_TOLL
-            } else {
-                1.0 + OPEN_SPACE_WEIGHT * ((preferred - clearance[k]) / preferred).max(0.0)
-            }
+        let from = position.xy();
+        // Heading straight for a point round a corner cuts it: the waypoint is the farthest
+        // one the vehicle can fly straight to with the clearance the path keeps (or, squeezed
+        // already, without coming closer than it is).
+        let floor = needed.min(clearance[start]);
+        let in_the_clear = |to: Vector2<f32>| {
+            let samples = ((to - from).norm() / (footprint.cell_m / 2.0))
+                .ceil()
+                .max(1.0);
+            (1..=samples as usize).all(|i| {
+                let p = from + (to - from) * (i as f32 / samples);
+                footprint.cell_of(p).is_some_and(|k| clearance[k] >= floor)
+            })
         };
-        CostField::search(&free, footprint.nx, start, toll, None)
+        let waypoint = along(
+            &path,
+            from,
+            self.lookahead_m,
+            goal,
+            ends_at_goal,
+            in_the_clear,
+        );
+        Some(Plan { waypoint, path })
     }
 }
 
-/// The point `lookahead` along `path` from `from` (the path's first cell holds `from`); the
-/// goal itself when the path ends at the goal's cell within reach.
+/// Dijkstra from `start` with the route costs: a cell nearer than `needed` cells to an occupied
+/// one costs [`SQUEEZE_TOLL`] times its length; one nearer than `preferred`, up to
+/// 1 + [`OPEN_SPACE_WEIGHT`] times.
+fn search(
+    free: &[bool],
+    clearance: &[f64],
+    nx: usize,
+    (needed, preferred): (f64, f64),
+    start: usize,
+) -> CostField {
+    let toll = |k: usize| {
+        if clearance[k] < needed {
+            SQUEEZE_TOLL
+        } else {
+            1.0 + OPEN_SPACE_WEIGHT * ((preferred - clearance[k]) / preferred).max(0.0)
+        }
+    };
+    CostField::search(free, nx, start, toll, None)
+}
+
 /// The cells searched: the map's window and the goal with [`GOAL_MARGIN_M`] around it (space
 /// beyond the window is unknown: passable), at most [`MAX_AREA_M`] a side; `None` when the
 /// vehicle is outside the window.
@@ -130,27 +158,41 @@ fn planning_area(map: &VoxelMap, position: Vector2<f32>, goal: Vector2<f32>) -> 
     Some(Footprint::new(corner, cell, cells.x, cells.y))
 }
 
+/// The point `lookahead` along `path` from `from` (the path's first cell holds `from`), or the
+/// goal itself when the path ends at the goal's cell within reach; brought back along the path
+/// to the last point `in_the_clear` says can be flown to straight (the path's second cell at
+/// least).
 fn along(
     path: &[Vector2<f32>],
     from: Vector2<f32>,
     lookahead: f32,
     goal: Vector2<f32>,
     ends_at_goal: bool,
+    in_the_clear: impl Fn(Vector2<f32>) -> bool,
 ) -> Vector2<f32> {
     let mut left = lookahead;
     let mut at = from;
+    let mut reachable = path.get(1).copied().unwrap_or(from);
     for &next in path.iter().skip(1) {
         let step = (next - at).norm();
+        let point = match step >= left {
+            true => at + (next - at) * (left / step),
+            false => next,
+        };
+        if !in_the_clear(point) {
+            return reachable;
+        }
+        reachable = point;
         if step >= left {
-            return at + (next - at) * (left / step);
+            return point;
         }
         left -= step;
         at = next;
     }
-    if ends_at_goal {
+    if ends_at_goal && in_the_clear(goal) {
         goal
     } else {
-        at
+        reachable
     }
 }
 
