@@ -282,6 +282,33 @@ mod tests {
     }
 
     #[test]
+    fn round_a_corner_the_waypoint_stays_where_it_can_be_flown_to_straight() {
+        // An L: 1 m north, then east. Straight lines that leave the L's inside (a jamb there)
+        // are not clear.
+        let path: Vec<Vector2<f32>> = (0..=5)
+            .map(|i| Vector2::new(i as f32 * 0.2, 0.0))
+            .chain((1..=5).map(|j| Vector2::new(1.0, j as f32 * 0.2)))
+            .collect();
+        let from = Vector2::zeros();
+        let far = Vector2::new(9.0, 9.0);
+        let open = along(&path, from, 1.5, far, false, |_| true);
+        assert!((open - Vector2::new(1.0, 0.5)).norm() < 1e-4, "{open:?}");
+        // Only points on the first leg can be reached straight: the corner is as far as it goes.
+        let first_leg = |p: Vector2<f32>| p.y < 1e-4;
+        let cornered = along(&path, from, 1.5, far, false, first_leg);
+        assert!(
+            (cornered - Vector2::new(1.0, 0.0)).norm() < 1e-4,
+            "{cornered:?}"
+        );
+        // Nothing clear at all: the path's next cell still leads on.
+        let blind = along(&path, from, 1.5, far, false, |_| false);
+        assert_eq!(blind, path[1]);
+        // A goal within reach at the path's end, and clear, is the waypoint itself.
+        let goal = Vector2::new(1.0, 1.05);
+        assert_eq!(along(&path, from, 5.0, goal, true, |_| true), goal);
+    }
+
+    #[test]
     fn a_goal_beside_a_surface_or_walled_off_still_draws_the_vehicle_on() {
         let position = Vector3::new(0.0, 0.0, -1.5);
         let goal = Vector3::new(4.0, 0.0, -1.5);
