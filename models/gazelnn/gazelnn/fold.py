@@ -233,23 +233,21 @@ def resizes_to_matmuls(model: onnx.ModelProto) -> int:
             columns = f"{out}.columns"
             _set_tensor(graph, columns, linear_resize_matrix(w, cols).T.astype(dtype))
             wide = f"{out}.wide" if rows != h else out
-            replacement.append(helper_node("MatMul", [x, columns], [wide], f"{node.name}.columns"))
+            replacement.append(onnx.helper.make_node("MatMul", [x, columns], [wide],
+                                                     name=f"{node.name}.columns"))
             x = wide
         if rows != h:
             rows_name = f"{out}.rows"
             _set_tensor(graph, rows_name, linear_resize_matrix(h, rows).astype(dtype))
-            replacement.append(helper_node("MatMul", [rows_name, x], [out], f"{node.name}.rows"))
+            replacement.append(onnx.helper.make_node("MatMul", [rows_name, x], [out],
+                                                     name=f"{node.name}.rows"))
         if not replacement:
-            replacement.append(helper_node("Identity", [x], [out], node.name))
+            replacement.append(onnx.helper.make_node("Identity", [x], [out], name=node.name))
         graph.node.remove(node)
         for offset, new in enumerate(replacement):
             graph.node.insert(position + offset, new)
         rewritten += 1
     return rewritten
-
-
-def helper_node(op: str, inputs: list[str], outputs: list[str], name: str) -> onnx.NodeProto:
-    return onnx.helper.make_node(op, inputs, outputs, name=name)
 
 
 def drop_unused_initialisers(graph: onnx.GraphProto) -> int:
