@@ -223,6 +223,18 @@ impl RayTable {
     }
 }
 
+/// A 96x54 frame with a 90-degree horizontal view and its centre in the middle: the
+/// observation-sized camera the unit tests build frames, maps and grids for.
+#[cfg(test)]
+pub(crate) const TEST_96X54: PinholeIntrinsics = PinholeIntrinsics {
+    width: 96,
+    height: 54,
+    fx: 48.0,
+    fy: 48.0,
+    cx: 47.5,
+    cy: 26.5,
+};
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -467,13 +467,17 @@ impl VoxelMap {
                 let Some(cell) = footprint.cell_of(centre) else {
                     continue;
                 };
-                if !footprint.blocked[cell]
-                    && (z_lo..=z_hi).any(|z| self.state([x, y, z]) == VoxelState::Occupied)
-                {
+                if !footprint.blocked[cell] && self.occupied_in_column(x, y, z_lo..=z_hi) {
                     footprint.blocked[cell] = true;
                 }
             }
         }
+    }
+
+    /// Whether a voxel of column `(x, y)` within the heights `z` (voxel indices) is occupied.
+    fn occupied_in_column(&self, x: i32, y: i32, z: std::ops::RangeInclusive<i32>) -> bool {
+        z.into_iter()
+            .any(|z| self.state([x, y, z]) == VoxelState::Occupied)
     }
 
     /// The window's horizontal extent (LOCAL_NED north, east): its lowest corner and its
@@ -510,9 +514,7 @@ impl VoxelMap {
         let (sin, cos) = yaw_rad.sin_cos();
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
-                let occupied =
-                    (lo[2]..=hi[2]).any(|z| self.state([x, y, z]) == VoxelState::Occupied);
-                if !occupied {
+                if !self.occupied_in_column(x, y, lo[2]..=hi[2]) {
                     continue;
                 }
                 let north = (x as f32 + 0.5) * r - position_ned.x;
@@ -604,14 +606,7 @@ mod tests {
 
     use crate::perception::occupancy::OccupancyConfig;
 
-    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
-        width: 96,
-        height: 54,
-        fx: 48.0,
-        fy: 48.0,
-        cx: 47.5,
-        cy: 26.5,
-    };
+    const CAMERA: PinholeIntrinsics = crate::perception::camera_model::TEST_96X54;
 
     /// A camera at `at` (NED) looking north, level: optical x east, y down, z north.
     fn looking_north(at: Vector3<f32>) -> Isometry3<f32> {

@@ -379,14 +379,7 @@ mod tests {
         pivot_in_body_m: [0.0; 3],
         camera_from_pivot_m: [0.0; 3],
     };
-    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
-        width: 96,
-        height: 54,
-        fx: 48.0,
-        fy: 48.0,
-        cx: 47.5,
-        cy: 26.5,
-    };
+    const CAMERA: PinholeIntrinsics = crate::perception::camera_model::TEST_96X54;
 
     fn wall(metres: f32) -> DepthFrame {
         let mut frame = DepthFrame::new(96, 54, 0.4, 8.0);

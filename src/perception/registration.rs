@@ -138,14 +138,7 @@ mod tests {
     use super::*;
     use nalgebra::Translation3;
 
-    const OBS: PinholeIntrinsics = PinholeIntrinsics {
-        width: 96,
-        height: 54,
-        fx: 48.0,
-        fy: 48.0,
-        cx: 47.5,
-        cy: 26.5,
-    };
+    const OBS: PinholeIntrinsics = crate::perception::camera_model::TEST_96X54;
 
     fn uniform_depth(metres: f32) -> DepthFrame {
         let mut frame = DepthFrame::new(96, 54, 0.4, 8.0);

@@ -302,12 +302,11 @@ impl Navigator for PotentialField {
         let to_goal = obs.goal_in_vehicle_frame();
         let arrived = to_goal.norm() <= c.arrival_radius_m;
         let contacts = contact_points(obs, c.safety_radius_m);
-        let goal_xy = Vector2::new(to_goal.x, to_goal.y);
         let to_target = self.target(obs);
         self.planned = None; // the next step plans afresh, whatever it observes
         let horizontal = self.horizontal_velocity(
             to_target,
-            goal_xy.norm(),
+            to_goal.xy().norm(),
             arrived,
             &obs.occupancy,
             &contacts,

@@ -92,7 +92,7 @@ impl LocalPlanner {
             .into_iter()
             .map(|k| footprint.centre(k))
             .collect();
-        let ends_at_goal = footprint.cell_of(goal) == Some(target);
+        let ends_at_goal = goal_cell == Some(target);
         let from = position.xy();
         // Heading straight for a point round a corner cuts it: the waypoint is the farthest
         // one the vehicle can fly straight to with the clearance the path keeps (or, squeezed
@@ -201,14 +201,7 @@ mod tests {
     use super::*;
     use crate::perception::{MapConfig, PinholeIntrinsics};
 
-    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
-        width: 96,
-        height: 54,
-        fx: 48.0,
-        fy: 48.0,
-        cx: 47.5,
-        cy: 26.5,
-    };
+    const CAMERA: PinholeIntrinsics = crate::perception::camera_model::TEST_96X54;
 
     fn empty_map(centre: &Vector3<f32>) -> VoxelMap {
         let config = MapConfig {

@@ -272,14 +272,7 @@ mod tests {
     use nalgebra::Vector3;
     use std::f32::consts::{FRAC_PI_2, FRAC_PI_4};
 
-    const CAMERA: PinholeIntrinsics = PinholeIntrinsics {
-        width: 96,
-        height: 54,
-        fx: 48.0,
-        fy: 48.0,
-        cx: 47.5,
-        cy: 26.5,
-    };
+    const CAMERA: PinholeIntrinsics = crate::perception::camera_model::TEST_96X54;
 
     fn observation(goal_ned: [f32; 3], yaw: f32) -> Observation {
         Observation {
