@@ -150,8 +150,17 @@ pub struct VoxelMap {
     dims: [i32; 3],
     /// World voxel index of the window's lowest corner.
     origin: [i32; 3],
-    /// Ring buffer: world voxel `k` lives at `k.rem_euclid(dims)` on each axis.
+    /// `origin.rem_euclid(dims)`: where the lowest corner lives in the ring, so that a voxel's
+    /// slot needs no division.
+    ring_origin: [i32; 3],
+    /// Ring buffer: world voxel `k` lives at `k.rem_euclid(dims)` on each axis, slot
+    /// `(x * ny + y) * nz + z`.
     evidence: Vec<u8>,
+    /// One bit per voxel, set while it is occupied: column `x * ny + y` holds `column_words`
+    /// words, bit `z` of the ring. The grid cut and the planner's footprint test a column's
+    /// height band with a mask instead of reading its voxels one by one.
+    occupied_bits: Vec<u64>,
+    column_words: usize,
     rays: RayTable,
 }
 
@@ -166,11 +175,16 @@ impl VoxelMap {
             .extent_m
             .map(|extent| (extent / config.resolution_m).ceil() as i32);
         let len = dims.iter().map(|&d| d as usize).product();
+        let column_words = (dims[2] as usize).div_ceil(64);
+        let origin = [-dims[0] / 2, -dims[1] / 2, -dims[2] / 2];
         Ok(Self {
             config,
             dims,
-            origin: [-dims[0] / 2, -dims[1] / 2, -dims[2] / 2],
+            origin,
+            ring_origin: std::array::from_fn(|a| origin[a].rem_euclid(dims[a])),
             evidence: vec![0; len],
+            occupied_bits: vec![0; dims[0] as usize * dims[1] as usize * column_words],
+            column_words,
             rays: RayTable::new(depth),
         })
     }
@@ -186,8 +200,14 @@ impl VoxelMap {
     /// Forgets everything (a new flight or episode); the window is re-centred on `centre_ned`.
     pub fn clear(&mut self, centre_ned: &Vector3<f32>) {
         self.evidence.fill(0);
+        self.occupied_bits.fill(0);
         let centre = self.index_of(centre_ned);
-        self.origin = std::array::from_fn(|a| centre[a] - self.dims[a] / 2);
+        self.set_origin(std::array::from_fn(|a| centre[a] - self.dims[a] / 2));
+    }
+
+    fn set_origin(&mut self, origin: [i32; 3]) {
+        self.origin = origin;
+        self.ring_origin = std::array::from_fn(|a| origin[a].rem_euclid(self.dims[a]));
     }
 
     /// The world voxel holding `p` (NED metres).
@@ -200,15 +220,23 @@ impl VoxelMap {
         ]
     }
 
-    fn slot(&self, k: [i32; 3]) -> Option<usize> {
-        let mut slot = 0usize;
-        for ((&k, &lo), &dim) in k.iter().zip(&self.origin).zip(&self.dims) {
-            if k < lo || k >= lo + dim {
-                return None;
-            }
-            slot = slot * dim as usize + k.rem_euclid(dim) as usize;
+    /// Where world index `k` of `axis` lives in the ring, if the window holds it.
+    fn ring(&self, axis: usize, k: i32) -> Option<usize> {
+        let (offset, dim) = (k.wrapping_sub(self.origin[axis]), self.dims[axis]);
+        if !(0..dim).contains(&offset) {
+            return None;
         }
-        Some(slot)
+        let ring = offset + self.ring_origin[axis];
+        Some(if ring >= dim { ring - dim } else { ring } as usize)
+    }
+
+    /// The column slot of world column `(x, y)`, if the window holds it.
+    fn column(&self, x: i32, y: i32) -> Option<usize> {
+        Some(self.ring(0, x)? * self.dims[1] as usize + self.ring(1, y)?)
+    }
+
+    fn slot(&self, k: [i32; 3]) -> Option<usize> {
+        Some(self.column(k[0], k[1])? * self.dims[2] as usize + self.ring(2, k[2])?)
     }
 
     /// What the map knows of world voxel `k`; outside the window, unknown.
@@ -257,23 +285,32 @@ impl VoxelMap {
             for k in leaving {
                 self.clear_plane(axis, k.rem_euclid(dim) as usize);
             }
-            self.origin[axis] = new_lo;
+            let mut origin = self.origin;
+            origin[axis] = new_lo;
+            self.set_origin(origin);
         }
     }
 
     fn clear_plane(&mut self, axis: usize, ring: usize) {
         let [nx, ny, nz] = self.dims.map(|d| d as usize);
+        let words = self.column_words;
         match axis {
-            0 => self.evidence[ring * ny * nz..(ring + 1) * ny * nz].fill(0),
+            0 => {
+                self.evidence[ring * ny * nz..(ring + 1) * ny * nz].fill(0);
+                self.occupied_bits[ring * ny * words..(ring + 1) * ny * words].fill(0);
+            }
             1 => {
                 for x in 0..nx {
-                    let start = (x * ny + ring) * nz;
-                    self.evidence[start..start + nz].fill(0);
+                    let column = x * ny + ring;
+                    self.evidence[column * nz..(column + 1) * nz].fill(0);
+                    self.occupied_bits[column * words..(column + 1) * words].fill(0);
                 }
             }
             _ => {
-                for xy in 0..nx * ny {
-                    self.evidence[xy * nz + ring] = 0;
+                let (word, bit) = (ring / 64, 1u64 << (ring % 64));
+                for column in 0..nx * ny {
+                    self.evidence[column * nz + ring] = 0;
+                    self.occupied_bits[column * words + word] &= !bit;
                 }
             }
         }
@@ -290,13 +327,37 @@ impl VoxelMap {
 
     fn update(&mut self, k: [i32; 3], hit: bool) {
         if let Some(slot) = self.slot(k) {
-            let e = &mut self.evidence[slot];
-            let base = if *e == 0 { EVEN } else { *e };
-            *e = match hit {
+            let before = self.evidence[slot];
+            let base = if before == 0 { EVEN } else { before };
+            let after = match hit {
                 true => base.saturating_add(HIT),
                 false => base.saturating_sub(MISS).max(1),
             };
+            self.evidence[slot] = after;
+            if (before > EVEN) != (after > EVEN) {
+                let nz = self.dims[2] as usize;
+                let (column, z) = (slot / nz, slot % nz);
+                self.occupied_bits[column * self.column_words + z / 64] ^= 1 << (z % 64);
+            }
         }
+    }
+
+    /// The ring bits of the world heights `z` (voxel indices) the window holds, as a mask of
+    /// one column's words.
+    fn height_mask(&self, z: impl IntoIterator<Item = i32>) -> Vec<u64> {
+        let mut mask = vec![0u64; self.column_words];
+        for ring in z.into_iter().filter_map(|z| self.ring(2, z)) {
+            mask[ring / 64] |= 1 << (ring % 64);
+        }
+        mask
+    }
+
+    /// Whether column `(x, y)` holds an occupied voxel at a height of `mask`.
+    fn column_occupied(&self, x: i32, y: i32, mask: &[u64]) -> bool {
+        self.column(x, y).is_some_and(|column| {
+            let words = &self.occupied_bits[column * self.column_words..][..self.column_words];
+            words.iter().zip(mask).any(|(w, m)| w & m != 0)
+        })
     }
 
     /// Integrates one depth frame taken with the camera at `camera_to_world` (optical frame to
@@ -423,6 +484,10 @@ impl VoxelMap {
             self.index_of(&(centre_ned - reach)),
             self.index_of(&(centre_ned + reach)),
         );
+        let heights = self.height_mask(
+            (lo[2]..=hi[2])
+                .filter(|&z| ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m),
+        );
         let mut near = Vec::new();
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
@@ -433,11 +498,7 @@ impl VoxelMap {
                 if offset.norm() > radius_m {
                     continue;
                 }
-                let occupied = (lo[2]..=hi[2]).any(|z| {
-                    ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m
-                        && self.state([x, y, z]) == VoxelState::Occupied
-                });
-                if occupied {
+                if self.column_occupied(x, y, &heights) {
                     near.push(offset);
                 }
             }
@@ -457,27 +518,18 @@ impl VoxelMap {
         let r = self.config.resolution_m;
         let z_lo = self.index_of(&(position_ned - Vector3::new(0.0, 0.0, half_height_m)))[2];
         let z_hi = self.index_of(&(position_ned + Vector3::new(0.0, 0.0, half_height_m)))[2];
-        let (z_lo, z_hi) = (
-            z_lo.max(self.origin[2]),
-            z_hi.min(self.origin[2] + self.dims[2] - 1),
-        );
+        let heights = self.height_mask(z_lo..=z_hi);
         for x in self.origin[0]..self.origin[0] + self.dims[0] {
             for y in self.origin[1]..self.origin[1] + self.dims[1] {
-                let centre = Vector2::new((x as f32 + 0.5) * r, (y as f32 + 0.5) * r);
-                let Some(cell) = footprint.cell_of(centre) else {
+                if !self.column_occupied(x, y, &heights) {
                     continue;
-                };
-                if !footprint.blocked[cell] && self.occupied_in_column(x, y, z_lo..=z_hi) {
+                }
+                let centre = Vector2::new((x as f32 + 0.5) * r, (y as f32 + 0.5) * r);
+                if let Some(cell) = footprint.cell_of(centre) {
                     footprint.blocked[cell] = true;
                 }
             }
         }
-    }
-
-    /// Whether a voxel of column `(x, y)` within the heights `z` (voxel indices) is occupied.
-    fn occupied_in_column(&self, x: i32, y: i32, z: std::ops::RangeInclusive<i32>) -> bool {
-        z.into_iter()
-            .any(|z| self.state([x, y, z]) == VoxelState::Occupied)
     }
 
     /// The window's horizontal extent (LOCAL_NED north, east): its lowest corner and its
@@ -512,9 +564,10 @@ impl VoxelMap {
         let lo: [i32; 3] = std::array::from_fn(|a| lo[a].max(self.origin[a]));
         let hi: [i32; 3] = std::array::from_fn(|a| hi[a].min(self.origin[a] + self.dims[a] - 1));
         let (sin, cos) = yaw_rad.sin_cos();
+        let heights = self.height_mask(lo[2]..=hi[2]);
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
-                if !self.occupied_in_column(x, y, lo[2]..=hi[2]) {
+                if !self.column_occupied(x, y, &heights) {
                     continue;
                 }
                 let north = (x as f32 + 0.5) * r - position_ned.x;
@@ -768,6 +821,42 @@ mod tests {
         assert!(map
             .occupied_near(&Vector3::new(2.6, 0.05, -4.05), 0.5, 0.5)
             .is_empty());
+    }
+
+    #[test]
+    fn the_column_bits_agree_with_the_voxels_after_frames_scrolling_and_clearing() {
+        let mut map = map();
+        let check = |map: &VoxelMap| {
+            let [lo, dims] = [map.origin, map.dims];
+            for band in [lo[2]..=lo[2] + dims[2] - 1, lo[2] + 20..=lo[2] + 31] {
+                let mask = map.height_mask(band.clone());
+                for x in lo[0]..lo[0] + dims[0] {
+                    for y in lo[1]..lo[1] + dims[1] {
+                        let voxels = band
+                            .clone()
+                            .any(|z| map.state([x, y, z]) == VoxelState::Occupied);
+                        assert_eq!(map.column_occupied(x, y, &mask), voxels, "{x} {y} {band:?}");
+                    }
+                }
+            }
+        };
+        // Walls seen from places along a path that scrolls the window on every axis, one of
+        // them seen often and then cleared by rays passing through it.
+        for (i, at) in [[0.05, 0.05, -1.05], [5.0, 3.0, -2.5], [9.0, -6.0, -0.5], [12.0, 1.0, 1.5]]
+            .into_iter()
+            .enumerate()
+        {
+            let pose = looking_north(Vector3::from(at));
+            map.integrate(&wall(2.0 + i as f32), &pose).unwrap();
+            check(&map);
+        }
+        let pose = looking_north(Vector3::new(12.0, 1.0, 1.5));
+        for _ in 0..20 {
+            map.integrate(&wall(7.0), &pose).unwrap();
+        }
+        check(&map);
+        map.clear(&Vector3::new(3.0, 3.0, 0.0));
+        assert!(map.occupied_bits.iter().all(|&w| w == 0));
     }
 
     #[test]
