@@ -160,6 +160,8 @@ pub struct VoxelMap {
     /// words, bit `z` of the ring. The grid cut and the planner's footprint test a column's
     /// height band with a mask instead of reading its voxels one by one.
     occupied_bits: Vec<u64>,
+    /// The same for voxels seen at all (free or occupied), for [`VoxelMap::cut_explored`].
+    known_bits: Vec<u64>,
     column_words: usize,
     rays: RayTable,
 }
@@ -184,6 +186,7 @@ impl VoxelMap {
             ring_origin: std::array::from_fn(|a| origin[a].rem_euclid(dims[a])),
             evidence: vec![0; len],
             occupied_bits: vec![0; dims[0] as usize * dims[1] as usize * column_words],
+            known_bits: vec![0; dims[0] as usize * dims[1] as usize * column_words],
             column_words,
             rays: RayTable::new(depth),
         })
@@ -201,6 +204,7 @@ impl VoxelMap {
     pub fn clear(&mut self, centre_ned: &Vector3<f32>) {
         self.evidence.fill(0);
         self.occupied_bits.fill(0);
+        self.known_bits.fill(0);
         let centre = self.index_of(centre_ned);
         self.set_origin(std::array::from_fn(|a| centre[a] - self.dims[a] / 2));
     }
@@ -298,12 +302,14 @@ impl VoxelMap {
             0 => {
                 self.evidence[ring * ny * nz..(ring + 1) * ny * nz].fill(0);
                 self.occupied_bits[ring * ny * words..(ring + 1) * ny * words].fill(0);
+                self.known_bits[ring * ny * words..(ring + 1) * ny * words].fill(0);
             }
             1 => {
                 for x in 0..nx {
                     let column = x * ny + ring;
                     self.evidence[column * nz..(column + 1) * nz].fill(0);
                     self.occupied_bits[column * words..(column + 1) * words].fill(0);
+                    self.known_bits[column * words..(column + 1) * words].fill(0);
                 }
             }
             _ => {
@@ -311,6 +317,7 @@ impl VoxelMap {
                 for column in 0..nx * ny {
                     self.evidence[column * nz + ring] = 0;
                     self.occupied_bits[column * words + word] &= !bit;
+                    self.known_bits[column * words + word] &= !bit;
                 }
             }
         }
@@ -334,10 +341,14 @@ impl VoxelMap {
                 false => base.saturating_sub(MISS).max(1),
             };
             self.evidence[slot] = after;
-            if (before > EVEN) != (after > EVEN) {
+            if before == 0 || (before > EVEN) != (after > EVEN) {
                 let nz = self.dims[2] as usize;
                 let (column, z) = (slot / nz, slot % nz);
-                self.occupied_bits[column * self.column_words + z / 64] ^= 1 << (z % 64);
+                let (word, bit) = (column * self.column_words + z / 64, 1 << (z % 64));
+                self.known_bits[word] |= bit;
+                if (before > EVEN) != (after > EVEN) {
+                    self.occupied_bits[word] ^= bit;
+                }
             }
         }
     }
@@ -554,10 +565,65 @@ impl VoxelMap {
         height_band_m: [f32; 2],
         grid: &mut OccupancyGrid,
     ) {
+        let reach = grid_reach_m(grid);
+        self.for_each_column(position_ned, yaw_rad, height_band_m, reach, |column| {
+            if self.bits_in_band(&self.occupied_bits, column.slot, column.heights) > 0 {
+                grid.mark_occupied(column.forward_m, column.right_m);
+            }
+        });
+    }
+
+    /// How much of each cell of an occupancy grid shaped like `grid` the map has seen: the
+    /// fraction of its voxels within the height band that are free or occupied (0 where the
+    /// map has seen nothing or its window does not reach), row-major as the grid. With the
+    /// occupied cells this is the local map a learned policy reads (the paper's crop of the
+    /// global map), where unknown space is what its camera may look at.
+    pub fn cut_explored(
+        &self,
+        position_ned: &Vector3<f32>,
+        yaw_rad: f32,
+        height_band_m: [f32; 2],
+        grid: &OccupancyGrid,
+        explored: &mut [f32],
+    ) {
+        // Known voxels, then voxels in all, per cell.
+        let mut counts = vec![[0u32; 2]; explored.len()];
+        let lateral = grid.cells_lateral() as usize;
+        self.for_each_column(
+            position_ned,
+            yaw_rad,
+            height_band_m,
+            grid_reach_m(grid),
+            |column| {
+                if let Some((row, col)) = grid.cell_of(column.forward_m, column.right_m) {
+                    let cell = row as usize * lateral + col as usize;
+                    let known = self.bits_in_band(&self.known_bits, column.slot, column.heights);
+                    counts[cell][0] += known;
+                    counts[cell][1] += column.heights.iter().map(|w| w.count_ones()).sum::<u32>();
+                }
+            },
+        );
+        for (value, [known, all]) in explored.iter_mut().zip(counts) {
+            *value = if all == 0 {
+                0.0
+            } else {
+                known as f32 / all as f32
+            };
+        }
+    }
+
+    /// Calls `visit` for each column of the window within `reach` metres (on each axis) of a
+    /// vehicle at `position_ned` heading `yaw_rad`, with its position in the vehicle's yaw-only
+    /// frame and the mask of the heights in `height_band_m` (metres up from it).
+    fn for_each_column(
+        &self,
+        position_ned: &Vector3<f32>,
+        yaw_rad: f32,
+        height_band_m: [f32; 2],
+        reach: f32,
+        mut visit: impl FnMut(ColumnInGrid<'_>),
+    ) {
         let r = self.config.resolution_m;
-        let half_x = grid.cells_forward() as f32 * grid.resolution_m() / 2.0;
-        let half_y = grid.cells_lateral() as f32 * grid.resolution_m() / 2.0;
-        let reach = (half_x * half_x + half_y * half_y).sqrt();
         let lo = self.index_of(&(position_ned - Vector3::new(reach, reach, height_band_m[1])));
         let hi = self.index_of(&(position_ned + Vector3::new(reach, reach, -height_band_m[0])));
         // Only the window holds anything.
@@ -567,16 +633,46 @@ impl VoxelMap {
         let heights = self.height_mask(lo[2]..=hi[2]);
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
-                if !self.column_occupied(x, y, &heights) {
+                let Some(slot) = self.column(x, y) else {
                     continue;
-                }
+                };
                 let north = (x as f32 + 0.5) * r - position_ned.x;
                 let east = (y as f32 + 0.5) * r - position_ned.y;
                 // World -> yaw-only vehicle frame: the inverse yaw rotation.
-                grid.mark_occupied(cos * north + sin * east, -sin * north + cos * east);
+                visit(ColumnInGrid {
+                    slot,
+                    heights: &heights,
+                    forward_m: cos * north + sin * east,
+                    right_m: -sin * north + cos * east,
+                });
             }
         }
     }
+
+    /// Set bits of `bits` (one of the per-voxel bitsets) in column `slot` within `heights`.
+    fn bits_in_band(&self, bits: &[u64], slot: usize, heights: &[u64]) -> u32 {
+        let words = &bits[slot * self.column_words..][..self.column_words];
+        words
+            .iter()
+            .zip(heights)
+            .map(|(w, m)| (w & m).count_ones())
+            .sum()
+    }
+}
+
+/// From a grid's centre (the vehicle) to its farthest corner.
+fn grid_reach_m(grid: &OccupancyGrid) -> f32 {
+    let half_x = grid.cells_forward() as f32 * grid.resolution_m() / 2.0;
+    let half_y = grid.cells_lateral() as f32 * grid.resolution_m() / 2.0;
+    (half_x * half_x + half_y * half_y).sqrt()
+}
+
+/// A column of the map as [`VoxelMap::for_each_column`] hands it over.
+struct ColumnInGrid<'a> {
+    slot: usize,
+    heights: &'a [u64],
+    forward_m: f32,
+    right_m: f32,
 }
 
 /// The voxels a segment passes through, in order (Amanatides & Woo's traversal).
@@ -800,6 +896,38 @@ mod tests {
     }
 
     #[test]
+    fn the_explored_layer_is_the_seen_fraction_of_each_cell_in_front_of_the_wall_only() {
+        let mut map = map();
+        map.integrate(&wall(3.0), &looking_north(Vector3::new(0.05, 0.05, -1.05)))
+            .unwrap();
+        let config = OccupancyConfig::default();
+        let grid = OccupancyGrid::new(&config);
+        let mut explored = vec![f32::NAN; grid.hits().len()];
+        let position = Vector3::new(0.0, 0.0, -1.0);
+        map.cut_explored(&position, 0.0, config.height_band_m, &grid, &mut explored);
+        let cell = |forward: f32, right: f32| {
+            let (row, column) = grid.cell_of(forward, right).unwrap();
+            (row * grid.cells_lateral() + column) as usize
+        };
+        let at = |forward: f32, right: f32| explored[cell(forward, right)];
+        // From 1 m on, the frustum (58 deg vertically) spans the whole +-0.5 m band.
+        assert!(at(1.0, 0.0) > 0.8 && at(2.5, 0.0) > 0.8);
+        assert_eq!(at(-1.0, 0.0), 0.0, "behind the camera");
+        assert_eq!(at(4.0, 0.0), 0.0, "behind the wall");
+        assert_eq!(at(1.0, 3.0), 0.0, "outside the field of view");
+        assert!(explored.iter().all(|e| (0.0..=1.0).contains(e)));
+        // Facing east, what lies north is on the left.
+        map.cut_explored(
+            &position,
+            std::f32::consts::FRAC_PI_2,
+            config.height_band_m,
+            &grid,
+            &mut explored,
+        );
+        assert!(explored[cell(0.0, -2.5)] > 0.5 && explored[cell(2.5, 0.0)] == 0.0);
+    }
+
+    #[test]
     fn occupied_voxels_near_the_vehicle_are_listed_at_the_map_s_resolution() {
         let mut map = map();
         map.integrate(&wall(3.0), &looking_north(Vector3::new(0.05, 0.05, -1.05)))
@@ -842,9 +970,14 @@ mod tests {
         };
         // Walls seen from places along a path that scrolls the window on every axis, one of
         // them seen often and then cleared by rays passing through it.
-        for (i, at) in [[0.05, 0.05, -1.05], [5.0, 3.0, -2.5], [9.0, -6.0, -0.5], [12.0, 1.0, 1.5]]
-            .into_iter()
-            .enumerate()
+        for (i, at) in [
+            [0.05, 0.05, -1.05],
+            [5.0, 3.0, -2.5],
+            [9.0, -6.0, -0.5],
+            [12.0, 1.0, 1.5],
+        ]
+        .into_iter()
+        .enumerate()
         {
             let pose = looking_north(Vector3::from(at));
             map.integrate(&wall(2.0 + i as f32), &pose).unwrap();

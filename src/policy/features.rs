@@ -16,6 +16,9 @@ pub const ACTION_DIM: usize = 6;
 /// Values in the flat state vector (see [`ObservationShape`]).
 pub const STATE_DIM: usize = 10;
 
+/// Layers of the occupancy features: occupied, then explored (see [`ObservationShape`]).
+pub const OCCUPANCY_CHANNELS: usize = 2;
+
 /// An action in [-1, 1] per value, scaled to the limits: velocity by `max_speed_m_s` (the
 /// shaper caps its norm), yaw rate by `max_yaw_rate_deg_s`, the camera angles by their limits.
 pub fn scaled_action(a: &[f32; ACTION_DIM], limits: &ActionLimits) -> Action {
@@ -47,7 +50,9 @@ pub fn normalised_action(action: &Action, limits: &ActionLimits) -> [f32; ACTION
 /// The flat arrays one observation fills (row-major f32):
 /// - `heatmap`: rows x columns of the registered heatmap, peak 1;
 /// - `depth`: the same size, normalised depth in [0, 1];
-/// - `occupancy`: cells forward x cells right of the ego-centric grid, 1 where occupied;
+/// - `occupancy`: [`OCCUPANCY_CHANNELS`] layers of cells forward x cells right of the
+///   ego-centric grid: 1 where occupied, then the fraction of the cell the map has seen
+///   ([`Observation::explored`], all 0 without the map);
 /// - `state` ([`STATE_DIM`]): the goal (m) and the velocity (m/s) in the yaw-only vehicle
 ///   frame (x forward, y right, z down), roll and pitch (rad), camera pitch and yaw (rad).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -72,7 +77,7 @@ impl ObservationShape {
     }
 
     pub fn occupancy_len(&self) -> usize {
-        self.occupancy.0 * self.occupancy.1
+        OCCUPANCY_CHANNELS * self.occupancy.0 * self.occupancy.1
     }
 }
 
@@ -88,8 +93,13 @@ pub struct FeaturesMut<'a> {
 pub fn write_features(obs: &Observation, out: FeaturesMut<'_>) {
     out.heatmap.copy_from_slice(&obs.heatmap);
     out.depth.copy_from_slice(&obs.depth.normalised);
-    for (cell, occupied) in out.occupancy.iter_mut().zip(obs.occupancy.occupied_flags()) {
-        *cell = f32::from(u8::from(occupied));
+    let cells = out.occupancy.len() / OCCUPANCY_CHANNELS;
+    let (occupied, explored) = out.occupancy.split_at_mut(cells);
+    for (cell, flag) in occupied.iter_mut().zip(obs.occupancy.occupied_flags()) {
+        *cell = f32::from(u8::from(flag));
+    }
+    for (cell, seen) in explored.iter_mut().zip(&obs.explored) {
+        *cell = *seen;
     }
     let to_vehicle = vehicle_to_local_ned(obs.state.yaw_rad).inverse();
     let goal = obs.goal_in_vehicle_frame();

@@ -11,7 +11,9 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use tract_onnx::prelude::*;
 
-use super::features::{scaled_action, write_features, FeaturesMut, ACTION_DIM, STATE_DIM};
+use super::features::{
+    scaled_action, write_features, FeaturesMut, ACTION_DIM, OCCUPANCY_CHANNELS, STATE_DIM,
+};
 use super::{Action, ActionLimits, CameraMode, Observation, Policy, SplitPolicy};
 use crate::perception::CameraAngles;
 
@@ -20,7 +22,67 @@ mod embedded {
 }
 
 /// The recipe this runtime can fly (models/policy/gazepilot_policy/export.py: RECIPE_VERSION).
-const SUPPORTED_RECIPE: &str = "policy-recipe 1";
+const SUPPORTED_RECIPE: &str = "policy-recipe 2";
+
+/// Recipe 1's models carry no gimbal range: they were all trained on the sim config's
+/// +-20 deg pitch and +-30 deg yaw of that time, without the map.
+const RECIPE_1_CAMERA_LIMITS: CameraLimits = CameraLimits {
+    camera_pitch_limit_deg: 20.0,
+    camera_yaw_limit_deg: 30.0,
+};
+
+/// How far (degrees) the configured gimbal range may differ from the one a model was trained
+/// for: a rounding in a config file, not another mechanism.
+const CAMERA_LIMITS_TOLERANCE_DEG: f32 = 0.5;
+
+/// The gimbal range a model was trained for (metadata `gazepilot.camera_limits`), degrees
+/// either way of centre.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+struct CameraLimits {
+    camera_pitch_limit_deg: f32,
+    camera_yaw_limit_deg: f32,
+}
+
+/// Refuses a model made by another recipe or trained for another gimbal range than `gimbal`
+/// (the config's `[policy.limits]`): its camera would aim for angles the mechanism does not
+/// reach, or never use the range it has.
+fn check_trained_for(
+    recipe: &str,
+    camera_limits: Option<&str>,
+    gimbal: &ActionLimits,
+) -> Result<()> {
+    let trained = match (recipe, camera_limits) {
+        ("policy-recipe 1", _) => RECIPE_1_CAMERA_LIMITS,
+        (SUPPORTED_RECIPE, Some(json)) => serde_json::from_str(json)
+            .context("metadata `gazepilot.camera_limits` is not the gimbal range JSON")?,
+        (SUPPORTED_RECIPE, None) => bail!("metadata `gazepilot.camera_limits` is missing"),
+        _ => bail!("metadata `gazepilot.recipe` = {recipe:?}, expected {SUPPORTED_RECIPE:?}"),
+    };
+    let configured = [gimbal.camera_pitch_limit_deg, gimbal.camera_yaw_limit_deg];
+    let differs = [trained.camera_pitch_limit_deg, trained.camera_yaw_limit_deg]
+        .iter()
+        .zip(configured)
+        .any(|(t, c)| (t - c).abs() > CAMERA_LIMITS_TOLERANCE_DEG);
+    if differs || recipe != SUPPORTED_RECIPE {
+        let remedy = match recipe == SUPPORTED_RECIPE {
+            true => ": fly it with that range, or train one for this range (models/policy)".into(),
+            false => format!(
+                ", and this runtime flies {SUPPORTED_RECIPE:?} models: train one (models/policy)"
+            ),
+        };
+        bail!(
+            "the model ({recipe}) was trained for a gimbal of +-{} deg pitch and +-{} deg yaw; \
+             [policy.limits] gives +-{} deg pitch and +-{} deg yaw (camera_pitch_limit_deg, \
+             camera_yaw_limit_deg){}",
+            trained.camera_pitch_limit_deg,
+            trained.camera_yaw_limit_deg,
+            configured[0],
+            configured[1],
+            remedy
+        );
+    }
+    Ok(())
+}
 
 /// Where the learned model comes from.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -63,7 +125,13 @@ pub struct LearnedPolicy {
 }
 
 impl LearnedPolicy {
-    pub fn load(model: &PolicyModel, camera_mode: CameraMode) -> Result<Self> {
+    /// The model, refused unless it was trained for the gimbal range `gimbal` (the config's
+    /// `[policy.limits]`).
+    pub fn load(
+        model: &PolicyModel,
+        camera_mode: CameraMode,
+        gimbal: &ActionLimits,
+    ) -> Result<Self> {
         let (bytes, origin) = match model {
             PolicyModel::Embedded => (embedded::POLICY_ONNX.to_vec(), "the embedded policy"),
             PolicyModel::File(path) => (
@@ -71,13 +139,17 @@ impl LearnedPolicy {
                 "the policy file",
             ),
         };
-        Self::from_bytes(&bytes, camera_mode).with_context(|| match model {
+        Self::from_bytes(&bytes, camera_mode, gimbal).with_context(|| match model {
             PolicyModel::Embedded => origin.to_string(),
             PolicyModel::File(path) => format!("{origin} {}", path.display()),
         })
     }
 
-    pub fn from_bytes(bytes: &[u8], camera_mode: CameraMode) -> Result<Self> {
+    pub fn from_bytes(
+        bytes: &[u8],
+        camera_mode: CameraMode,
+        gimbal: &ActionLimits,
+    ) -> Result<Self> {
         let model = tract_onnx::onnx()
             .model_for_read(&mut std::io::Cursor::new(bytes))
             .context("not a readable ONNX graph")?;
@@ -87,9 +159,7 @@ impl LearnedPolicy {
             })
         };
         let recipe = meta("recipe")?;
-        if recipe != SUPPORTED_RECIPE {
-            bail!("metadata `gazepilot.recipe` = {recipe:?}, expected {SUPPORTED_RECIPE:?}");
-        }
+        check_trained_for(&recipe, meta("camera_limits").ok().as_deref(), gimbal)?;
         let layout: Layout = serde_json::from_str(&meta("layout")?)
             .context("metadata `gazepilot.layout` is not the layout JSON")?;
         let scaling: ActionScaling = serde_json::from_str(&meta("action_scaling")?)
@@ -195,7 +265,16 @@ impl LearnedPolicy {
         let sizes = [
             ("heatmap", obs.heatmap.len(), self.heatmap.len()),
             ("depth", obs.depth.normalised.len(), self.depth.len()),
-            ("occupancy", cells, self.occupancy.len()),
+            (
+                "occupancy",
+                OCCUPANCY_CHANNELS * cells,
+                self.occupancy.len(),
+            ),
+            (
+                "explored",
+                OCCUPANCY_CHANNELS * obs.explored.len(),
+                self.occupancy.len(),
+            ),
         ];
         for (name, got, expected) in sizes {
             if got != expected {
@@ -366,8 +445,46 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
+    /// The sim config's and flight.toml's gimbal, which the embedded model was trained for.
+    const GIMBAL: ActionLimits = ActionLimits {
+        max_speed_m_s: 2.0,
+        max_yaw_rate_deg_s: 60.0,
+        camera_pitch_limit_deg: 60.0,
+        camera_yaw_limit_deg: 45.0,
+    };
+
+    #[test]
+    fn a_model_trained_for_another_gimbal_range_is_refused_naming_both_ranges() {
+        let limits = r#"{"camera_pitch_limit_deg": 60.0, "camera_yaw_limit_deg": 45.0}"#;
+        check_trained_for("policy-recipe 2", Some(limits), &GIMBAL).unwrap();
+        let narrow = ActionLimits {
+            camera_pitch_limit_deg: 20.0,
+            camera_yaw_limit_deg: 30.0,
+            ..GIMBAL
+        };
+        let error = check_trained_for("policy-recipe 2", Some(limits), &narrow).unwrap_err();
+        let message = format!("{error:#}");
+        assert!(
+            message.contains("trained for a gimbal of +-60 deg pitch and +-45 deg yaw")
+                && message.contains("[policy.limits] gives +-20 deg pitch and +-30 deg yaw"),
+            "{message}"
+        );
+        // Recipe 1's models flew the old sim config's range.
+        let error = check_trained_for("policy-recipe 1", None, &GIMBAL).unwrap_err();
+        let message = format!("{error:#}");
+        assert!(
+            message.contains("+-20 deg pitch and +-30 deg yaw")
+                && message.contains("flies \"policy-recipe 2\" models"),
+            "{message}"
+        );
+        let error = check_trained_for("policy-recipe 2", None, &GIMBAL).unwrap_err();
+        assert!(format!("{error:#}").contains("`gazepilot.camera_limits` is missing"));
+        let error = check_trained_for("policy-recipe 9", Some(limits), &GIMBAL).unwrap_err();
+        assert!(format!("{error:#}").contains("expected \"policy-recipe 2\""));
+    }
+
     fn embedded() -> LearnedPolicy {
-        LearnedPolicy::load(&PolicyModel::Embedded, CameraMode::Active).unwrap()
+        LearnedPolicy::load(&PolicyModel::Embedded, CameraMode::Active, &GIMBAL).unwrap()
     }
 
     fn training_observation(seed: u64) -> (TrainEnv, SplitPolicy) {
@@ -402,7 +519,8 @@ mod tests {
     fn an_observation_flies_as_scaled_finite_actions_and_a_static_camera_looks_forward() {
         let (mut env, _) = training_observation(3);
         let mut active = embedded();
-        let mut fixed = LearnedPolicy::load(&PolicyModel::Embedded, CameraMode::Static).unwrap();
+        let mut fixed =
+            LearnedPolicy::load(&PolicyModel::Embedded, CameraMode::Static, &GIMBAL).unwrap();
         let obs = env.reset().unwrap().clone();
         let a = active.try_act(&obs).unwrap();
         assert!(is_finite(&a));
@@ -464,19 +582,19 @@ mod tests {
             "/models/gazelnn/export/step.onnx"
         ))
         .unwrap();
-        let error = LearnedPolicy::from_bytes(&gazelnn, CameraMode::Active)
+        let error = LearnedPolicy::from_bytes(&gazelnn, CameraMode::Active, &GIMBAL)
             .err()
             .unwrap();
         assert!(
             format!("{error:#}").contains("metadata `gazepilot.recipe` is missing"),
             "{error:#}"
         );
-        let error = LearnedPolicy::from_bytes(b"not onnx", CameraMode::Active)
+        let error = LearnedPolicy::from_bytes(b"not onnx", CameraMode::Active, &GIMBAL)
             .err()
             .unwrap();
         assert!(format!("{error:#}").contains("not a readable ONNX graph"));
         let missing = PolicyModel::File("/nonexistent/policy.onnx".into());
-        let error = LearnedPolicy::load(&missing, CameraMode::Active)
+        let error = LearnedPolicy::load(&missing, CameraMode::Active, &GIMBAL)
             .err()
             .unwrap();
         assert!(format!("{error:#}").contains("/nonexistent/policy.onnx"));

@@ -114,7 +114,8 @@ impl PolicyConfig {
             PolicyKind::Reactive => Box::new(reactive),
             PolicyKind::Learned => {
                 let source = learned::model_source(self.model.as_deref());
-                let network = learned::LearnedPolicy::load(&source, self.camera_mode)?;
+                let network =
+                    learned::LearnedPolicy::load(&source, self.camera_mode, &self.limits)?;
                 tracing::info!(model = ?source, "learned policy loaded");
                 Box::new(learned::WithFallback::new(network, reactive))
             }

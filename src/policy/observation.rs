@@ -31,6 +31,9 @@ pub struct Observation {
     /// Ego-centric occupancy in the yaw-only vehicle frame: this frame's obstacles and, with
     /// the map on, every obstacle the map holds.
     pub occupancy: OccupancyGrid,
+    /// How much of each occupancy cell the map has seen ([`VoxelMap::cut_explored`]), laid out
+    /// as the grid; all 0 without the map.
+    pub explored: Vec<f32>,
     /// What the camera has seen so far (`[perception.map] enabled`), this frame included.
     pub map: Option<VoxelMap>,
     /// Depth camera optical frame -> yaw-only vehicle frame at this frame's servo angles
@@ -107,10 +110,12 @@ impl ObservationBuilder {
             false => None,
         };
         let frame = depth.new_frame();
+        let grid = occupancy.new_grid();
         let observation = Observation {
             heatmap: vec![0.0; frame.metres.len()],
             depth: frame,
-            occupancy: occupancy.new_grid(),
+            explored: vec![0.0; grid.hits().len()],
+            occupancy: grid,
             map,
             camera_to_vehicle: config
                 .mount
@@ -168,6 +173,13 @@ impl ObservationBuilder {
                 inputs.state.yaw_rad,
                 self.height_band_m,
                 &mut obs.occupancy,
+            );
+            map.cut_explored(
+                &position,
+                inputs.state.yaw_rad,
+                self.height_band_m,
+                &obs.occupancy,
+                &mut obs.explored,
             );
         }
         Ok(&self.observation)

@@ -279,6 +279,7 @@ mod tests {
             depth: DepthFrame::new(96, 54, 0.4, 8.0),
             heatmap: vec![0.0; 96 * 54],
             occupancy: OccupancyGrid::new(&OccupancyConfig::default()),
+            explored: vec![0.0; 64 * 64],
             state: RobotState {
                 yaw_rad: yaw,
                 tilt: BodyTilt::default(),

@@ -41,7 +41,7 @@ use crate::policy::{
 
 pub use crate::policy::features::{
     normalised_action, scaled_action, write_features, FeaturesMut, ObservationShape, ACTION_DIM,
-    STATE_DIM,
+    OCCUPANCY_CHANNELS, STATE_DIM,
 };
 
 use super::camera::camera_model;
@@ -328,10 +328,6 @@ impl TrainEnv {
             LogConfig::default(),
         )?;
         config.perception.camera = camera_model(&intrinsics);
-        // The committed learned policy was trained on each frame's own occupancy grid, and the
-        // map's ray casting would cost every env step: the env flies without it, whatever the
-        // sim config says.
-        config.perception.map.enabled = false;
         let builder = observation_builder(&config.perception)?;
         let shaper = config
             .policy
@@ -1240,12 +1236,16 @@ mod tests {
                 batch.state[i * STATE_DIM..i * STATE_DIM + 3],
                 [goal.x, goal.y, goal.z]
             );
-            let occupied = batch.occupancy
-                [i * shape.occupancy_len()..(i + 1) * shape.occupancy_len()]
-                .iter()
-                .filter(|&&c| c == 1.0)
-                .count();
-            assert_eq!(occupied, obs.occupancy.occupied_cells().count());
+            let grid = &batch.occupancy[i * shape.occupancy_len()..(i + 1) * shape.occupancy_len()];
+            // The occupied layer, then the explored one.
+            let (occupied, explored) = grid.split_at(grid.len() / OCCUPANCY_CHANNELS);
+            let marked = occupied.iter().filter(|&&c| c == 1.0).count();
+            assert_eq!(marked, obs.occupancy.occupied_cells().count());
+            assert_eq!(explored, &obs.explored[..]);
+            assert!(
+                explored.iter().any(|&e| e > 0.0),
+                "the map has seen the start"
+            );
         }
         let error = envs.step(&[[0.0; ACTION_DIM]], batch.as_mut()).unwrap_err();
         assert!(

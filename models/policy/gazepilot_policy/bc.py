@@ -52,7 +52,7 @@ def batch(
     obs = {
         "heatmap": torch.from_numpy(field("heatmap")).float().div_(255.0),
         "depth": torch.from_numpy(field("depth")).float().div_(255.0),
-        "occupancy": torch.from_numpy(field("occupancy")).float(),
+        "occupancy": torch.from_numpy(field("occupancy")).float().div_(255.0),
         "state": torch.from_numpy(field("state")),
     }
     starts = torch.from_numpy(field("starts"))

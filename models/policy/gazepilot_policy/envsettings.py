@@ -17,6 +17,9 @@ class EnvSettings:
     new_fixation_voxel: float | None = None
     # Frames the occupancy grid remembers obstacles over (default: the embedded sim config's).
     occupancy_memory_frames: int | None = None
+    # The volumetric map (default: the embedded sim config's, on): the occupancy grid is cut
+    # from what the camera has seen and the expert explores with it.
+    map: bool | None = None
 
     @classmethod
     def from_table(cls, table: dict[str, Any]) -> EnvSettings:

@@ -84,7 +84,7 @@ def collect(
     for t in range(steps):
         out.heatmap[t] = _bytes(obs["heatmap"])
         out.depth[t] = _bytes(obs["depth"])
-        out.occupancy[t] = obs["occupancy"] > 0.5
+        out.occupancy[t] = _bytes(obs["occupancy"])
         out.state[t] = obs["state"]
         out.starts[t] = starts
         expert = env.expert_actions()

@@ -1,11 +1,11 @@
 """The actor as ONNX for the runtime: batch 1, the GRU's hidden state an explicit input and output.
 
-    inputs:  heatmap (1, 54, 96), depth (1, 54, 96), occupancy (1, 64, 64), state (1, 10),
+    inputs:  heatmap (1, 54, 96), depth (1, 54, 96), occupancy (1, 2, 64, 64), state (1, 10),
              hidden (1, 64)
     outputs: action (1, 6) in [-1, 1] (the mean; no sampling in flight), hidden_out (1, 64)
 
-Next to ``policy.onnx``: ``manifest.json`` (the layout, action scaling, recipe version and the
-file's sha256, which ``build.rs`` checks) and ``parity.json`` (a short sequence of real
+Next to ``policy.onnx``: ``manifest.json`` (the layout, action scaling, the gimbal's range the
+env flew, recipe version and the file's sha256, which ``build.rs`` checks) and ``parity.json`` (a short sequence of real
 observations with the actions PyTorch computed, which onnxruntime and tract must reproduce).
 """
 
@@ -21,7 +21,9 @@ import torch
 
 from .network import ACTION_DIM, GRID, IMAGE, STATE_DIM, ActiveCameraNet
 
-RECIPE_VERSION = "policy-recipe 1"
+# 2: the gimbal's range the env flew is recorded (`camera_limits`), and the runtime refuses a
+# model trained for another (recipe 1's models flew +-20 deg pitch, +-30 deg yaw).
+RECIPE_VERSION = "policy-recipe 2"
 INPUTS = ["heatmap", "depth", "occupancy", "state", "hidden"]
 OUTPUTS = ["action", "hidden_out"]
 # The training env's action scaling (src/policy/features.rs with the default ActionLimits).
@@ -78,9 +80,13 @@ def export(
     out_dir: Path,
     parity_observations: list[dict[str, np.ndarray]],
     trained: dict,
+    camera_limits_deg: tuple[float, float],
 ) -> Path:
     """Writes policy.onnx, manifest.json and parity.json into `out_dir`; `trained` says how the
-    weights were made (stages, steps, wall time), for the manifest."""
+    weights were made (stages, steps, wall time), for the manifest; `camera_limits_deg` is the
+    (pitch, yaw) range of the gimbal the env flew (`GazepilotVectorEnv.camera_limits_deg`)."""
+    pitch, yaw = camera_limits_deg
+    camera_limits = {"camera_pitch_limit_deg": pitch, "camera_yaw_limit_deg": yaw}
     out_dir.mkdir(parents=True, exist_ok=True)
     # Trained channel-last (network.channels_last); the same graph, exported from plain layout.
     net = net.to(memory_format=torch.contiguous_format).eval()
@@ -105,6 +111,7 @@ def export(
     model = onnx.load(str(path))
     meta = {"recipe": RECIPE_VERSION, "layout": json.dumps(layout(net))}
     meta["action_scaling"] = json.dumps(ACTION_SCALING)
+    meta["camera_limits"] = json.dumps(camera_limits)
     for key, value in meta.items():
         model.metadata_props.append(
             onnx.StringStringEntryProto(key=f"gazepilot.{key}", value=value)
@@ -140,6 +147,7 @@ def export(
         "outputs": OUTPUTS,
         "layout": layout(net),
         "action_scaling": ACTION_SCALING,
+        "camera_limits": camera_limits,
         "parameters": sum(p.numel() for p in net.parameters()),
         "trained": trained,
     }

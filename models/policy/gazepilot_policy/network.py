@@ -20,7 +20,8 @@ import torch
 from torch import nn
 
 IMAGE = (54, 96)
-GRID = (64, 64)
+# The occupancy grid's two layers (occupied, explored) of 64x64 cells.
+GRID = (2, 64, 64)
 STATE_DIM = 10
 ACTION_DIM = 6
 
@@ -74,9 +75,9 @@ class HeatmapEncoder(nn.Module):
         return self.out(self.conv(x))
 
 
-def _strided(channels: tuple[int, ...]) -> list[nn.Module]:
+def _strided(channels: tuple[int, ...], inputs: int = 1) -> list[nn.Module]:
     layers: list[nn.Module] = []
-    previous = 1
+    previous = inputs
     for c in channels:
         layers += [nn.Conv2d(previous, c, 3, stride=2, padding=1), nn.ELU()]
         previous = c
@@ -125,13 +126,14 @@ class DepthDecoder(nn.Module):
 
 
 class OccupancyEncoder(nn.Module):
-    """The ego-centric grid (64x64) through three stride-2 convolutions."""
+    """The ego-centric grid (occupied and explored layers, 64x64) through three stride-2
+    convolutions."""
 
     def __init__(self, features: int) -> None:
         super().__init__()
-        self.conv = nn.Sequential(*_strided((8, 16, 16)), nn.Flatten())
+        self.conv = nn.Sequential(*_strided((8, 16, 16), inputs=GRID[0]), nn.Flatten())
         with torch.no_grad():
-            flat = self.conv(torch.zeros(1, 1, *GRID)).shape[1]
+            flat = self.conv(torch.zeros(1, *GRID)).shape[1]
         self.out = nn.Sequential(nn.Linear(flat, features), nn.ELU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -141,7 +143,7 @@ class OccupancyEncoder(nn.Module):
 class ActiveCameraNet(nn.Module):
     """One step: observations and the GRU's hidden state in, head output and new state out.
 
-    Inputs are batches: heatmap and depth (B, 54, 96), occupancy (B, 64, 64), state (B, 10),
+    Inputs are batches: heatmap and depth (B, 54, 96), occupancy (B, 2, 64, 64), state (B, 10),
     hidden (B, gru). The depth encoder is shared with (and frozen from) the trained autoencoder.
     """
 
@@ -181,7 +183,7 @@ class ActiveCameraNet(nn.Module):
                 [
                     self.heatmap(heatmap.unsqueeze(1)),
                     depth_code,
-                    self.occupancy(occupancy.unsqueeze(1)),
+                    self.occupancy(occupancy),
                     state,
                 ],
                 dim=1,

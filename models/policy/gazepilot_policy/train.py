@@ -229,7 +229,7 @@ def main() -> None:
     timings["evaluate"] = time.perf_counter() - t
 
     if args.export is not None:
-        parity = _parity_observations(ev["seed"], settings)
+        parity, camera_limits = _parity_observations(ev["seed"], settings)
         curves = run.state.get("curves", {})
         ppo_steps = curves["steps"][-1] if curves.get("steps") else 0
         stages = [s for s in STAGES if run.done(s) or (s == "expert" and run.done("bc"))]
@@ -242,7 +242,7 @@ def main() -> None:
             "env": settings.kwargs(),
             "evaluation": result,
         }
-        path = export(actor, args.export, parity, trained)
+        path = export(actor, args.export, parity, trained, camera_limits)
         torch.save(_weights(actor, critic), args.export / "weights.pt")
         print(f"exported {path}")
 
@@ -278,7 +278,10 @@ def _save_ppo(run: Run, agent: Any, actor: Any, critic: Any, curves: ppo.Curves)
     )
 
 
-def _parity_observations(seed: int, settings: EnvSettings) -> list[dict[str, np.ndarray]]:
+def _parity_observations(
+    seed: int, settings: EnvSettings
+) -> tuple[list[dict[str, np.ndarray]], tuple[float, float]]:
+    """Three consecutive observations of the expert's flight, and the env's gimbal range."""
     from gazepilot_env import GazepilotVectorEnv
 
     env = GazepilotVectorEnv(1, seed=seed, **settings.kwargs())
@@ -287,7 +290,7 @@ def _parity_observations(seed: int, settings: EnvSettings) -> list[dict[str, np.
     for _ in range(3):
         out.append({k: v[0].copy() for k, v in obs.items()})
         obs, *_ = env.step(env.expert_actions())
-    return out
+    return out, env.camera_limits_deg
 
 
 if __name__ == "__main__":

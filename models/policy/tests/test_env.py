@@ -3,6 +3,8 @@ autoreset and errors."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from gazepilot_env import GazepilotEnv, GazepilotVectorEnv
@@ -20,7 +22,7 @@ def test_batches_have_the_documented_shapes_and_stay_in_their_spaces() -> None:
     obs, info = env.reset()
     assert info == {}
     assert obs["heatmap"].shape == (3, 54, 96) and obs["depth"].shape == (3, 54, 96)
-    assert obs["occupancy"].shape == (3, 64, 64) and obs["state"].shape == (3, 10)
+    assert obs["occupancy"].shape == (3, 2, 64, 64) and obs["state"].shape == (3, 10)
     assert env.observation_space.contains({k: v.copy() for k, v in obs.items()})
     obs, reward, terminated, truncated, info = env.step(np.tile(FORWARD * 0.3, (3, 1)))
     assert reward.shape == (3,) and reward.dtype == np.float32
@@ -114,17 +116,21 @@ def test_the_exploration_weights_pay_for_new_voxels_and_bad_ones_are_named() -> 
         GazepilotVectorEnv(1, new_voxel=float("nan"))
 
 
-def test_the_occupancy_grid_remembers_obstacles_when_asked() -> None:
-    # Turn the body in place: the grid without memory holds only what the camera sees now.
+def test_the_occupancy_grid_remembers_what_the_camera_saw() -> None:
+    # Turn the body in place: the grid of each frame alone holds only what the camera sees now.
     turn = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0]], np.float32)
 
-    def occupied(**memory: int) -> int:
-        env = GazepilotVectorEnv(1, seed=6, **memory)
+    def occupied(**settings: Any) -> int:
+        env = GazepilotVectorEnv(1, seed=6, **settings)
         env.reset()
         for _ in range(30):
             obs = env.step(turn)[0]
         return int((obs["occupancy"] > 0.75).sum())
 
-    assert occupied(occupancy_memory_frames=30) > occupied() + 20
+    frame_alone = occupied(map=False)
+    # The map (the sim config's default) and the obstacle memory both keep what turned away.
+    assert occupied() > frame_alone + 20
+    assert occupied(map=False, occupancy_memory_frames=30) > frame_alone + 20
+    assert GazepilotVectorEnv(1).camera_limits_deg == (60.0, 45.0)
     with pytest.raises(ValueError, match="memory_frames"):
         GazepilotVectorEnv(1, occupancy_memory_frames=10_000)

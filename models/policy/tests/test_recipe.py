@@ -29,7 +29,7 @@ def observations(b: int, length: int) -> dict[str, torch.Tensor]:
     return {
         "heatmap": torch.rand(b, length, 54, 96, generator=g),
         "depth": torch.rand(b, length, 54, 96, generator=g),
-        "occupancy": (torch.rand(b, length, 64, 64, generator=g) > 0.9).float(),
+        "occupancy": torch.rand(b, length, 2, 64, 64, generator=g).round(),
         "state": torch.randn(b, length, 10, generator=g),
     }
 
@@ -171,7 +171,7 @@ def _parity(path: Path, session: ort.InferenceSession) -> float:
         feeds = {
             "heatmap": np.array(step["heatmap"], np.float32).reshape(1, 54, 96),
             "depth": np.array(step["depth"], np.float32).reshape(1, 54, 96),
-            "occupancy": np.array(step["occupancy"], np.float32).reshape(1, 64, 64),
+            "occupancy": np.array(step["occupancy"], np.float32).reshape(1, 2, 64, 64),
             "state": np.array(step["state"], np.float32).reshape(1, 10),
             "hidden": np.array(step["hidden"], np.float32).reshape(1, -1),
         }
@@ -185,11 +185,13 @@ def test_an_export_runs_in_onnxruntime_as_in_pytorch(tmp_path: Path) -> None:
     actor, _ = nets(seed=4)
     obs = observations(1, 2)
     parity = [{k: v[0, t].numpy() for k, v in obs.items()} for t in range(2)]
-    export(actor, tmp_path, parity, trained={"stages": []})
+    export(actor, tmp_path, parity, trained={"stages": []}, camera_limits_deg=(60.0, 45.0))
     session = ort.InferenceSession(str(tmp_path / "policy.onnx"))
     assert [i.name for i in session.get_inputs()] == INPUTS
     meta = session.get_modelmeta().custom_metadata_map
-    assert meta["gazepilot.recipe"] == "policy-recipe 1"
+    assert meta["gazepilot.recipe"] == "policy-recipe 2"
+    limits = {"camera_pitch_limit_deg": 60.0, "camera_yaw_limit_deg": 45.0}
+    assert json.loads(meta["gazepilot.camera_limits"]) == limits
     assert json.loads(meta["gazepilot.layout"])["hidden"] == [1, 64]
     assert _parity(tmp_path / "parity.json", session) < 1e-4
     manifest = json.loads((tmp_path / "manifest.json").read_text())
@@ -214,7 +216,7 @@ def test_the_committed_policy_is_pytorch_equals_onnxruntime() -> None:
             args = [
                 torch.tensor(step["heatmap"]).reshape(1, 54, 96),
                 torch.tensor(step["depth"]).reshape(1, 54, 96),
-                torch.tensor(step["occupancy"]).reshape(1, 64, 64),
+                torch.tensor(step["occupancy"]).reshape(1, 2, 64, 64),
                 torch.tensor(step["state"]).reshape(1, 10),
                 torch.tensor(step["hidden"]).reshape(1, -1),
             ]

@@ -3,9 +3,11 @@
 //! (`gazepilot_env.GazepilotVectorEnv` wraps it as a gymnasium vector env).
 
 use gazepilot::sim::runner::SimConfig;
-use gazepilot::sim::training::{BatchMut, EnvConfig, VecEnv, ACTION_DIM, STATE_DIM};
+use gazepilot::sim::training::{
+    BatchMut, EnvConfig, VecEnv, ACTION_DIM, OCCUPANCY_CHANNELS, STATE_DIM,
+};
 use numpy::{
-    PyReadonlyArray2, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteArray3,
+    PyReadonlyArray2, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteArray3, PyReadwriteArray4,
     PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
@@ -21,7 +23,7 @@ fn value_error(error: impl std::fmt::Display) -> PyErr {
 struct Buffers<'py> {
     heatmap: PyReadwriteArray3<'py, f32>,
     depth: PyReadwriteArray3<'py, f32>,
-    occupancy: PyReadwriteArray3<'py, f32>,
+    occupancy: PyReadwriteArray4<'py, f32>,
     state: PyReadwriteArray2<'py, f32>,
     reward: PyReadwriteArray1<'py, f32>,
     heatmap_reward: PyReadwriteArray1<'py, f32>,
@@ -54,13 +56,15 @@ fn with_buffers(
 
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
 /// end_on_collision=None, new_voxel=None, new_fixation_voxel=None,
-/// occupancy_memory_frames=None)`; `None` keeps the env's default (a collision does not end an
-/// episode, no exploration term, the embedded sim config's obstacle memory).
+/// occupancy_memory_frames=None, map=None)`; `None` keeps the env's default (a collision does
+/// not end an episode, no exploration term, the embedded sim config's obstacle memory and map:
+/// on, so the occupancy grid is cut from what the camera has seen and the expert explores).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
 struct PyVecEnv {
     // A pyclass must be shareable between threads; the reactive expert inside is not, so the
     // env sits in a mutex (taken with `get_mut`, which costs nothing: methods hold `&mut self`).
     inner: std::sync::Mutex<VecEnv>,
+    camera_limits_deg: (f32, f32),
 }
 
 impl PyVecEnv {
@@ -76,7 +80,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None))]
     #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn new(
         num_envs: usize,
@@ -89,8 +93,12 @@ impl PyVecEnv {
         new_voxel: Option<f32>,
         new_fixation_voxel: Option<f32>,
         occupancy_memory_frames: Option<u32>,
+        map: Option<bool>,
     ) -> PyResult<Self> {
         let mut sim = SimConfig::default_config().map_err(value_error)?;
+        if let Some(enabled) = map {
+            sim.perception.map.enabled = enabled;
+        }
         if let Some(frames) = occupancy_memory_frames {
             // VecEnv::new validates the sim config, this bound included.
             sim.perception.occupancy.memory_frames = frames;
@@ -107,12 +115,22 @@ impl PyVecEnv {
             reward,
             ..defaults
         };
+        let limits = sim.policy.limits;
         let inner = VecEnv::new(&sim, &env, num_envs, seed, threads)
             .map_err(value_error)?
             .with_autoreset(autoreset);
         Ok(Self {
             inner: std::sync::Mutex::new(inner),
+            camera_limits_deg: (limits.camera_pitch_limit_deg, limits.camera_yaw_limit_deg),
         })
+    }
+
+    /// (pitch, yaw): the gimbal's range the env flies, degrees either way of centre (the sim
+    /// config's `[policy.limits]`); the export records it so the runtime can refuse a model
+    /// trained for another mechanism.
+    #[getter]
+    fn camera_limits_deg(&self) -> (f32, f32) {
+        self.camera_limits_deg
     }
 
     #[getter]
@@ -135,6 +153,12 @@ impl PyVecEnv {
     #[classattr]
     fn state_dim() -> usize {
         STATE_DIM
+    }
+
+    /// Layers of the occupancy observation: occupied, then explored.
+    #[classattr]
+    fn occupancy_channels() -> usize {
+        OCCUPANCY_CHANNELS
     }
 
     #[classattr]

@@ -13,7 +13,10 @@ Stepping releases the GIL and writes into arrays allocated once.
   returned. ``new_voxel`` and ``new_fixation_voxel`` pay an exploration term per voxel mapped
   for the first time in the episode (0 by default, as the paper's reward), and
   ``occupancy_memory_frames`` lets the occupancy grid remember obstacles over that many
-  frames (by default the embedded sim config's, none). The returned arrays are the env's own buffers, overwritten by the next call: copy
+  frames (by default the embedded sim config's, none); ``map=False`` flies without the
+  volumetric map (by default the sim config's: on, the occupancy grid cut from what the camera
+  has seen, the expert's exploring gaze and planner on it). ``camera_limits_deg`` is the
+  gimbal's (pitch, yaw) range the env flies. The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
   ``gymnasium.utils.env_checker.check_env`` and for looking at single episodes.
@@ -21,8 +24,8 @@ Stepping releases the GIL and writes into arrays allocated once.
 ``expert_actions()`` gives the reactive policy's actions for the current observations, for
 behaviour cloning and as the baseline.
 
-Observations are dicts: ``heatmap`` and ``depth`` (54 x 96, in [0, 1]), ``occupancy`` (64 x 64,
-1 where occupied, rows forward, columns right) and ``state`` (10: the goal, which is the route's
+Observations are dicts: ``heatmap`` and ``depth`` (54 x 96, in [0, 1]), ``occupancy`` (2 x 64 x 64,
+rows forward, columns right: 1 where occupied, then the fraction of each cell the map has seen) and ``state`` (10: the goal, which is the route's
 waypoint 2 m ahead as in ``gazepilot sim``, and the velocity in the yaw-only vehicle frame,
 roll, pitch, camera pitch and camera yaw). Actions are 6 values in [-1, 1]: velocity forward,
 right and down, yaw rate, camera pitch, camera yaw, scaled to the policy's limits.
@@ -54,7 +57,9 @@ def _single_spaces(native: VecEnv) -> tuple[spaces.Dict, spaces.Box]:
         {
             "heatmap": spaces.Box(0.0, 1.0, (rows, cols), np.float32),
             "depth": spaces.Box(0.0, 1.0, (rows, cols), np.float32),
-            "occupancy": spaces.Box(0.0, 1.0, (forward, right), np.float32),
+            "occupancy": spaces.Box(
+                0.0, 1.0, (VecEnv.occupancy_channels, forward, right), np.float32
+            ),
             "state": spaces.Box(-STATE_BOUND, STATE_BOUND, dtype=np.float32),
         }
     )
@@ -71,7 +76,7 @@ class _Buffers:
         forward, right = native.occupancy_shape
         self.heatmap = np.zeros((n, rows, cols), np.float32)
         self.depth = np.zeros((n, rows, cols), np.float32)
-        self.occupancy = np.zeros((n, forward, right), np.float32)
+        self.occupancy = np.zeros((n, VecEnv.occupancy_channels, forward, right), np.float32)
         self.state = np.zeros((n, VecEnv.state_dim), np.float32)
         self.reward = np.zeros(n, np.float32)
         self.heatmap_reward = np.zeros(n, np.float32)
@@ -103,6 +108,7 @@ class GazepilotVectorEnv(VectorEnv):
         new_voxel: float | None = None,
         new_fixation_voxel: float | None = None,
         occupancy_memory_frames: int | None = None,
+        map: bool | None = None,
     ) -> None:
         self._settings = {
             "threads": threads,
@@ -112,6 +118,7 @@ class GazepilotVectorEnv(VectorEnv):
             "new_voxel": new_voxel,
             "new_fixation_voxel": new_fixation_voxel,
             "occupancy_memory_frames": occupancy_memory_frames,
+            "map": map,
         }
         self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
@@ -136,6 +143,12 @@ class GazepilotVectorEnv(VectorEnv):
         b = self._buffers
         info = {"success": b.success, "collision": b.collided, "heatmap_reward": b.heatmap_reward}
         return b.observation(), b.reward, b.terminated, b.truncated, info
+
+    @property
+    def camera_limits_deg(self) -> tuple[float, float]:
+        """(pitch, yaw): the gimbal's range the env flies, degrees either way of centre."""
+        pitch, yaw = self._native.camera_limits_deg
+        return float(pitch), float(yaw)
 
     def expert_actions(self) -> np.ndarray:
         """The reactive policy's actions for the current observations, (num_envs, 6) in [-1, 1]
