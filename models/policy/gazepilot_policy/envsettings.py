@@ -20,6 +20,9 @@ class EnvSettings:
     # The volumetric map (default: the embedded sim config's, on): the occupancy grid is cut
     # from what the camera has seen and the expert explores with it.
     map: bool | None = None
+    # Every n-th depth cell of each row and column ray cast into the map (default: the sim
+    # config's, every cell): a cheaper env, a slightly sparser map than flight's.
+    map_ray_stride: int | None = None
 
     @classmethod
     def from_table(cls, table: dict[str, Any]) -> EnvSettings:

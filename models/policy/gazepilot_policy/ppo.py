@@ -6,7 +6,8 @@ hidden states it stored during the rollout. rsl-rl's recurrent actor-critic take
 into its own MLP and RNN; Sample Factory pins numpy < 2 and gymnasium < 1.
 
 The loop around the agent is ours (it is skrl's trainer loop, plus a wall-time budget, episode
-statistics and checkpoints that resume).
+statistics and checkpoints that resume). Under torchrun it runs on every process with its own
+environments (``distributed``: import that module, and call its ``setup()``, before this one).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from skrl.memories.torch import RandomMemory
 from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from skrl.utils.spaces.torch import unflatten_tensorized_space
 
+from .distributed import Rank, any_rank
 from .envsettings import EnvSettings
 from .network import ActiveCameraNet, channels_last
 from .progress import Progress
@@ -70,6 +72,18 @@ class _Recurrent:
                 "sizes": [(1, self.num_envs, self.net.config.gru)],
             }
         }
+
+    def reduce_parameters(self) -> None:
+        """Averages the gradients across torchrun's processes: skrl's own flattens them with
+        `view`, which channel-last convolution gradients (`channels_last`) refuse."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        torch.distributed.all_reduce(flat, op=torch.distributed.ReduceOp.SUM)
+        flat /= torch.distributed.get_world_size()
+        offset = 0
+        for g in grads:
+            g.copy_(flat[offset : offset + g.numel()].reshape(g.shape))
+            offset += g.numel()
 
     def run(self, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         obs = unflatten_tensorized_space(self.observation_space, inputs["observations"])
@@ -155,6 +169,9 @@ class DepthCodes(VectorWrapper):
         self.observation_space = batch_space(self.single_observation_space, env.num_envs)
 
     def reset(self, **kwargs: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        # skrl's wrapper resets with its one global key as the seed, which would rebuild every
+        # process's environments on the same seeds, and not on make_agent's.
+        kwargs.pop("seed", None)
         observations, info = self.env.reset(**kwargs)
         return self.coded(observations), info
 
@@ -175,10 +192,13 @@ def make_agent(
     config: PpoConfig,
     seed: int,
     settings: EnvSettings = EnvSettings(),
+    rank: Rank = Rank(),
 ) -> tuple[PPO_RNN, Any]:
+    """The agent and its `config.envs` environments (under torchrun, this process's: each rank
+    flies its own seeds; skrl broadcasts rank 0's weights)."""
     channels_last(actor_net, critic_net)
     native = GazepilotVectorEnv(
-        config.envs, seed=seed, threads=config.threads, **settings.kwargs()
+        config.envs, seed=seed + 1_000_003 * rank.rank, threads=config.threads, **settings.kwargs()
     )
     env = wrap_env(DepthCodes(native, actor_net), wrapper="gymnasium")
     obs_space, act_space = env.observation_space, env.action_space
@@ -222,9 +242,12 @@ def train(
     max_steps: int,
     curves: Curves,
     on_update: Any = None,
+    rank: Rank = Rank(),
 ) -> Curves:
     """Runs PPO until `minutes` of wall time or `max_steps` env steps (whichever first),
-    stopping only at the end of an update. `on_update(curves)` runs after each (checkpoints)."""
+    stopping only at the end of an update. `on_update(curves)` runs after each (checkpoints).
+    Under torchrun, steps count every process's environments, the episode figures are this
+    process's, and all processes stop after the same update."""
     budget = minutes * 60.0
     started = time.perf_counter()
     done_before = curves.steps[-1] if curves.steps else 0
@@ -239,7 +262,8 @@ def train(
     crashed = np.zeros(config.envs, np.bool_)
     observations, _ = env.reset()
     agent.enable_training_mode(True)
-    progress = Progress("ppo", max_steps)
+    progress = Progress("ppo", max_steps) if rank.main else None
+    envs_in_all = config.envs * rank.world
     timestep = 0
     while True:
         with torch.no_grad():
@@ -274,7 +298,7 @@ def train(
             returns[i] = h_sum[i] = n_steps[i] = 0.0
             crashed[i] = False
         if timestep % config.rollout == 0:
-            steps = done_before + timestep * config.envs
+            steps = done_before + timestep * envs_in_all
             curves.steps.append(steps)
             curves.wall_s.append(wall_before + time.perf_counter() - started)
             curves.episodes.append(episodes)
@@ -287,15 +311,18 @@ def train(
             curves.policy_loss.append(float(np.mean(data.get("Loss / Policy loss", [np.nan]))))
             curves.value_loss.append(float(np.mean(data.get("Loss / Value loss", [np.nan]))))
             data.clear()
-            progress.update(
-                min(timestep * config.envs, max_steps),
-                success=curves.success[-1],
-                ret=curves.episode_return[-1],
-            )
+            if progress is not None:
+                progress.update(
+                    min(timestep * envs_in_all, max_steps),
+                    success=curves.success[-1],
+                    ret=curves.episode_return[-1],
+                )
             if on_update is not None:
                 on_update(curves)
-            if time.perf_counter() - started > budget or timestep * config.envs >= max_steps:
+            spent = time.perf_counter() - started > budget
+            if any_rank(spent or timestep * envs_in_all >= max_steps, rank):
                 break
-    progress.close()
+    if progress is not None:
+        progress.close()
     agent.enable_training_mode(False)
     return curves

@@ -7,6 +7,10 @@ Every stage saves ``<run>/checkpoint.pt``; running the same command again resume
 last finished stage (PPO from its last update). ``--init`` warm-starts from committed weights
 and skips the stages before DAgger. ``--export DIR`` writes policy.onnx, manifest.json,
 parity.json and weights.pt there; curves go to ``<run>/curves.png``.
+
+Under ``torchrun --nproc-per-node N`` the PPO stage runs on N processes (``distributed``), each
+with the recipe's ``[ppo] envs`` of its own; the stages before it must be done (or ``--init``
+given), and rank 0 alone saves, evaluates and exports.
 """
 
 from __future__ import annotations
@@ -22,6 +26,11 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from . import distributed
+
+# Before skrl (imported by ppo) would join torchrun's process group its own way.
+RANK = distributed.setup()
 
 from . import bc, dagger, depth_ae, expert, plots, ppo
 from .envsettings import EnvSettings
@@ -62,8 +71,9 @@ def _dagger_config(table: dict[str, Any]) -> dagger.DaggerConfig:
 class Run:
     """The run directory: one checkpoint with whatever the finished stages produced."""
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+    def __init__(self, path: Path, writes: bool = True) -> None:
+        """`writes` False (a torchrun rank but the first) reads the checkpoint, never saves."""
+        self.path, self.writes = path, writes
         path.mkdir(parents=True, exist_ok=True)
         self.file = path / "checkpoint.pt"
         self.state: dict[str, Any] = (
@@ -77,6 +87,8 @@ class Run:
         self.state.update(items)
         if stage is not None and stage not in self.state["done"]:
             self.state["done"].append(stage)
+        if not self.writes:
+            return
         tmp = self.file.with_suffix(".tmp")
         torch.save(self.state, tmp)
         tmp.replace(self.file)  # never a half-written checkpoint
@@ -100,7 +112,7 @@ def main() -> None:
     config = _load_config(args.config)
     settings = EnvSettings.from_table(config.get("env", {}))
     net_config = NetworkConfig()
-    run = Run(args.run)
+    run = Run(args.run, writes=RANK.main)
     timings: dict[str, float] = run.state.setdefault("wall_s", {})
 
     if args.init is not None and not run.done("bc"):
@@ -110,6 +122,14 @@ def main() -> None:
     def stage(name: str) -> float:
         print(f"== {name}", flush=True)
         return time.perf_counter()
+
+    dagger_config = _dagger_config(config.get("dagger", {"iterations": 0}))
+    cloned = run.done("bc") and (dagger_config.iterations == 0 or run.done("dagger"))
+    if RANK.distributed and not cloned:
+        raise SystemExit(
+            "torchrun runs the PPO stage only: run the stages before it in one process first, "
+            "or give --init weights with [dagger] iterations = 0"
+        )
 
     rollouts = None
     if not run.done("depth") or not run.done("bc"):
@@ -174,7 +194,6 @@ def main() -> None:
     actor.load_state_dict(weights["actor"])
     critic.load_state_dict(weights["critic"])
 
-    dagger_config = _dagger_config(config.get("dagger", {"iterations": 0}))
     if not run.done("dagger") and dagger_config.iterations > 0:
         t = stage("dagger")
         b = config["bc"]
@@ -201,6 +220,7 @@ def main() -> None:
             ppo_config,
             p["seed"] + len(run.state.get("curves", {}).get("steps", [])),
             settings,
+            RANK,
         )
         if "agent" in run.state:
             agent.policy.load_state_dict(run.state["agent"]["policy"])
@@ -211,14 +231,17 @@ def main() -> None:
 
         def on_update(c: ppo.Curves) -> None:
             # A checkpoint every two minutes of training, so a killed sitting loses little.
-            if time.perf_counter() - last_save[0] > 120:
+            if RANK.main and time.perf_counter() - last_save[0] > 120:
                 _save_ppo(run, agent, actor, critic, c)
                 plots.curves(c, run.path / "curves.png")
                 last_save[0] = time.perf_counter()
 
-        ppo.train(agent, env, ppo_config, args.ppo_minutes, args.ppo_steps, curves, on_update)
+        ppo.train(agent, env, ppo_config, args.ppo_minutes, args.ppo_steps, curves, on_update, RANK)
         timings["ppo"] = timings.get("ppo", 0.0) + time.perf_counter() - t
         _save_ppo(run, agent, actor, critic, curves)
+        if not RANK.main:
+            distributed.teardown(RANK)
+            return
         plots.curves(curves, run.path / "curves.png")
 
     t = stage("evaluate")
@@ -238,13 +261,14 @@ def main() -> None:
             "init_from": run.state.get("init_from"),
             "ppo_env_steps": ppo_steps,
             "wall_s": {k: round(v, 1) for k, v in timings.items()},
-            "machine": f"{_cpu()}, torch threads {args.threads}",
+            "machine": f"{_cpu()}, torch threads {args.threads}, processes {RANK.world}",
             "env": settings.kwargs(),
             "evaluation": result,
         }
         path = export(actor, args.export, parity, trained, camera_limits)
         torch.save(_weights(actor, critic), args.export / "weights.pt")
         print(f"exported {path}")
+    distributed.teardown(RANK)
 
 
 def _cpu() -> str:

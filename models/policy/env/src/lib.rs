@@ -56,7 +56,7 @@ fn with_buffers(
 
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
 /// end_on_collision=None, new_voxel=None, new_fixation_voxel=None,
-/// occupancy_memory_frames=None, map=None)`; `None` keeps the env's default (a collision does
+/// occupancy_memory_frames=None, map=None, map_ray_stride=None)`; `None` keeps the env's default (a collision does
 /// not end an episode, no exploration term, the embedded sim config's obstacle memory and map:
 /// on, so the occupancy grid is cut from what the camera has seen and the expert explores).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
@@ -80,7 +80,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None))]
     #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn new(
         num_envs: usize,
@@ -94,10 +94,15 @@ impl PyVecEnv {
         new_fixation_voxel: Option<f32>,
         occupancy_memory_frames: Option<u32>,
         map: Option<bool>,
+        map_ray_stride: Option<u32>,
     ) -> PyResult<Self> {
         let mut sim = SimConfig::default_config().map_err(value_error)?;
         if let Some(enabled) = map {
             sim.perception.map.enabled = enabled;
+        }
+        if let Some(stride) = map_ray_stride {
+            // Validated with the sim config (1 to 16).
+            sim.perception.map.ray_stride = stride;
         }
         if let Some(frames) = occupancy_memory_frames {
             // VecEnv::new validates the sim config, this bound included.

@@ -15,7 +15,9 @@ Stepping releases the GIL and writes into arrays allocated once.
   ``occupancy_memory_frames`` lets the occupancy grid remember obstacles over that many
   frames (by default the embedded sim config's, none); ``map=False`` flies without the
   volumetric map (by default the sim config's: on, the occupancy grid cut from what the camera
-  has seen, the expert's exploring gaze and planner on it). ``camera_limits_deg`` is the
+  has seen, the expert's exploring gaze and planner on it); ``map_ray_stride`` casts every
+  n-th depth cell of each row and column into it (default the sim config's, every cell).
+  ``camera_limits_deg`` is the
   gimbal's (pitch, yaw) range the env flies. The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
 - ``GazepilotEnv(seed=0)``: one environment as a ``gymnasium.Env`` (no autoreset), for
@@ -109,6 +111,7 @@ class GazepilotVectorEnv(VectorEnv):
         new_fixation_voxel: float | None = None,
         occupancy_memory_frames: int | None = None,
         map: bool | None = None,
+        map_ray_stride: int | None = None,
     ) -> None:
         self._settings = {
             "threads": threads,
@@ -119,6 +122,7 @@ class GazepilotVectorEnv(VectorEnv):
             "new_fixation_voxel": new_fixation_voxel,
             "occupancy_memory_frames": occupancy_memory_frames,
             "map": map,
+            "map_ray_stride": map_ray_stride,
         }
         self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
