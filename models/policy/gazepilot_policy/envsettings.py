@@ -23,6 +23,10 @@ class EnvSettings:
     # Every n-th depth cell of each row and column ray cast into the map (default: the sim
     # config's, every cell): a cheaper env, a slightly sparser map than flight's.
     map_ray_stride: int | None = None
+    # How far the expert's exploring gaze may turn the body off its course, degrees (default:
+    # the sim config's [policy.reactive] max_heading_offset_deg, 90). Its turns follow unknown
+    # space the learner sees only through the explored layer.
+    expert_heading_offset_deg: float | None = None
 
     @classmethod
     def from_table(cls, table: dict[str, Any]) -> EnvSettings:

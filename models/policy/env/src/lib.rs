@@ -56,7 +56,8 @@ fn with_buffers(
 
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
 /// end_on_collision=None, new_voxel=None, new_fixation_voxel=None,
-/// occupancy_memory_frames=None, map=None, map_ray_stride=None)`; `None` keeps the env's default (a collision does
+/// occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None)`;
+/// `None` keeps the env's default (a collision does
 /// not end an episode, no exploration term, the embedded sim config's obstacle memory and map:
 /// on, so the occupancy grid is cut from what the camera has seen and the expert explores).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
@@ -80,7 +81,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None))]
     #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn new(
         num_envs: usize,
@@ -95,10 +96,15 @@ impl PyVecEnv {
         occupancy_memory_frames: Option<u32>,
         map: Option<bool>,
         map_ray_stride: Option<u32>,
+        expert_heading_offset_deg: Option<f32>,
     ) -> PyResult<Self> {
         let mut sim = SimConfig::default_config().map_err(value_error)?;
         if let Some(enabled) = map {
             sim.perception.map.enabled = enabled;
+        }
+        if let Some(offset) = expert_heading_offset_deg {
+            // Validated with the sim config.
+            sim.policy.reactive.max_heading_offset_deg = offset;
         }
         if let Some(stride) = map_ray_stride {
             // Validated with the sim config (1 to 16).

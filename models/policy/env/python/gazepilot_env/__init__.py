@@ -16,7 +16,9 @@ Stepping releases the GIL and writes into arrays allocated once.
   frames (by default the embedded sim config's, none); ``map=False`` flies without the
   volumetric map (by default the sim config's: on, the occupancy grid cut from what the camera
   has seen, the expert's exploring gaze and planner on it); ``map_ray_stride`` casts every
-  n-th depth cell of each row and column into it (default the sim config's, every cell).
+  n-th depth cell of each row and column into it (default the sim config's, every cell);
+  ``expert_heading_offset_deg`` is how far the expert's exploring gaze may turn the body off
+  its course (default the sim config's ``[policy.reactive] max_heading_offset_deg``).
   ``camera_limits_deg`` is the
   gimbal's (pitch, yaw) range the env flies. The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
@@ -112,6 +114,7 @@ class GazepilotVectorEnv(VectorEnv):
         occupancy_memory_frames: int | None = None,
         map: bool | None = None,
         map_ray_stride: int | None = None,
+        expert_heading_offset_deg: float | None = None,
     ) -> None:
         self._settings = {
             "threads": threads,
@@ -123,6 +126,7 @@ class GazepilotVectorEnv(VectorEnv):
             "occupancy_memory_frames": occupancy_memory_frames,
             "map": map,
             "map_ray_stride": map_ray_stride,
+            "expert_heading_offset_deg": expert_heading_offset_deg,
         }
         self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
