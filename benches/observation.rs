@@ -1,6 +1,6 @@
 //! The observation builder on one synthetic 848x480 D455 depth frame: depth pooling, heatmap
 //! registration, the occupancy grid, the volumetric map (ray casting a frame, cutting the grid
-//! from it), all together, and the reactive (exploring and saliency-only gaze) and the learned
+//! and its explored layer from it), all together, and the reactive (exploring and saliency-only gaze) and the learned
 //! policies on the result.
 //!
 //! `cargo bench --bench observation`
@@ -132,6 +132,19 @@ fn observation(c: &mut Criterion) {
                 0.0,
                 config.occupancy.height_band_m,
                 &mut grid,
+            )
+        })
+    });
+
+    let mut explored = vec![0.0; grid.hits().len()];
+    group.bench_function("map_cut_explored_64x64", |b| {
+        b.iter(|| {
+            map.cut_explored(
+                &Vector3::new(0.0, 0.0, -1.0),
+                0.0,
+                config.occupancy.height_band_m,
+                &grid,
+                black_box(&mut explored),
             )
         })
     });
