@@ -270,6 +270,54 @@ impl VoxelMap {
         counts
     }
 
+    /// The fraction of the window's voxels seen (free or occupied): the predecessor's coverage,
+    /// whose gain its information reward pays for.
+    pub fn known_fraction(&self) -> f32 {
+        let known: u32 = self.known_bits.iter().map(|w| w.count_ones()).sum();
+        known as f32 / self.evidence.len() as f32
+    }
+
+    /// The fraction of the voxels whose centres lie within `radius_m` of `centre_ned`
+    /// horizontally and `half_height_m` vertically that the map has not seen (voxels beyond the
+    /// window count as unseen): the unknown space right next to the vehicle.
+    pub fn unknown_fraction_near(
+        &self,
+        centre_ned: &Vector3<f32>,
+        radius_m: f32,
+        half_height_m: f32,
+    ) -> f32 {
+        let r = self.config.resolution_m;
+        let reach = Vector3::new(radius_m, radius_m, half_height_m);
+        let (lo, hi) = (
+            self.index_of(&(centre_ned - reach)),
+            self.index_of(&(centre_ned + reach)),
+        );
+        let heights: Vec<i32> = (lo[2]..=hi[2])
+            .filter(|&z| ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m)
+            .collect();
+        let mask = self.height_mask(heights.iter().copied());
+        let (mut known, mut all) = (0u32, 0u32);
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                let offset = Vector2::new(
+                    (x as f32 + 0.5) * r - centre_ned.x,
+                    (y as f32 + 0.5) * r - centre_ned.y,
+                );
+                if offset.norm() > radius_m {
+                    continue;
+                }
+                all += heights.len() as u32;
+                if let Some(column) = self.column(x, y) {
+                    known += self.bits_in_band(&self.known_bits, column, &mask);
+                }
+            }
+        }
+        match all {
+            0 => 0.0,
+            _ => 1.0 - known as f32 / all as f32,
+        }
+    }
+
     /// Moves the window so that `centre_ned` lies in its middle half, forgetting the voxels
     /// that leave it.
     pub fn recentre(&mut self, centre_ned: &Vector3<f32>) {
@@ -990,6 +1038,26 @@ mod tests {
         check(&map);
         map.clear(&Vector3::new(3.0, 3.0, 0.0));
         assert!(map.occupied_bits.iter().all(|&w| w == 0));
+    }
+
+    #[test]
+    fn coverage_grows_with_what_is_seen_and_the_space_next_to_the_camera_becomes_known() {
+        let mut map = map();
+        let at = Vector3::new(0.05, 0.05, -1.05);
+        assert_eq!(map.known_fraction(), 0.0);
+        assert_eq!(map.unknown_fraction_near(&at, 1.0, 0.5), 1.0);
+        map.integrate(&wall(3.0), &looking_north(at)).unwrap();
+        let seen = map.known_fraction();
+        assert!(seen > 0.0 && seen < 0.1, "{seen}");
+        // Looking north, about a quarter of the disc round the camera lies in the frustum.
+        let near = map.unknown_fraction_near(&at, 1.0, 0.5);
+        assert!(near > 0.5 && near < 0.95, "{near}");
+        // Turned round, the camera sees the space behind it too.
+        let back = looking_north(at)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f32::consts::PI);
+        map.integrate(&wall(3.0), &back).unwrap();
+        assert!(map.known_fraction() > 1.8 * seen);
+        assert!(map.unknown_fraction_near(&at, 1.0, 0.5) < near - 0.2);
     }
 
     #[test]

@@ -76,7 +76,18 @@ pub struct RewardWeights {
     /// whose h is earned as well by flying toward what is salient as by turning to it).
     pub new_fixation_voxel: f32,
     pub new_voxel: f32,
+    /// i = w_i max(0, known_t - known_{t-1}) - w_u unknown_near_t, with the map on: the
+    /// predecessor's information gain (w_i = 100 there) on the fraction of the map's window
+    /// seen ([`VoxelMap::known_fraction`](crate::perception::map::VoxelMap::known_fraction),
+    /// never paid for what a scrolling window forgot), and its penalty for unknown space next
+    /// to the robot, here the unseen fraction of the voxels within
+    /// [`UNKNOWN_NEAR_RADIUS_M`] of the vehicle and the occupancy band's height.
+    pub information_gain: f32,
+    pub unknown_near: f32,
 }
+
+/// How far round the vehicle [`RewardWeights::unknown_near`] looks, metres.
+pub const UNKNOWN_NEAR_RADIUS_M: f32 = 1.0;
 
 impl Default for RewardWeights {
     fn default() -> Self {
@@ -94,6 +105,10 @@ impl Default for RewardWeights {
             // 11-29 new voxels a step in the training rooms, against 0.04-0.1 of progress.
             new_fixation_voxel: 0.0,
             new_voxel: 0.0,
+            // Off: the paper's R. `[env] information_gain = 100.0` in recipe.toml is the
+            // predecessor's.
+            information_gain: 0.0,
+            unknown_near: 0.0,
         }
     }
 }
@@ -111,6 +126,8 @@ impl Validate for RewardWeights {
             ("collision", self.collision),
             ("new_fixation_voxel", self.new_fixation_voxel),
             ("new_voxel", self.new_voxel),
+            ("information_gain", self.information_gain),
+            ("unknown_near", self.unknown_near),
         ];
         for (key, weight) in weights {
             check.expect(weight.is_finite(), key, weight, "a finite reward weight");
@@ -185,6 +202,7 @@ pub struct RewardTerms {
     pub heatmap: f32,
     pub collision: f32,
     pub exploration: f32,
+    pub information: f32,
 }
 
 impl RewardTerms {
@@ -195,6 +213,7 @@ impl RewardTerms {
             + self.heatmap
             + self.collision
             + self.exploration
+            + self.information
     }
 }
 
@@ -306,6 +325,8 @@ pub struct TrainEnv {
     previous_action: [f32; 6],
     /// The route still to fly at the last step (the progress reward's d).
     previous_distance: f64,
+    /// The map's known fraction at the last step (the information gain's known_{t-1}).
+    previous_known: f32,
 }
 
 impl TrainEnv {
@@ -369,6 +390,7 @@ impl TrainEnv {
             steps: 0,
             previous_action: [0.0; 6],
             previous_distance: 0.0,
+            previous_known: 0.0,
         })
     }
 
@@ -395,7 +417,9 @@ impl TrainEnv {
         self.steps = 0;
         self.previous_action = [0.0; 6];
         self.previous_distance = self.route_left();
-        self.observe()
+        self.observe()?;
+        self.previous_known = self.known_fraction();
+        Ok(self.builder.observation())
     }
 
     /// Flies `action` for one policy period; the new observation is [`observation`](Self::observation).
@@ -455,7 +479,9 @@ impl TrainEnv {
         let arrived = self.distance_to_goal() < self.goal_radius_m;
 
         let w = self.env.reward;
-        let obs = self.observe()?;
+        self.observe()?;
+        let information = self.information_reward(&w);
+        let obs = self.builder.observation();
         let near = obs
             .occupancy
             .nearest_obstacle()
@@ -468,6 +494,7 @@ impl TrainEnv {
             collision: if crashed { -w.collision } else { 0.0 },
             exploration: w.new_voxel * self.new_voxels[0] as f32
                 + w.new_fixation_voxel * self.new_voxels[1] as f32,
+            information,
         };
         let crash_ends = crashed && self.env.end_on_collision;
         let terminated = crash_ends || arrived;
@@ -491,6 +518,35 @@ impl TrainEnv {
     /// The newest observation.
     pub fn observation(&self) -> &Observation {
         self.builder.observation()
+    }
+
+    /// The map's known fraction (0 without the map).
+    fn known_fraction(&self) -> f32 {
+        self.builder
+            .observation()
+            .map
+            .as_ref()
+            .map_or(0.0, |map| map.known_fraction())
+    }
+
+    /// The information term i of [`RewardWeights`] for the newest observation; 0 when both of
+    /// its weights are (the known fraction is then not even counted) or without the map.
+    fn information_reward(&mut self, w: &RewardWeights) -> f32 {
+        if w.information_gain == 0.0 && w.unknown_near == 0.0 {
+            return 0.0;
+        }
+        let obs = self.builder.observation();
+        let Some(map) = obs.map.as_ref() else {
+            return 0.0;
+        };
+        let known = map.known_fraction();
+        let gain = (known - self.previous_known).max(0.0);
+        self.previous_known = known;
+        let [low, high] = self.perception.occupancy.height_band_m;
+        // The band is metres up from the vehicle; NED's z is down.
+        let centre = obs.state.position_ned_m - Vector3::new(0.0, 0.0, (low + high) / 2.0);
+        let near = map.unknown_fraction_near(&centre, UNKNOWN_NEAR_RADIUS_M, (high - low) / 2.0);
+        w.information_gain * gain - w.unknown_near * near
     }
 
     /// Horizontal, as `gazepilot sim` measures arrival.
@@ -984,6 +1040,53 @@ mod tests {
         config.reward.new_voxel = weight;
         config.reward.new_fixation_voxel = weight;
         TrainEnv::new(&sim, config, seed)
+    }
+
+    #[test]
+    fn the_information_term_pays_for_coverage_and_charges_unknown_space_nearby() {
+        let turned = Action {
+            camera: CameraAngles {
+                yaw_rad: 40f32.to_radians(),
+                pitch_rad: 0.0,
+            },
+            ..Action::HOLD
+        };
+        let sim = SimConfig::default_config().unwrap();
+        let env_with = |gain: f32, near: f32| {
+            let mut config = EnvConfig::default();
+            config.reward.information_gain = gain;
+            config.reward.unknown_near = near;
+            TrainEnv::new(&sim, config, 7).unwrap()
+        };
+        let mut actions = vec![Action::HOLD; 10];
+        actions.extend([turned; 10]);
+        let information = |env: &mut TrainEnv| -> Vec<f32> {
+            rollout(env, &actions)
+                .iter()
+                .map(|(t, ..)| t.terms.information)
+                .collect()
+        };
+        // The predecessor's 100 x the gain in the known fraction: hovering with the camera held
+        // adds little, turning it to new walls more; never negative.
+        let gains = information(&mut env_with(100.0, 0.0));
+        assert!(gains.iter().all(|&g| g >= 0.0), "{gains:?}");
+        let (held, turning): (f32, f32) = (gains[5..10].iter().sum(), gains[10..15].iter().sum());
+        assert!(
+            turning > 2.0 * held && turning > 0.0,
+            "held {held}, turning {turning}"
+        );
+        // The penalty: the unseen share of the space within a metre, between 0 and its weight,
+        // and smaller once the camera has turned round part of it.
+        let penalties = information(&mut env_with(0.0, 1.0));
+        assert!(
+            penalties.iter().all(|&p| (-1.0..=0.0).contains(&p)),
+            "{penalties:?}"
+        );
+        assert!(penalties[19] > penalties[0], "{penalties:?}");
+        // Off (the paper's R), the term is 0.
+        assert!(information(&mut env_with(0.0, 0.0))
+            .iter()
+            .all(|&i| i == 0.0));
     }
 
     #[test]

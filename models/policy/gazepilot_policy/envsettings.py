@@ -27,6 +27,10 @@ class EnvSettings:
     # the sim config's [policy.reactive] max_heading_offset_deg, 90). Its turns follow unknown
     # space the learner sees only through the explored layer.
     expert_heading_offset_deg: float | None = None
+    # The predecessor's information term (0 by default, the paper's reward): per unit gain in
+    # the map's known fraction (100 there), and per unseen share of the space within 1 m.
+    information_gain: float | None = None
+    unknown_near: float | None = None
 
     @classmethod
     def from_table(cls, table: dict[str, Any]) -> EnvSettings:

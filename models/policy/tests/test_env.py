@@ -114,6 +114,11 @@ def test_the_exploration_weights_pay_for_new_voxels_and_bad_ones_are_named() -> 
     assert np.all(paid >= plain - 1e-6) and (paid - plain).sum() > 0.3, paid - plain
     with pytest.raises(ValueError, match="new_voxel = NaN: expected a finite reward weight"):
         GazepilotVectorEnv(1, new_voxel=float("nan"))
+    # The predecessor's information gain pays while the camera turns to what it has not seen.
+    informed = rewards(GazepilotVectorEnv(1, seed=4, information_gain=100.0), turning, 12)
+    assert np.all(informed >= plain - 1e-6) and (informed - plain).sum() > 0.1
+    with pytest.raises(ValueError, match="unknown_near = inf"):
+        GazepilotVectorEnv(1, unknown_near=float("inf"))
 
 
 def test_the_occupancy_grid_remembers_what_the_camera_saw() -> None:

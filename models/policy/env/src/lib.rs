@@ -56,8 +56,8 @@ fn with_buffers(
 
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
 /// end_on_collision=None, new_voxel=None, new_fixation_voxel=None,
-/// occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None)`;
-/// `None` keeps the env's default (a collision does
+/// occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None,
+/// information_gain=None, unknown_near=None)`; `None` keeps the env's default (a collision does
 /// not end an episode, no exploration term, the embedded sim config's obstacle memory and map:
 /// on, so the occupancy grid is cut from what the camera has seen and the expert explores).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
@@ -81,7 +81,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None, information_gain=None, unknown_near=None))]
     #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn new(
         num_envs: usize,
@@ -97,6 +97,8 @@ impl PyVecEnv {
         map: Option<bool>,
         map_ray_stride: Option<u32>,
         expert_heading_offset_deg: Option<f32>,
+        information_gain: Option<f32>,
+        unknown_near: Option<f32>,
     ) -> PyResult<Self> {
         let mut sim = SimConfig::default_config().map_err(value_error)?;
         if let Some(enabled) = map {
@@ -119,6 +121,8 @@ impl PyVecEnv {
         let mut reward = defaults.reward;
         reward.new_voxel = new_voxel.unwrap_or(reward.new_voxel);
         reward.new_fixation_voxel = new_fixation_voxel.unwrap_or(reward.new_fixation_voxel);
+        reward.information_gain = information_gain.unwrap_or(reward.information_gain);
+        reward.unknown_near = unknown_near.unwrap_or(reward.unknown_near);
         let env = EnvConfig {
             world: world.to_string(),
             episode_steps,

@@ -19,6 +19,9 @@ Stepping releases the GIL and writes into arrays allocated once.
   n-th depth cell of each row and column into it (default the sim config's, every cell);
   ``expert_heading_offset_deg`` is how far the expert's exploring gaze may turn the body off
   its course (default the sim config's ``[policy.reactive] max_heading_offset_deg``).
+  ``information_gain`` and ``unknown_near`` weigh the predecessor's information term: the gain
+  in the map's known fraction (its weight there: 100) and the unseen share of the space within
+  a metre of the vehicle (0 by default, the paper's reward).
   ``camera_limits_deg`` is the
   gimbal's (pitch, yaw) range the env flies. The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
@@ -115,6 +118,8 @@ class GazepilotVectorEnv(VectorEnv):
         map: bool | None = None,
         map_ray_stride: int | None = None,
         expert_heading_offset_deg: float | None = None,
+        information_gain: float | None = None,
+        unknown_near: float | None = None,
     ) -> None:
         self._settings = {
             "threads": threads,
@@ -127,6 +132,8 @@ class GazepilotVectorEnv(VectorEnv):
             "map": map,
             "map_ray_stride": map_ray_stride,
             "expert_heading_offset_deg": expert_heading_offset_deg,
+            "information_gain": information_gain,
+            "unknown_near": unknown_near,
         }
         self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
