@@ -614,11 +614,19 @@ impl VoxelMap {
         grid: &mut OccupancyGrid,
     ) {
         let reach = grid_reach_m(grid);
-        self.for_each_column(position_ned, yaw_rad, height_band_m, reach, |column| {
-            if self.bits_in_band(&self.occupied_bits, column.slot, column.heights) > 0 {
+        let occupied = |slot: usize, heights: &[u64]| {
+            self.bits_in_band(&self.occupied_bits, slot, heights) > 0
+        };
+        self.for_each_column(
+            position_ned,
+            yaw_rad,
+            height_band_m,
+            reach,
+            occupied,
+            |column| {
                 grid.mark_occupied(column.forward_m, column.right_m);
-            }
-        });
+            },
+        );
     }
 
     /// How much of each cell of an occupancy grid shaped like `grid` the map has seen: the
@@ -637,11 +645,14 @@ impl VoxelMap {
         // Known voxels, then voxels in all, per cell.
         let mut counts = vec![[0u32; 2]; explored.len()];
         let lateral = grid.cells_lateral() as usize;
+        // Every column counts: unseen ones hold unknown voxels.
+        let every = |_: usize, _: &[u64]| true;
         self.for_each_column(
             position_ned,
             yaw_rad,
             height_band_m,
             grid_reach_m(grid),
+            every,
             |column| {
                 if let Some((row, col)) = grid.cell_of(column.forward_m, column.right_m) {
                     let cell = row as usize * lateral + col as usize;
@@ -661,14 +672,16 @@ impl VoxelMap {
     }
 
     /// Calls `visit` for each column of the window within `reach` metres (on each axis) of a
-    /// vehicle at `position_ned` heading `yaw_rad`, with its position in the vehicle's yaw-only
-    /// frame and the mask of the heights in `height_band_m` (metres up from it).
+    /// vehicle at `position_ned` heading `yaw_rad` that `keep(slot, heights)` accepts, with its
+    /// position in the vehicle's yaw-only frame and the mask of the heights in `height_band_m`
+    /// (metres up from it). `keep` runs first, so most columns cost one mask test.
     fn for_each_column(
         &self,
         position_ned: &Vector3<f32>,
         yaw_rad: f32,
         height_band_m: [f32; 2],
         reach: f32,
+        keep: impl Fn(usize, &[u64]) -> bool,
         mut visit: impl FnMut(ColumnInGrid<'_>),
     ) {
         let r = self.config.resolution_m;
@@ -681,7 +694,7 @@ impl VoxelMap {
         let heights = self.height_mask(lo[2]..=hi[2]);
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
-                let Some(slot) = self.column(x, y) else {
+                let Some(slot) = self.column(x, y).filter(|&slot| keep(slot, &heights)) else {
                     continue;
                 };
                 let north = (x as f32 + 0.5) * r - position_ned.x;
