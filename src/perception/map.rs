@@ -286,32 +286,13 @@ impl VoxelMap {
         radius_m: f32,
         half_height_m: f32,
     ) -> f32 {
-        let r = self.config.resolution_m;
-        let reach = Vector3::new(radius_m, radius_m, half_height_m);
-        let (lo, hi) = (
-            self.index_of(&(centre_ned - reach)),
-            self.index_of(&(centre_ned + reach)),
-        );
-        let heights: Vec<i32> = (lo[2]..=hi[2])
-            .filter(|&z| ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m)
-            .collect();
-        let mask = self.height_mask(heights.iter().copied());
         let (mut known, mut all) = (0u32, 0u32);
-        for x in lo[0]..=hi[0] {
-            for y in lo[1]..=hi[1] {
-                let offset = Vector2::new(
-                    (x as f32 + 0.5) * r - centre_ned.x,
-                    (y as f32 + 0.5) * r - centre_ned.y,
-                );
-                if offset.norm() > radius_m {
-                    continue;
-                }
-                all += heights.len() as u32;
-                if let Some(column) = self.column(x, y) {
-                    known += self.bits_in_band(&self.known_bits, column, &mask);
-                }
+        self.for_each_column_near(centre_ned, radius_m, half_height_m, |near| {
+            all += near.heights;
+            if let Some(column) = near.slot {
+                known += self.bits_in_band(&self.known_bits, column, near.mask);
             }
-        }
+        });
         match all {
             0 => 0.0,
             _ => 1.0 - known as f32 / all as f32,
@@ -413,10 +394,8 @@ impl VoxelMap {
 
     /// Whether column `(x, y)` holds an occupied voxel at a height of `mask`.
     fn column_occupied(&self, x: i32, y: i32, mask: &[u64]) -> bool {
-        self.column(x, y).is_some_and(|column| {
-            let words = &self.occupied_bits[column * self.column_words..][..self.column_words];
-            words.iter().zip(mask).any(|(w, m)| w & m != 0)
-        })
+        self.column(x, y)
+            .is_some_and(|column| self.bits_in_band(&self.occupied_bits, column, mask) > 0)
     }
 
     /// Integrates one depth frame taken with the camera at `camera_to_world` (optical frame to
@@ -537,32 +516,54 @@ impl VoxelMap {
         radius_m: f32,
         half_height_m: f32,
     ) -> Vec<Vector2<f32>> {
+        let mut occupied = Vec::new();
+        self.for_each_column_near(centre_ned, radius_m, half_height_m, |near| {
+            if near
+                .slot
+                .is_some_and(|column| self.bits_in_band(&self.occupied_bits, column, near.mask) > 0)
+            {
+                occupied.push(near.offset);
+            }
+        });
+        occupied
+    }
+
+    /// Calls `visit` for each world column whose centre lies within `radius_m` of `centre_ned`
+    /// horizontally, with the mask (and the count) of the heights whose voxel centres lie
+    /// within `half_height_m` of its height; columns beyond the window come with no slot.
+    fn for_each_column_near(
+        &self,
+        centre_ned: &Vector3<f32>,
+        radius_m: f32,
+        half_height_m: f32,
+        mut visit: impl FnMut(ColumnNear<'_>),
+    ) {
         let r = self.config.resolution_m;
         let reach = Vector3::new(radius_m, radius_m, half_height_m);
         let (lo, hi) = (
             self.index_of(&(centre_ned - reach)),
             self.index_of(&(centre_ned + reach)),
         );
-        let heights = self.height_mask(
-            (lo[2]..=hi[2])
-                .filter(|&z| ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m),
-        );
-        let mut near = Vec::new();
+        let heights: Vec<i32> = (lo[2]..=hi[2])
+            .filter(|&z| ((z as f32 + 0.5) * r - centre_ned.z).abs() <= half_height_m)
+            .collect();
+        let mask = self.height_mask(heights.iter().copied());
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
                 let offset = Vector2::new(
                     (x as f32 + 0.5) * r - centre_ned.x,
                     (y as f32 + 0.5) * r - centre_ned.y,
                 );
-                if offset.norm() > radius_m {
-                    continue;
-                }
-                if self.column_occupied(x, y, &heights) {
-                    near.push(offset);
+                if offset.norm() <= radius_m {
+                    visit(ColumnNear {
+                        slot: self.column(x, y),
+                        offset,
+                        mask: &mask,
+                        heights: heights.len() as u32,
+                    });
                 }
             }
         }
-        near
     }
 
     /// Blocks each cell of `footprint` that holds an occupied voxel within `half_height_m` of
@@ -726,6 +727,17 @@ fn grid_reach_m(grid: &OccupancyGrid) -> f32 {
     let half_x = grid.cells_forward() as f32 * grid.resolution_m() / 2.0;
     let half_y = grid.cells_lateral() as f32 * grid.resolution_m() / 2.0;
     (half_x * half_x + half_y * half_y).sqrt()
+}
+
+/// A column of the map as [`VoxelMap::for_each_column_near`] hands it over.
+struct ColumnNear<'a> {
+    /// Its slot, if the window holds it.
+    slot: Option<usize>,
+    /// Its centre from the query's centre (north, east), metres.
+    offset: Vector2<f32>,
+    /// The query's heights, and how many there are.
+    mask: &'a [u64],
+    heights: u32,
 }
 
 /// A column of the map as [`VoxelMap::for_each_column`] hands it over.
