@@ -12,6 +12,7 @@ updates. Nothing is saved.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 import tomllib
 from pathlib import Path
@@ -63,11 +64,12 @@ def main() -> None:
     batch = settings.envs * settings.rollout * RANK.world
     if args.steps < batch:
         raise SystemExit(f"--steps {args.steps}: expected at least {batch} (one update)")
-    env_settings = EnvSettings(
-        **{k: v for k, v in recipe.get("env", {}).items()},
-        **({"map": False} if args.no_map else {}),
-        **({"map_ray_stride": args.map_ray_stride} if args.map_ray_stride else {}),
-    )
+    # The recipe's [env], validated as train.py does, with the flags' changes on top.
+    env_settings = EnvSettings.from_table(recipe.get("env", {}))
+    if args.no_map:
+        env_settings = dataclasses.replace(env_settings, map=False)
+    if args.map_ray_stride:
+        env_settings = dataclasses.replace(env_settings, map_ray_stride=args.map_ray_stride)
     weights = torch.load(EXPORT / "weights.pt", weights_only=False)
     config = NetworkConfig()
     depth = DepthEncoder(config.depth_features)
