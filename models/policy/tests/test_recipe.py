@@ -12,6 +12,7 @@ import torch
 from gazepilot_env import GazepilotVectorEnv
 
 from gazepilot_policy import bc, dagger, expert, ppo
+from gazepilot_policy.errors import errors
 from gazepilot_policy.envsettings import EnvSettings
 from gazepilot_policy.export import INPUTS, export
 from gazepilot_policy.network import DepthEncoder, NetworkConfig, build
@@ -281,3 +282,15 @@ def test_the_env_table_names_unknown_keys_and_passes_only_what_it_sets() -> None
     assert EnvSettings.from_table({}).kwargs() == {}
     with pytest.raises(SystemExit, match=r"\['memory'\]: unknown keys"):
         EnvSettings.from_table({"memory": 30})
+
+
+def test_per_value_errors_of_an_actor_that_always_hovers_are_the_labels_second_moment() -> None:
+    actor, _ = nets(seed=6)
+    # Its head gives 0 for every value: the error of each is the labels' mean square, at least
+    # their variance, and more where the expert's mean action is not 0 (it flies forward).
+    torch.nn.init.zeros_(actor.head.weight)
+    torch.nn.init.zeros_(actor.head.bias)
+    mse, variance = errors(actor, 2, 12, 31, 1, EnvSettings(map=False))
+    assert mse.shape == variance.shape == (6,)
+    assert np.all(mse >= variance - 1e-6)
+    assert mse[0] > variance[0], (mse, variance)
