@@ -75,5 +75,8 @@ def any_rank(flag: bool, rank: Rank) -> bool:
 
 
 def teardown(rank: Rank) -> None:
+    """Leaves the process group once every process has reached here: a rank that left while
+    its peer still talked to it made gloo abort that peer at exit (SIGABRT, seen 1 run in 6)."""
     if rank.distributed and dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
