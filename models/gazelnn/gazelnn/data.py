@@ -1,10 +1,17 @@
-"""OSIE scanpaths in the dataset schema of ../shared/datasets/osie (see docs/evaluation.md)."""
+"""Scanpaths in the dataset schema of ../shared/datasets/osie (see docs/evaluation.md).
+
+OSIE, MIT1003 and FIGRIM share the layout; what differs is read from each file: per-image sizes
+(MIT1003 mixes landscape and portrait), 0- or 1-based pixels (`pixel_origin`) and whether
+fixations carry durations (FIGRIM's do not). Several sets train together: each sample's image is
+keyed `SET/NAME` (SET the folder's name), so equal file names in two sets never collide.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import random
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,19 +28,46 @@ MIN_FIXATIONS = 4
 
 @dataclass
 class Sample:
-    image: str
+    image: str  # SET/NAME: the key of its pixels and cached features
     # [S, STEPS, 2] (row, col) in map cells; [S, STEPS] dt; [S, STEPS] mask
     cells: torch.Tensor
     dts: torch.Tensor
     mask: torch.Tensor
 
 
-def dataset_hash(root: Path) -> str:
-    """Identifies the training data in the exported metadata: sha256 of the eye data and split."""
+def dataset_hash(roots: Sequence[Path]) -> str:
+    """Identifies the training data in the exported metadata: sha256 of the sets' eye data and
+    splits, in the order given (one set hashes as it did before sets could be combined)."""
     h = hashlib.sha256()
-    for name in ("fixations.json", "split.json"):
-        h.update((root / name).read_bytes())
+    for root in roots:
+        for name in ("fixations.json", "split.json"):
+            h.update((root / name).read_bytes())
     return h.hexdigest()[:16]
+
+
+def set_name(root: Path) -> str:
+    """The key prefix of a set's images: its folder's name (`osie`, `mit1003`, `figrim`)."""
+    return root.resolve().name
+
+
+def image_key(root: Path, name: str) -> str:
+    return f"{set_name(root)}/{name}"
+
+
+def stimulus_path(roots: Sequence[Path], key: str) -> Path:
+    """The image file of a `SET/NAME` key among the sets `roots`."""
+    prefix, _, name = key.partition("/")
+    for root in roots:
+        if set_name(root) == prefix:
+            return root / "stimuli" / name
+    raise KeyError(f"image {key!r}: no set named {prefix!r} among {[str(r) for r in roots]}")
+
+
+def check_distinct_names(roots: Sequence[Path]) -> None:
+    names = [set_name(r) for r in roots]
+    if len(set(names)) != len(names):
+        raise ValueError(f"datasets {[str(r) for r in roots]}: two share a folder name; the "
+                         "recipe keys images by it, so give each set its own")
 
 
 def load_split(root: Path, split: str) -> list[str]:
@@ -43,22 +77,36 @@ def load_split(root: Path, split: str) -> list[str]:
     return list(names)
 
 
-def mean_duration_ms(root: Path, images: list[str]) -> float:
+def durations_ms(root: Path, images: list[str]) -> list[float]:
+    """Every duration of the images' fixations; empty for a set without durations (FIGRIM)."""
     data = json.loads((root / "fixations.json").read_text())
     wanted = set(images)
-    durs = [
-        f[2]
+    return [
+        float(f[2])
         for entry in data["images"]
         if entry["image"] in wanted
         for s in entry["subjects"]
         for f in s["fixations"]
+        if len(f) > 2
     ]
+
+
+def mean_duration_ms(sets: Sequence[tuple[Path, list[str]]]) -> float:
+    """The mean fixation duration over the sets (root, images) that record durations: the unit of
+    the step's dt. Sets without durations take the mean for every fixation."""
+    durs = [d for root, images in sets for d in durations_ms(root, images)]
+    if not durs:
+        roots = [str(root) for root, _ in sets]
+        raise ValueError(f"datasets {roots}: no fixation has a duration; at least one training "
+                         "set must record durations ([x, y, duration_ms])")
     return float(np.mean(durs))
 
 
-def to_cell(x: float, y: float, width: float, height: float) -> tuple[float, float]:
-    """1-based MATLAB pixels -> 0-based -> (row, col) in map cells."""
-    return (y - 1.0) / height * MAP_H, (x - 1.0) / width * MAP_W
+def to_cell(
+    x: float, y: float, width: float, height: float, origin: float = 1.0
+) -> tuple[float, float]:
+    """Pixels (`origin` 1: MATLAB's 1-based, as OSIE; 0: 0-based) -> (row, col) in map cells."""
+    return (y - origin) / height * MAP_H, (x - origin) / width * MAP_W
 
 
 def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Sample]:
@@ -66,29 +114,33 @@ def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Samp
 
     dt of step t is the duration of fixation t-1 divided by dt_scale_ms (the training mean, so an
     average fixation is dt = 1, the value used in flight); the first step has dt = 0. Padded
-    steps get dt = 1.
+    steps, and fixations without a duration, get dt = 1.
     """
     data = json.loads((root / "fixations.json").read_text())
-    width, height = float(data["image_width"]), float(data["image_height"])
+    origin = float(data.get("pixel_origin", 1))
     by_name = {entry["image"]: entry for entry in data["images"]}
     samples = []
     for name in images:
+        entry = by_name[name]
+        width = float(entry.get("width", data["image_width"]))
+        height = float(entry.get("height", data["image_height"]))
         cells, dts, masks = [], [], []
-        for subject in by_name[name]["subjects"]:
+        for subject in entry["subjects"]:
             fix = subject["fixations"]
             if len(fix) < MIN_FIXATIONS:
                 continue
             fix = fix[:STEPS]
             n = len(fix)
             padding = [(0.0, 0.0)] * (STEPS - n)
-            dt = [0.0] + [f[2] / dt_scale_ms for f in fix[:-1]] + [1.0] * (STEPS - n)
-            cells.append([to_cell(f[0], f[1], width, height) for f in fix] + padding)
+            seen = [f[2] / dt_scale_ms if len(f) > 2 else 1.0 for f in fix[:-1]]
+            dt = [0.0] + seen + [1.0] * (STEPS - n)
+            cells.append([to_cell(f[0], f[1], width, height, origin) for f in fix] + padding)
             dts.append(dt[:STEPS])
             masks.append([True] * n + [False] * (STEPS - n))
         if cells:
             samples.append(
                 Sample(
-                    name,
+                    image_key(root, name),
                     torch.tensor(cells, dtype=torch.float32),
                     torch.tensor(dts, dtype=torch.float32),
                     torch.tensor(masks),
@@ -181,15 +233,20 @@ __all__ = [
     "MAP_W",
     "Sample",
     "augment",
+    "check_distinct_names",
     "colour_jitter",
     "dataset_hash",
+    "durations_ms",
     "hflip",
+    "image_key",
     "load_image",
     "load_samples",
     "load_split",
     "mean_duration_ms",
     "mirror_cells",
     "normalise",
+    "set_name",
+    "stimulus_path",
     "target_maps",
     "zoom_crop",
 ]

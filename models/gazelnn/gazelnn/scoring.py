@@ -8,8 +8,11 @@ import subprocess
 from pathlib import Path
 
 
-def eval_metrics(gazepilot: Path, data: Path, split: str, model_dir: Path) -> dict[str, float]:
-    """Mean of each Table I metric for the model in `model_dir` on `split`."""
+def eval_table(
+    gazepilot: Path, data: Path, split: str, model_dir: Path
+) -> dict[str, dict[str, float]]:
+    """Mean of each Table I metric on `split`: `model` (the model in `model_dir`) and `human`
+    (the inter-observer agreement of the same images)."""
     args = [
         str(gazepilot),
         "eval",
@@ -25,4 +28,8 @@ def eval_metrics(gazepilot: Path, data: Path, split: str, model_dir: Path) -> di
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} failed: {done.stderr.strip()[-500:]}")
     table = json.loads(done.stdout)
-    return {metric: float(v["mean"]) for metric, v in table["model"].items()}
+    return {
+        row: {metric: float(v["mean"]) for metric, v in table[row].items()}
+        for row in ("model", "human")
+    }
+

@@ -1,7 +1,11 @@
-"""Train GazeLNN on a dataset in the OSIE schema.
+"""Train GazeLNN on one or several datasets in the OSIE schema.
 
-    python -m gazelnn.train --data ../../../shared/datasets/osie --out runs/main \
+    python -m gazelnn.train --data ../../../shared/datasets/{osie,mit1003,figrim} --out runs/main \
         --gazepilot ../../target/release/gazepilot
+
+Several sets pool their train splits; each set's val split is scored on its own, and the
+selection score is the mean over sets of validation ScanMatch divided by that set's human
+agreement, so a set with easier images or fewer viewers does not outweigh the others.
 
 The backbone starts from ImageNet weights (EfficientNet-Lite0's come with its PyPI package).
 Phase 1 (`--finetune-blocks 0`, the default) keeps it frozen and caches its features once per
@@ -41,13 +45,14 @@ from .model import (
     GazeLNN,
     describe,
 )
-from .scoring import eval_metrics
+from .scoring import eval_table
 from .weights import load_backbone_weights, load_onnx_weights
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--data", type=Path, required=True, help="dataset folder (OSIE schema)")
+    p.add_argument("--data", type=Path, nargs="+", required=True,
+                   help="dataset folders (OSIE schema); several train together")
     p.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, history")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--patience", type=int, default=20, help="early stopping on validation loss")
@@ -107,10 +112,26 @@ def setup_distributed() -> tuple[int, int, torch.device]:
 
 
 class Images:
-    """All images of a split, resized once and kept as uint8 (165 MB for OSIE's 560)."""
+    """The images keyed SET/NAME, resized once and kept as uint8 (74 kB each at 192x128)."""
 
-    def __init__(self, root: Path, names: list[str], size: tuple[int, int]) -> None:
-        self.pixels = {n: D.load_image(root / "stimuli" / n, size) for n in tqdm(names, desc="images")}
+    def __init__(self, roots: list[Path], keys: list[str], size: tuple[int, int]) -> None:
+        self.pixels = {
+            k: D.load_image(D.stimulus_path(roots, k), size) for k in tqdm(keys, desc="images")
+        }
+
+
+def validation_scores(gazepilot: Path, roots: list[Path], model_dir: Path) -> dict[str, float]:
+    """Each set's validation ScanMatch (`val_scanmatch_SET`), their mean (`val_scanmatch`) and
+    the mean of each set's ScanMatch over its human agreement (`val_human_ratio`)."""
+    row, ratios = {}, []
+    for root in roots:
+        table = eval_table(gazepilot, root, "val", model_dir)
+        model, human = table["model"]["scanmatch"], table["human"]["scanmatch"]
+        row[f"val_scanmatch_{D.set_name(root)}"] = model
+        ratios.append(model / human)
+    row["val_scanmatch"] = sum(row.values()) / len(roots)
+    row["val_human_ratio"] = sum(ratios) / len(ratios)
+    return row
 
 
 def run_epoch(
@@ -233,14 +254,20 @@ def main(argv: list[str] | None = None) -> None:
     show = rank == 0
     args.out.mkdir(parents=True, exist_ok=True)
 
-    train_names = D.load_split(args.data, "train")
-    val_names = D.load_split(args.data, "val")
+    roots = list(args.data)
+    D.check_distinct_names(roots)
+    splits = {root: (D.load_split(root, "train"), D.load_split(root, "val")) for root in roots}
     if args.limit_images:
-        train_names, val_names = train_names[: args.limit_images], val_names[: args.limit_images]
-    dt_scale = D.mean_duration_ms(args.data, train_names)
-    train = D.load_samples(args.data, train_names, dt_scale)
-    val = D.load_samples(args.data, val_names, dt_scale)
-    images = Images(args.data, train_names + val_names, args.input_size)
+        n = args.limit_images
+        splits = {r: (t[:n], v[:n]) for r, (t, v) in splits.items()}
+    dt_scale = D.mean_duration_ms([(r, t) for r, (t, _) in splits.items()])
+    train = [s for r, (t, _) in splits.items() for s in D.load_samples(r, t, dt_scale)]
+    val = [s for r, (_, v) in splits.items() for s in D.load_samples(r, v, dt_scale)]
+    keys = [D.image_key(r, n) for r, (t, v) in splits.items() for n in t + v]
+    images = Images(roots, keys, args.input_size)
+    if show:
+        sizes = ", ".join(f"{D.set_name(r)} {len(t)} / {len(v)}" for r, (t, v) in splits.items())
+        print(f"train / val images: {sizes}; dt unit {dt_scale:.1f} ms")
 
     model = GazeLNN(args.backbone, args.strides, args.input_size).to(device)
     if show:
@@ -282,7 +309,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"resumed {last} at epoch {state['epoch']}")
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(args.data),
+    meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(roots),
+            "datasets": [D.set_name(r) for r in roots],
             "backbone": args.backbone, "strides": list(args.strides),
             "input_size": list(args.input_size)}
     started = time.monotonic()
@@ -301,13 +329,12 @@ def main(argv: list[str] | None = None) -> None:
         val_loss = run_epoch(model, val[rank::world], images, trunk, args, device, None, "val",
                              show)
         row = {"epoch": epoch, "train": train_loss, "val": val_loss}
-        # Lower is better for the selection score: -ScanMatch, or the validation loss.
+        # Lower is better for the selection score: -(ScanMatch / human), or the validation loss.
         score = val_loss
         if args.gazepilot and show:
             export_graphs(model, args.out / "val-export", {**meta, "epoch": epoch})
-            scores = eval_metrics(args.gazepilot, args.data, "val", args.out / "val-export")
-            row["val_scanmatch"] = scores["scanmatch"]
-            score = -scores["scanmatch"]
+            row.update(validation_scores(args.gazepilot, roots, args.out / "val-export"))
+            score = -row["val_human_ratio"]
         if args.gazepilot and dist.is_initialized():  # every rank stops and selects alike
             shared = torch.tensor([score])
             dist.broadcast(shared, 0)
@@ -317,7 +344,12 @@ def main(argv: list[str] | None = None) -> None:
         state["best"] = min(state["best"], score)
         state["history"].append({**row, "seconds": time.monotonic() - t0})
         if show:
-            scanmatch = f" val ScanMatch {row['val_scanmatch']:.4f}" if "val_scanmatch" in row else ""
+            scanmatch = ""
+            if "val_scanmatch" in row:
+                per_set = " ".join(
+                    f"{D.set_name(r)} {row[f'val_scanmatch_{D.set_name(r)}']:.4f}" for r in roots
+                )
+                scanmatch = f" val ScanMatch {per_set}, / human {row['val_human_ratio']:.4f}"
             print(f"epoch {epoch}: train {train_loss:.4f} val {val_loss:.4f}{scanmatch}"
                   f"{' (best)' if improved else ''} {time.monotonic() - t0:.0f}s", flush=True)
             ckpt = {"model": model.state_dict(), "optimiser": optimiser.state_dict(),

@@ -34,3 +34,30 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
         json.dumps({"train": names[:2], "val": names[2:3], "test": names[3:]})
     )
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_scenes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A second set as FIGRIM and MIT1003 are packaged: 0-based pixels, a size per image (one
+    portrait), and no durations."""
+    root = tmp_path_factory.mktemp("scenes")
+    (root / "stimuli").mkdir()
+    rng = np.random.default_rng(1)
+    images = []
+    for i, (w, h) in enumerate([(40, 40), (30, 50), (40, 40), (40, 40)]):
+        name = f"{i:04d}.jpg"  # the same names as tiny_dataset's: keys must keep them apart
+        Image.fromarray(rng.integers(0, 255, size=(h, w, 3), dtype=np.uint8)).save(
+            root / "stimuli" / name
+        )
+        fix = [[w / 2, h / 2]]  # the centre cross, as FIGRIM's first fixation
+        fix += [[float(rng.uniform(0, w)), float(rng.uniform(0, h))] for _ in range(6)]
+        images.append({"image": name, "width": w, "height": h,
+                       "subjects": [{"subject": s, "fixations": fix} for s in range(2)]})
+    (root / "fixations.json").write_text(json.dumps(
+        {"image_width": 40, "image_height": 40, "pixel_origin": 0, "images": images}
+    ))
+    names = [e["image"] for e in images]
+    (root / "split.json").write_text(
+        json.dumps({"train": names[:2], "val": names[2:3], "test": names[3:]})
+    )
+    return root

@@ -39,9 +39,9 @@ def test_dataset_hash_changes_with_the_data(tiny_dataset: Path, tmp_path: Path) 
     copy.mkdir()
     for name in ("fixations.json", "split.json"):
         (copy / name).write_bytes((tiny_dataset / name).read_bytes())
-    assert D.dataset_hash(copy) == D.dataset_hash(tiny_dataset)
+    assert D.dataset_hash([copy]) == D.dataset_hash([tiny_dataset])
     (copy / "split.json").write_text('{"train": [], "val": [], "test": []}')
-    assert D.dataset_hash(copy) != D.dataset_hash(tiny_dataset)
+    assert D.dataset_hash([copy]) != D.dataset_hash([tiny_dataset])
 
 
 def test_zoom_crop_moves_fixations_with_the_window() -> None:
@@ -71,3 +71,43 @@ def test_flip_augmentation_never_changes_colours() -> None:
     for _ in range(6):
         out, _ = D.augment(image, cells, "flip", rng)
         assert torch.equal(out, image) or torch.equal(out, image.flip(-1))
+
+
+def test_a_set_without_durations_with_sizes_per_image_and_zero_based_pixels(
+    tiny_scenes: Path,
+) -> None:
+    samples = D.load_samples(tiny_scenes, D.load_split(tiny_scenes, "train"), 250.0)
+    names = ("0000.jpg", "0001.jpg")
+    assert [s.image for s in samples] == [f"{tiny_scenes.name}/{n}" for n in names]
+    for s in samples:  # the first fixation is each image's centre, square or portrait
+        assert torch.allclose(s.cells[0, 0], torch.tensor([16.0, 24.0]))
+    dts = samples[0].dts[0]
+    assert dts[0] == 0.0 and torch.all(dts[1:] == 1.0)  # no durations: the mean, as in flight
+
+
+def test_the_dt_unit_comes_from_the_sets_with_durations(
+    tiny_dataset: Path, tiny_scenes: Path
+) -> None:
+    train = D.load_split(tiny_dataset, "train")
+    assert D.mean_duration_ms([(tiny_dataset, train), (tiny_scenes, ["0000.jpg"])]) == 250.0
+    try:
+        D.mean_duration_ms([(tiny_scenes, ["0000.jpg"])])
+    except ValueError as e:
+        assert str(tiny_scenes) in str(e) and "duration" in str(e)
+    else:
+        raise AssertionError("a training set without durations must be refused")
+
+
+def test_sets_keep_equal_file_names_apart(tiny_dataset: Path, tiny_scenes: Path) -> None:
+    roots = [tiny_dataset, tiny_scenes]
+    a, b = D.image_key(tiny_dataset, "0000.jpg"), D.image_key(tiny_scenes, "0000.jpg")
+    assert a != b
+    assert D.stimulus_path(roots, a) == tiny_dataset / "stimuli" / "0000.jpg"
+    assert D.stimulus_path(roots, b) == tiny_scenes / "stimuli" / "0000.jpg"
+    assert D.dataset_hash(roots) != D.dataset_hash(roots[::-1])
+    try:
+        D.check_distinct_names([tiny_dataset, tiny_dataset])
+    except ValueError as e:
+        assert "folder name" in str(e)
+    else:
+        raise AssertionError("two sets with one folder name must be refused")

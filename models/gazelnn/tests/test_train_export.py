@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import onnx
 import torch
 
+from gazelnn import data as D
 from gazelnn import export, train
 from gazelnn.model import GazeLNN
 from gazelnn.weights import load_backbone_weights, load_onnx_weights
@@ -120,3 +122,32 @@ def test_phase_two_tunes_only_the_last_blocks(tiny_dataset: Path, tmp_path: Path
     assert changed == {"4"}  # the last of the five blocks that reach stride 8
     assert torch.equal(after["encoder.backbone.net._conv_stem.weight"],
                        before["encoder.backbone.net._conv_stem.weight"])
+
+
+def test_two_sets_train_together_and_select_on_their_human_ratios(
+    tiny_dataset: Path, tiny_scenes: Path, tmp_path: Path
+) -> None:
+    """The sets pool their train splits; each val split is scored apart and the selection score
+    is the mean of model / human over the sets (a stand-in gazepilot gives the scores)."""
+    fake = tmp_path / "gazepilot"
+    scores = {tiny_dataset.name: (0.40, 0.50), tiny_scenes.name: (0.30, 0.40)}
+    fake.write_text(
+        f"#!{sys.executable}\n"
+        "import json, pathlib, sys\n"
+        f"scores = {scores!r}\n"
+        "model, human = scores[pathlib.Path(sys.argv[sys.argv.index('--dataset') + 1]).name]\n"
+        "print(json.dumps({'model': {'scanmatch': {'mean': model}},"
+        " 'human': {'scanmatch': {'mean': human}}}))\n"
+    )
+    fake.chmod(0o755)
+    run = tmp_path / "run"
+    train.main(["--data", str(tiny_dataset), str(tiny_scenes), "--out", str(run), "--threads", "1",
+                "--cache", str(tmp_path / "cache"), "--epochs", "1", "--gazepilot", str(fake)])
+    (row,) = json.loads((run / "history.json").read_text())
+    assert row[f"val_scanmatch_{tiny_dataset.name}"] == 0.40
+    assert row[f"val_scanmatch_{tiny_scenes.name}"] == 0.30
+    assert abs(row["val_scanmatch"] - 0.35) < 1e-9
+    assert abs(row["val_human_ratio"] - (0.8 + 0.75) / 2) < 1e-9
+    meta = torch.load(run / "best.pt")["meta"]
+    assert meta["datasets"] == [tiny_dataset.name, tiny_scenes.name]
+    assert meta["data_hash"] == D.dataset_hash([tiny_dataset, tiny_scenes])
