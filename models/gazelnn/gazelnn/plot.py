@@ -1,6 +1,8 @@
 """Plot a run's curves: python -m gazelnn.plot runs/main/history.json --out loss-curve.png
 
-The losses, and beside them validation ScanMatch where the run scored it (`train --gazepilot`).
+The losses, and beside them validation ScanMatch where the run scored it (`train --gazepilot`):
+one line per set when several trained together, each set's human agreement dashed where the
+history holds it.
 """
 
 from __future__ import annotations
@@ -13,6 +15,16 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+
+SET_PREFIX = "val_scanmatch_"
+
+
+def scored_sets(history: list[dict]) -> list[str]:
+    """The sets a history scored apart (`val_scanmatch_SET` keys), in the order first seen."""
+    names: list[str] = []
+    for row in history:
+        names += [k[len(SET_PREFIX) :] for k in row if k.startswith(SET_PREFIX)]
+    return list(dict.fromkeys(names))
 
 
 def plot(history: list[dict], out: Path, title: str) -> None:
@@ -32,16 +44,27 @@ def plot(history: list[dict], out: Path, title: str) -> None:
     ax.legend()
     if scored:
         right = axes[1]
-        values = [h["val_scanmatch"] for h in scored]
-        right.plot([h["epoch"] for h in scored], values, color="#2ca02c", marker="o")
-        top = max(scored, key=lambda h: h["val_scanmatch"])
-        right.annotate(f"best {top['val_scanmatch']:.3f} (epoch {top['epoch']})",
-                       (top["epoch"], top["val_scanmatch"]), textcoords="offset points",
-                       xytext=(0, 10), ha="center", fontsize=8)
+        x = [h["epoch"] for h in scored]
+        sets = scored_sets(scored)
+        for i, name in enumerate(sets or [None]):
+            key = f"{SET_PREFIX}{name}" if name else "val_scanmatch"
+            colour = f"C{i + 2}"
+            right.plot(x, [h.get(key, float("nan")) for h in scored], color=colour, marker="o",
+                       label=name or "model")
+            human = [h[f"val_human_{name}"] for h in scored if f"val_human_{name}" in h]
+            if human:
+                right.axhline(human[-1], color=colour, linestyle="--", linewidth=1,
+                              label=f"{name} human")
+        select = "val_human_ratio" if "val_human_ratio" in scored[0] else "val_scanmatch"
+        top = max(scored, key=lambda h: h[select])
+        right.axvline(top["epoch"], color="grey", linewidth=0.8)
+        right.set_title(f"selected: epoch {top['epoch']} ({select} {top[select]:.3f})",
+                        fontsize=9)
         right.set_xlabel("epoch")
         right.set_ylabel("validation ScanMatch (gazepilot eval)")
-        right.set_title("the selection metric", fontsize=9)
         right.grid(alpha=0.3)
+        if sets:
+            right.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(out)
 

@@ -121,15 +121,17 @@ class Images:
 
 
 def validation_scores(gazepilot: Path, roots: list[Path], model_dir: Path) -> dict[str, float]:
-    """Each set's validation ScanMatch (`val_scanmatch_SET`), their mean (`val_scanmatch`) and
-    the mean of each set's ScanMatch over its human agreement (`val_human_ratio`)."""
-    row, ratios = {}, []
+    """Each set's validation ScanMatch (`val_scanmatch_SET`) and human agreement (`val_human_SET`),
+    the sets' mean ScanMatch (`val_scanmatch`) and mean ratio of the two (`val_human_ratio`)."""
+    row, models, ratios = {}, [], []
     for root in roots:
         table = eval_table(gazepilot, root, "val", model_dir)
         model, human = table["model"]["scanmatch"], table["human"]["scanmatch"]
         row[f"val_scanmatch_{D.set_name(root)}"] = model
+        row[f"val_human_{D.set_name(root)}"] = human
+        models.append(model)
         ratios.append(model / human)
-    row["val_scanmatch"] = sum(row.values()) / len(roots)
+    row["val_scanmatch"] = sum(models) / len(models)
     row["val_human_ratio"] = sum(ratios) / len(ratios)
     return row
 

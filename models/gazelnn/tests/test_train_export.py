@@ -146,6 +146,7 @@ def test_two_sets_train_together_and_select_on_their_human_ratios(
     (row,) = json.loads((run / "history.json").read_text())
     assert row[f"val_scanmatch_{tiny_dataset.name}"] == 0.40
     assert row[f"val_scanmatch_{tiny_scenes.name}"] == 0.30
+    assert row[f"val_human_{tiny_scenes.name}"] == 0.40
     assert abs(row["val_scanmatch"] - 0.35) < 1e-9
     assert abs(row["val_human_ratio"] - (0.8 + 0.75) / 2) < 1e-9
     meta = torch.load(run / "best.pt")["meta"]
