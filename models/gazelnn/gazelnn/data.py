@@ -102,6 +102,26 @@ def mean_duration_ms(sets: Sequence[tuple[Path, list[str]]]) -> float:
     return float(np.mean(durs))
 
 
+def first_fixation_offsets(root: Path, images: list[str]) -> tuple[float, float]:
+    """Mean distance from the image centre (in image widths and heights) of the scanpaths' first
+    fixation and of their later ones: a first fixation far nearer the centre than the rest is the
+    start cross of the set's protocol."""
+    data = json.loads((root / "fixations.json").read_text())
+    origin = float(data.get("pixel_origin", 1))
+    wanted = set(images)
+    first, later = [], []
+    for entry in data["images"]:
+        if entry["image"] not in wanted:
+            continue
+        w = float(entry.get("width", data["image_width"]))
+        h = float(entry.get("height", data["image_height"]))
+        for s in entry["subjects"]:
+            for i, f in enumerate(s["fixations"][:STEPS]):
+                offset = float(np.hypot((f[0] - origin) / w - 0.5, (f[1] - origin) / h - 0.5))
+                (first if i == 0 else later).append(offset)
+    return float(np.mean(first)), float(np.mean(later))
+
+
 def to_cell(
     x: float, y: float, width: float, height: float, origin: float = 1.0
 ) -> tuple[float, float]:
@@ -109,8 +129,14 @@ def to_cell(
     return (y - origin) / height * MAP_H, (x - origin) / width * MAP_W
 
 
-def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Sample]:
+def load_samples(
+    root: Path, images: list[str], dt_scale_ms: float, drop_first: bool = False
+) -> list[Sample]:
     """Scanpaths per image: shorter than 4 dropped, cut or padded to 8 with a mask.
+
+    `drop_first` leaves out each scanpath's first fixation, for sets whose viewers started on a
+    central fixation cross (MIT1003, FIGRIM): that fixation is the protocol's, not the image's,
+    and a camera frame has no cross.
 
     dt of step t is the duration of fixation t-1 divided by dt_scale_ms (the training mean, so an
     average fixation is dt = 1, the value used in flight); the first step has dt = 0. Padded
@@ -126,7 +152,7 @@ def load_samples(root: Path, images: list[str], dt_scale_ms: float) -> list[Samp
         height = float(entry.get("height", data["image_height"]))
         cells, dts, masks = [], [], []
         for subject in entry["subjects"]:
-            fix = subject["fixations"]
+            fix = subject["fixations"][1:] if drop_first else subject["fixations"]
             if len(fix) < MIN_FIXATIONS:
                 continue
             fix = fix[:STEPS]
@@ -237,6 +263,7 @@ __all__ = [
     "colour_jitter",
     "dataset_hash",
     "durations_ms",
+    "first_fixation_offsets",
     "hflip",
     "image_key",
     "load_image",

@@ -54,6 +54,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--data", type=Path, nargs="+", required=True,
                    help="dataset folders (OSIE schema); several train together")
     p.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, history")
+    p.add_argument("--drop-first", type=lambda s: [n for n in s.split(",") if n], default=[],
+                   metavar="SET,...",
+                   help="sets (folder names) whose scanpaths start on a central fixation cross: "
+                   "their first fixation is left out of training (the run prints each set's "
+                   "first-fixation offset from the centre to tell)")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--patience", type=int, default=20, help="early stopping on validation loss")
     p.add_argument("--lr", type=float, default=1e-4)
@@ -258,18 +263,30 @@ def main(argv: list[str] | None = None) -> None:
 
     roots = list(args.data)
     D.check_distinct_names(roots)
+    unknown = sorted(set(args.drop_first) - {D.set_name(r) for r in roots})
+    if unknown:
+        raise SystemExit(f"--drop-first {','.join(unknown)}: not among the sets "
+                         f"{[D.set_name(r) for r in roots]}")
     splits = {root: (D.load_split(root, "train"), D.load_split(root, "val")) for root in roots}
     if args.limit_images:
         n = args.limit_images
         splits = {r: (t[:n], v[:n]) for r, (t, v) in splits.items()}
     dt_scale = D.mean_duration_ms([(r, t) for r, (t, _) in splits.items()])
-    train = [s for r, (t, _) in splits.items() for s in D.load_samples(r, t, dt_scale)]
-    val = [s for r, (_, v) in splits.items() for s in D.load_samples(r, v, dt_scale)]
+    def samples(root: Path, names: list[str]) -> list[D.Sample]:
+        return D.load_samples(root, names, dt_scale, D.set_name(root) in args.drop_first)
+
+    train = [s for r, (t, _) in splits.items() for s in samples(r, t)]
+    val = [s for r, (_, v) in splits.items() for s in samples(r, v)]
     keys = [D.image_key(r, n) for r, (t, v) in splits.items() for n in t + v]
     images = Images(roots, keys, args.input_size)
     if show:
         sizes = ", ".join(f"{D.set_name(r)} {len(t)} / {len(v)}" for r, (t, v) in splits.items())
         print(f"train / val images: {sizes}; dt unit {dt_scale:.1f} ms")
+        for r, (t, _) in splits.items():
+            first, later = D.first_fixation_offsets(r, t)
+            dropped = " (left out: --drop-first)" if D.set_name(r) in args.drop_first else ""
+            print(f"{D.set_name(r)}: first fixation {first:.3f} from the centre, later ones "
+                  f"{later:.3f}{dropped}")
 
     model = GazeLNN(args.backbone, args.strides, args.input_size).to(device)
     if show:
@@ -312,7 +329,7 @@ def main(argv: list[str] | None = None) -> None:
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
     meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(roots),
-            "datasets": [D.set_name(r) for r in roots],
+            "datasets": [D.set_name(r) for r in roots], "drop_first": args.drop_first,
             "backbone": args.backbone, "strides": list(args.strides),
             "input_size": list(args.input_size)}
     started = time.monotonic()

@@ -111,3 +111,14 @@ def test_sets_keep_equal_file_names_apart(tiny_dataset: Path, tiny_scenes: Path)
         assert "folder name" in str(e)
     else:
         raise AssertionError("two sets with one folder name must be refused")
+
+
+def test_a_start_cross_shows_in_the_offsets_and_can_be_left_out(tiny_scenes: Path) -> None:
+    names = D.load_split(tiny_scenes, "train")
+    first, later = D.first_fixation_offsets(tiny_scenes, names)
+    assert first == 0.0 and later > 0.1  # every scanpath starts on the centre
+    kept = D.load_samples(tiny_scenes, names, 250.0)
+    dropped = D.load_samples(tiny_scenes, names, 250.0, drop_first=True)
+    assert torch.equal(dropped[0].cells[0, :5], kept[0].cells[0, 1:6])
+    assert dropped[0].mask[0].sum() == kept[0].mask[0].sum() - 1
+    assert dropped[0].dts[0, 0] == 0.0  # the new first step still follows no fixation
