@@ -59,6 +59,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="sets (folder names) whose scanpaths start on a central fixation cross: "
                    "their first fixation is left out of training (the run prints each set's "
                    "first-fixation offset from the centre to tell)")
+    p.add_argument("--balance", action="store_true",
+                   help="each set an equal share of every epoch's images (as many as the sets "
+                   "hold together): small sets repeat, large ones give a new subset each epoch")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--patience", type=int, default=20, help="early stopping on validation loss")
     p.add_argument("--lr", type=float, default=1e-4)
@@ -123,6 +126,22 @@ class Images:
         self.pixels = {
             k: D.load_image(D.stimulus_path(roots, k), size) for k in tqdm(keys, desc="images")
         }
+
+
+def epoch_order(by_set: list[list[D.Sample]], seed: int, balance: bool) -> list[D.Sample]:
+    """One epoch's training samples, shuffled: every image once, or with `balance` an equal share
+    of as many from each set."""
+    rng = random.Random(seed)
+    pooled = [s for samples in by_set for s in samples]
+    if not balance:
+        return rng.sample(pooled, len(pooled))
+    share = len(pooled) // len(by_set)
+    order = []
+    for samples in by_set:
+        passes = share // len(samples) + 1
+        order += [s for _ in range(passes) for s in rng.sample(samples, len(samples))][:share]
+    rng.shuffle(order)
+    return order
 
 
 def validation_scores(gazepilot: Path, roots: list[Path], model_dir: Path) -> dict[str, float]:
@@ -275,7 +294,8 @@ def main(argv: list[str] | None = None) -> None:
     def samples(root: Path, names: list[str]) -> list[D.Sample]:
         return D.load_samples(root, names, dt_scale, D.set_name(root) in args.drop_first)
 
-    train = [s for r, (t, _) in splits.items() for s in samples(r, t)]
+    train_by_set = [samples(r, t) for r, (t, _) in splits.items()]
+    train = [s for by_set in train_by_set for s in by_set]
     val = [s for r, (_, v) in splits.items() for s in samples(r, v)]
     keys = [D.image_key(r, n) for r, (t, v) in splits.items() for n in t + v]
     images = Images(roots, keys, args.input_size)
@@ -330,6 +350,7 @@ def main(argv: list[str] | None = None) -> None:
 
     meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(roots),
             "datasets": [D.set_name(r) for r in roots], "drop_first": args.drop_first,
+            "balance": args.balance,
             "backbone": args.backbone, "strides": list(args.strides),
             "input_size": list(args.input_size)}
     started = time.monotonic()
@@ -339,7 +360,7 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"time budget of {args.max_minutes} min reached")
             break
         epoch = state["epoch"] + 1
-        order = random.Random(args.seed + epoch).sample(train, len(train))
+        order = epoch_order(train_by_set, args.seed + epoch, args.balance)
         # Equal shards: DDP all-reduces gradients every step, so ranks must step in lock-step.
         order = order[: len(order) // world * world][rank::world]
         t0 = time.monotonic()

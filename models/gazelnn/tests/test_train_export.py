@@ -152,3 +152,22 @@ def test_two_sets_train_together_and_select_on_their_human_ratios(
     meta = torch.load(run / "best.pt")["meta"]
     assert meta["datasets"] == [tiny_dataset.name, tiny_scenes.name]
     assert meta["data_hash"] == D.dataset_hash([tiny_dataset, tiny_scenes])
+
+
+def test_a_balanced_epoch_gives_each_set_an_equal_share() -> None:
+    def samples(name: str, n: int) -> list[D.Sample]:
+        empty = torch.zeros(1, 8)
+        cells = torch.zeros(1, 8, 2)
+        return [D.Sample(f"{name}/{i}", cells, empty, empty.bool()) for i in range(n)]
+
+    small, large = samples("small", 3), samples("large", 9)
+    plain = train.epoch_order([small, large], 1, balance=False)
+    assert sorted(s.image for s in plain) == sorted(s.image for s in small + large)
+    order = train.epoch_order([small, large], 1, balance=True)
+    assert len(order) == 12
+    names = [s.image for s in order]
+    assert sum(n.startswith("small/") for n in names) == 6  # every small image twice
+    assert all(names.count(s.image) == 2 for s in small)
+    assert len({n for n in names if n.startswith("large/")}) == 6  # 6 of the 9, once each
+    other = train.epoch_order([small, large], 2, balance=True)
+    assert {s.image for s in other} != set(names), "another epoch, another subset"
