@@ -1,7 +1,7 @@
 //! Loading the two exported graphs (encoder, CfC step) as optimised tract plans, and checking
 //! that their metadata describe a model this code can drive.
 
-use super::AttentionError;
+use super::{AttentionError, Device};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tract_linalg::multithread::{self, multithread_tract_scope, Executor};
@@ -61,7 +61,35 @@ pub struct ModelMeta {
     pub epoch: String,
 }
 
-type Plan = Arc<TypedRunnableModel>;
+/// A graph's run state, on the processor it was prepared for.
+enum GraphState {
+    Cpu(TypedSimpleState),
+    /// A plan of tract's CUDA runtime (its ops on the GPU, the rest on the CPU).
+    #[cfg(feature = "cuda")]
+    Cuda(Box<dyn tract_onnx::tract_core::runtime::State>),
+}
+
+impl GraphState {
+    fn run(&mut self, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        match self {
+            GraphState::Cpu(state) => state.run(inputs),
+            #[cfg(feature = "cuda")]
+            GraphState::Cuda(state) => state.run(inputs),
+        }
+    }
+
+    /// The CPU plan's state, the only one `profile` can time node by node.
+    fn cpu(&mut self) -> Result<&mut TypedSimpleState, AttentionError> {
+        match self {
+            GraphState::Cpu(state) => Ok(state),
+            #[cfg(feature = "cuda")]
+            GraphState::Cuda(_) => Err(AttentionError::Mismatch {
+                what: "profile".into(),
+                detail: "node times come from tract's CPU plan; profile with device cpu".into(),
+            }),
+        }
+    }
+}
 
 /// What the encoder gives each step of a frame: the feature map, and the product of the frame's
 /// constant inputs (feature map, CoordConv channels) with the step's first weights.
@@ -74,8 +102,8 @@ pub(super) struct Graphs {
     pub meta: ModelMeta,
     /// Width of the frame term the encoder hands the step.
     pub frame_units: usize,
-    encoder: TypedSimpleState,
-    step: TypedSimpleState,
+    encoder: GraphState,
+    step: GraphState,
     /// Runs the plans' matrix products: on the calling thread, or on this model's own pool
     /// (scoped to each run, so two models in one process never share or fight over one).
     executor: Executor,
@@ -99,8 +127,13 @@ const POOL_PANEL_THRESHOLD: usize = 8;
 const POOL_ELEMENT_THRESHOLD: usize = 4096;
 
 impl Graphs {
-    /// `threads`: 1 for the calling thread alone, more for a pool of that many.
-    pub fn load(source: &ModelSource, threads: usize) -> Result<Self, AttentionError> {
+    /// `threads`: 1 for the calling thread alone, more for a pool of that many; `device`: where
+    /// the graphs run.
+    pub fn load(
+        source: &ModelSource,
+        threads: usize,
+        device: Device,
+    ) -> Result<Self, AttentionError> {
         let (encoder_bytes, step_bytes, origin) = match source {
             ModelSource::Embedded => (
                 embedded::ENCODER_ONNX.to_vec(),
@@ -113,8 +146,10 @@ impl Graphs {
                 dir.display().to_string(),
             ),
         };
-        let (encoder, encoder_props) = optimise(&encoder_bytes, &format!("{origin}/encoder.onnx"))?;
-        let (step, step_props) = optimise(&step_bytes, &format!("{origin}/step.onnx"))?;
+        let encoder_name = format!("{origin}/encoder.onnx");
+        let step_name = format!("{origin}/step.onnx");
+        let (encoder, encoder_props) = decluttered(&encoder_bytes, &encoder_name)?;
+        let (step, step_props) = decluttered(&step_bytes, &step_name)?;
         let meta = parse_meta(&encoder_props, "encoder", &origin)?;
         let step_meta = parse_meta(&step_props, "step", &origin)?;
         if meta != step_meta {
@@ -135,8 +170,8 @@ impl Graphs {
         Ok(Self {
             meta,
             frame_units,
-            encoder: encoder.spawn().map_err(AttentionError::Tract)?,
-            step: step.spawn().map_err(AttentionError::Tract)?,
+            encoder: prepare(encoder, device, &encoder_name)?,
+            step: prepare(step, device, &step_name)?,
             executor: executor(threads),
         })
     }
@@ -193,27 +228,29 @@ impl Graphs {
     ) -> Result<Vec<NodeTime>, AttentionError> {
         let mut times: Vec<NodeTime> = Vec::new();
         let mut timed = |graph: &'static str,
-                         state: &mut TypedSimpleState,
+                         state: &mut GraphState,
                          inputs: TVec<TValue>|
          -> Result<(), AttentionError> {
-            state.run_plan_with_eval(inputs, |ctx, op_state, node, input| {
-                let begun = crate::time::Stopwatch::start();
-                let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
-                let spent = begun.elapsed();
-                match times
-                    .iter_mut()
-                    .find(|t| t.graph == graph && t.node == node.name)
-                {
-                    Some(t) => t.total += spent,
-                    None => times.push(NodeTime {
-                        graph,
-                        node: node.name.clone(),
-                        op: node.op().name().to_string(),
-                        total: spent,
-                    }),
-                }
-                out
-            })?;
+            state
+                .cpu()?
+                .run_plan_with_eval(inputs, |ctx, op_state, node, input| {
+                    let begun = crate::time::Stopwatch::start();
+                    let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
+                    let spent = begun.elapsed();
+                    match times
+                        .iter_mut()
+                        .find(|t| t.graph == graph && t.node == node.name)
+                    {
+                        Some(t) => t.total += spent,
+                        None => times.push(NodeTime {
+                            graph,
+                            node: node.name.clone(),
+                            op: node.op().name().to_string(),
+                            total: spent,
+                        }),
+                    }
+                    out
+                })?;
             Ok(())
         };
         let (encoder, step) = (&mut self.encoder, &mut self.step);
@@ -238,44 +275,88 @@ fn read(path: &Path) -> Result<Vec<u8>, AttentionError> {
 
 type Properties = std::collections::HashMap<String, Arc<Tensor>>;
 
-fn optimise(bytes: &[u8], name: &str) -> Result<(Plan, Properties), AttentionError> {
-    let context = |e: anyhow::Error| AttentionError::Mismatch {
+fn unusable(name: &str) -> impl Fn(anyhow::Error) -> AttentionError + '_ {
+    move |e| AttentionError::Mismatch {
         what: name.to_string(),
         detail: format!("not a usable ONNX graph: {e:#}"),
-    };
+    }
+}
+
+/// The graph read, typed and decluttered (what every device prepares from), and its metadata.
+fn decluttered(bytes: &[u8], name: &str) -> Result<(TypedModel, Properties), AttentionError> {
+    let context = unusable(name);
     let model = tract_onnx::onnx()
         .model_for_read(&mut std::io::Cursor::new(bytes))
-        .map_err(context)?;
+        .map_err(&context)?;
     let properties = model.properties.clone();
-    let mut model = model
+    let model = model
         .into_typed()
         .and_then(|m| m.into_decluttered())
-        .map_err(context)?;
+        .map_err(&context)?;
+    Ok((model, properties))
+}
+
+fn prepare(model: TypedModel, device: Device, name: &str) -> Result<GraphState, AttentionError> {
+    match device {
+        Device::Cpu => prepare_cpu(model, name),
+        Device::Cuda => prepare_cuda(model, name),
+    }
+}
+
+fn prepare_cpu(mut model: TypedModel, name: &str) -> Result<GraphState, AttentionError> {
+    let context = unusable(name);
     // Channel-last convolutions: tract's depthwise kernels then run along the channels, which
     // the small maps of the deep stages need (4x6 pixels by 1152 channels); the encoder's
     // depthwise convolutions took a third of the time they take channel-first (MODEL.md).
     let channels_last = tract_onnx::tract_core::transform::get_transform("conv_nhwc")
-        .map_err(context)?
+        .map_err(&context)?
         .ok_or_else(|| context(anyhow::anyhow!("tract has no conv_nhwc transform")))?;
-    model.transform(&*channels_last).map_err(context)?;
+    model.transform(&*channels_last).map_err(&context)?;
     let plan = model
         .into_optimized()
         .and_then(|m| m.into_runnable())
-        .map_err(context)?;
-    Ok((plan, properties))
+        .map_err(&context)?;
+    Ok(GraphState::Cpu(plan.spawn().map_err(context)?))
+}
+
+/// tract's CUDA runtime translates the ops it has kernels for and optimises the rest for the
+/// CPU; it loads libcuda, cuBLAS and NVRTC when the graph is prepared, so a machine without them
+/// gets this error at load time, not mid-flight.
+#[cfg(feature = "cuda")]
+fn prepare_cuda(model: TypedModel, name: &str) -> Result<GraphState, AttentionError> {
+    use tract_onnx::tract_core::runtime::runtime_for_name;
+    // Naming a public item keeps tract-cuda, and the runtime it registers, in the binary.
+    let _ = tract_cuda::CudaTransform;
+    let failed = |e: anyhow::Error| AttentionError::Mismatch {
+        what: name.to_string(),
+        detail: format!("device cuda: {e:#}"),
+    };
+    let runtime = runtime_for_name("cuda")
+        .map_err(&failed)?
+        .ok_or_else(|| failed(anyhow::anyhow!("tract's CUDA runtime is not in this build")))?;
+    let runnable = runtime.prepare(model).map_err(&failed)?;
+    Ok(GraphState::Cuda(runnable.spawn().map_err(failed)?))
+}
+
+#[cfg(not(feature = "cuda"))]
+fn prepare_cuda(_model: TypedModel, name: &str) -> Result<GraphState, AttentionError> {
+    Err(AttentionError::Mismatch {
+        what: name.to_string(),
+        detail: "device cuda: this build has no CUDA backend (build with `--features cuda`)".into(),
+    })
 }
 
 /// Checks that the encoder gives (features, frame term) and the step takes (features, frame
 /// term, previous map, hidden, dt), and returns the frame term's width.
-fn frame_units(encoder: &Plan, step: &Plan) -> Result<usize, String> {
-    let (outputs, inputs) = (encoder.model().outputs.len(), step.model().inputs.len());
+fn frame_units(encoder: &TypedModel, step: &TypedModel) -> Result<usize, String> {
+    let (outputs, inputs) = (encoder.outputs.len(), step.inputs.len());
     if outputs != 2 || inputs != 5 {
         return Err(format!(
             "the encoder has {outputs} outputs and the step {inputs} inputs, expected 2 and 5 \
              (features, frame term, previous map, hidden, dt)"
         ));
     }
-    let fact = encoder.model().output_fact(1).map_err(|e| e.to_string())?;
+    let fact = encoder.output_fact(1).map_err(|e| e.to_string())?;
     match fact.shape.as_concrete() {
         Some(&[1, units]) => Ok(units),
         other => Err(format!("frame term of shape {other:?}, expected [1, N]")),

@@ -53,6 +53,48 @@ pub struct AttentionConfig {
     /// Threads for the graphs' matrix products (tract's thread pool). 1 runs them on the
     /// calling thread; the Jetson Orin NX has 6 to 8 cores to share with the rest.
     pub threads: usize,
+    /// Where the graphs run: `cpu`, or `cuda` (tract's CUDA backend, in builds with the cargo
+    /// feature `cuda`; the Jetson's GPU).
+    pub device: Device,
+}
+
+/// The processor that runs GazeLNN's graphs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Device {
+    #[default]
+    Cpu,
+    Cuda,
+}
+
+impl Device {
+    /// Whether this build can run graphs there.
+    pub fn built(self) -> bool {
+        match self {
+            Device::Cpu => true,
+            Device::Cuda => cfg!(feature = "cuda"),
+        }
+    }
+}
+
+impl std::fmt::Display for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Device::Cpu => "cpu",
+            Device::Cuda => "cuda",
+        })
+    }
+}
+
+impl std::str::FromStr for Device {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "cpu" => Ok(Device::Cpu),
+            "cuda" => Ok(Device::Cuda),
+            other => Err(format!("device {other:?}: expected \"cpu\" or \"cuda\"")),
+        }
+    }
 }
 
 impl Default for AttentionConfig {
@@ -63,6 +105,7 @@ impl Default for AttentionConfig {
             inhibition_radius: INHIBITION_RADIUS_DEFAULT,
             inhibition_memory: INHIBITION_MEMORY_DEFAULT,
             threads: 1,
+            device: Device::Cpu,
         }
     }
 }
@@ -95,6 +138,12 @@ impl Validate for AttentionConfig {
             "threads",
             self.threads,
             "a number of threads in [1, 64]",
+        );
+        check.expect(
+            self.device.built(),
+            "device",
+            self.device,
+            "\"cpu\" (this build has no CUDA backend: build with `--features cuda`)",
         );
     }
 }
@@ -149,7 +198,7 @@ impl GazeLnn {
                 what: "attention config".into(),
                 detail: issues.to_string(),
             })?;
-        let graphs = Graphs::load(source, config.threads)?;
+        let graphs = Graphs::load(source, config.threads, config.device)?;
         let meta = graphs.meta.clone();
         let image = Tensor::zero::<f32>(&[1, 3, meta.input_height, meta.input_width])
             .map_err(AttentionError::Tract)?;
@@ -466,5 +515,63 @@ mod tests {
             assert!(found.contains("[1, 64]"), "{found}");
         }
         assert!(AttentionConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn the_device_key_reads_cpu_and_cuda_and_names_anything_else() {
+        let read = |text: &str| toml::from_str::<AttentionConfig>(text).map(|c| c.device);
+        assert_eq!(read("device = \"cpu\"").unwrap(), Device::Cpu);
+        assert_eq!(read("device = \"cuda\"").unwrap(), Device::Cuda);
+        assert_eq!(read("").unwrap(), Device::Cpu, "the CPU unless asked");
+        assert!(read("device = \"gpu\"")
+            .unwrap_err()
+            .to_string()
+            .contains("gpu"));
+        for name in ["cpu", "cuda"] {
+            assert_eq!(name.parse::<Device>().unwrap().to_string(), name);
+        }
+        assert!("tpu"
+            .parse::<Device>()
+            .unwrap_err()
+            .contains("\"cpu\" or \"cuda\""));
+    }
+
+    #[cfg(not(feature = "cuda"))]
+    #[test]
+    fn a_cpu_build_refuses_the_cuda_device_naming_the_feature() {
+        let cuda = AttentionConfig {
+            device: Device::Cuda,
+            ..Default::default()
+        };
+        let found = cuda.validate_at("attention").unwrap_err().to_string();
+        assert!(found.contains("attention.device = cuda"), "{found}");
+        assert!(found.contains("--features cuda"), "{found}");
+        let err = GazeLnn::load(&ModelSource::Embedded, cuda)
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("--features cuda"), "{err}");
+    }
+
+    /// With the feature, a machine without CUDA's libraries gets a load-time error from tract's
+    /// CUDA runtime (which the build must have kept), not a missing runtime.
+    #[cfg(feature = "cuda")]
+    #[test]
+    fn a_cuda_build_finds_tracts_cuda_runtime() {
+        let cuda = AttentionConfig {
+            device: Device::Cuda,
+            ..Default::default()
+        };
+        assert!(cuda.validate().is_ok());
+        match GazeLnn::load(&ModelSource::Embedded, cuda) {
+            Ok(mut model) => {
+                let frame = image::RgbImage::new(64, 48);
+                assert_eq!(model.predict(&frame).unwrap().fixations.len(), 8);
+            }
+            Err(err) => {
+                let text = err.to_string();
+                assert!(text.contains("device cuda"), "{text}");
+                assert!(!text.contains("not in this build"), "{text}");
+            }
+        }
     }
 }

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use gazepilot::attention::{AttentionConfig, GazeLnn, ModelSource};
+use gazepilot::attention::{AttentionConfig, Device, GazeLnn, ModelSource};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -22,6 +22,9 @@ pub struct LatencyArgs {
     /// Threads for the graphs' matrix products (`[attention] threads`).
     #[arg(long, default_value_t = 1, value_name = "N")]
     threads: usize,
+    /// Where the graphs run (`[attention] device`): cpu, or cuda in builds with `--features cuda`.
+    #[arg(long, default_value_t = Device::Cpu, value_name = "DEVICE")]
+    device: Device,
 }
 
 pub fn run(args: LatencyArgs) -> Result<()> {
@@ -32,6 +35,7 @@ pub fn run(args: LatencyArgs) -> Result<()> {
         .map_or(ModelSource::Embedded, ModelSource::Dir);
     let config = AttentionConfig {
         threads: args.threads,
+        device: args.device,
         ..AttentionConfig::default()
     };
     let mut model = GazeLnn::load(&source, config).context("loading GazeLNN")?;
@@ -68,14 +72,17 @@ pub fn run(args: LatencyArgs) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs, "threads": args.threads})
+            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs, "threads": args.threads, "device": args.device.to_string()})
         );
     } else {
         let threads = match args.threads {
             1 => "one thread".to_string(),
             n => format!("{n} threads"),
         };
-        println!("GazeLNN latency (median of {} runs, {threads})", args.runs);
+        println!(
+            "GazeLNN latency (median of {} runs, {threads}, device {})",
+            args.runs, args.device
+        );
         println!("  encoder          {encoder_ms:8.2} ms");
         println!("  one CfC step     {step_ms:8.2} ms");
         println!("  8-fixation frame {frame_ms:8.2} ms  (the graphs: encoder + 8 steps)");
