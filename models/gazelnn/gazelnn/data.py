@@ -130,7 +130,11 @@ def to_cell(
 
 
 def load_samples(
-    root: Path, images: list[str], dt_scale_ms: float, drop_first: bool = False
+    root: Path,
+    images: list[str],
+    dt_scale_ms: float,
+    drop_first: bool = False,
+    with_durations: bool = True,
 ) -> list[Sample]:
     """Scanpaths per image: shorter than 4 dropped, cut or padded to 8 with a mask.
 
@@ -140,7 +144,7 @@ def load_samples(
 
     dt of step t is the duration of fixation t-1 divided by dt_scale_ms (the training mean, so an
     average fixation is dt = 1, the value used in flight); the first step has dt = 0. Padded
-    steps, and fixations without a duration, get dt = 1.
+    steps, fixations without a duration and every step without `with_durations` get dt = 1.
     """
     data = json.loads((root / "fixations.json").read_text())
     origin = float(data.get("pixel_origin", 1))
@@ -158,7 +162,7 @@ def load_samples(
             fix = fix[:STEPS]
             n = len(fix)
             padding = [(0.0, 0.0)] * (STEPS - n)
-            seen = [f[2] / dt_scale_ms if len(f) > 2 else 1.0 for f in fix[:-1]]
+            seen = [f[2] / dt_scale_ms if len(f) > 2 and with_durations else 1.0 for f in fix[:-1]]
             dt = [0.0] + seen + [1.0] * (STEPS - n)
             cells.append([to_cell(f[0], f[1], width, height, origin) for f in fix] + padding)
             dts.append(dt[:STEPS])

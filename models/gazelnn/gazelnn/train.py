@@ -59,6 +59,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="sets (folder names) whose scanpaths start on a central fixation cross: "
                    "their first fixation is left out of training (the run prints each set's "
                    "first-fixation offset from the centre to tell)")
+    p.add_argument("--durations", choices=["dt", "ignore"], default="dt",
+                   help="dt: each step's dt is the previous fixation's duration over the mean; "
+                   "ignore: dt = 1 for every step, as in flight (with sets that lack durations, "
+                   "a constant dt would otherwise tell those sets apart from the rest)")
     p.add_argument("--balance", action="store_true",
                    help="each set an equal share of every epoch's images (as many as the sets "
                    "hold together): small sets repeat, large ones give a new subset each epoch")
@@ -292,7 +296,8 @@ def main(argv: list[str] | None = None) -> None:
         splits = {r: (t[:n], v[:n]) for r, (t, v) in splits.items()}
     dt_scale = D.mean_duration_ms([(r, t) for r, (t, _) in splits.items()])
     def samples(root: Path, names: list[str]) -> list[D.Sample]:
-        return D.load_samples(root, names, dt_scale, D.set_name(root) in args.drop_first)
+        return D.load_samples(root, names, dt_scale, D.set_name(root) in args.drop_first,
+                              with_durations=args.durations == "dt")
 
     train_by_set = [samples(r, t) for r, (t, _) in splits.items()]
     train = [s for by_set in train_by_set for s in by_set]
@@ -351,6 +356,7 @@ def main(argv: list[str] | None = None) -> None:
     meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(roots),
             "datasets": [D.set_name(r) for r in roots], "drop_first": args.drop_first,
             "balance": args.balance,
+            "durations": args.durations,
             "backbone": args.backbone, "strides": list(args.strides),
             "input_size": list(args.input_size)}
     started = time.monotonic()

@@ -122,3 +122,11 @@ def test_a_start_cross_shows_in_the_offsets_and_can_be_left_out(tiny_scenes: Pat
     assert torch.equal(dropped[0].cells[0, :5], kept[0].cells[0, 1:6])
     assert dropped[0].mask[0].sum() == kept[0].mask[0].sum() - 1
     assert dropped[0].dts[0, 0] == 0.0  # the new first step still follows no fixation
+
+
+def test_durations_can_be_ignored_as_flight_ignores_them(tiny_dataset: Path) -> None:
+    names = D.load_split(tiny_dataset, "train")
+    timed = D.load_samples(tiny_dataset, names, dt_scale_ms=500.0)
+    assert torch.allclose(timed[0].dts[0, 1:6], torch.full((5,), 0.5))
+    flat = D.load_samples(tiny_dataset, names, dt_scale_ms=500.0, with_durations=False)
+    assert flat[0].dts[0, 0] == 0.0 and torch.all(flat[0].dts[0, 1:] == 1.0)
