@@ -23,7 +23,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_path_to_error::Segment;
 
-use crate::attention::{AttentionConfig, GazeLnn, ModelSource};
+use crate::attention::{AttentionConfig, Device, GazeLnn, ModelSource};
 
 /// Where `gazepilot run` and `gazepilot record` look for the flight config by default (the
 /// path the deployment guide installs it to).
@@ -69,6 +69,8 @@ pub struct AttentionSection {
     pub heatmap_height: u32,
     /// Threads for GazeLNN's matrix products (1: the camera thread alone).
     pub threads: usize,
+    /// Where GazeLNN runs: cpu, or cuda in builds with the `cuda` feature.
+    pub device: Device,
 }
 
 impl Default for AttentionSection {
@@ -82,6 +84,7 @@ impl Default for AttentionSection {
             heatmap_width: 96,
             heatmap_height: 54,
             threads: model.threads,
+            device: model.device,
         }
     }
 }
@@ -92,6 +95,7 @@ impl AttentionSection {
             dt: self.dt,
             heatmap_sigma: self.heatmap_sigma,
             threads: self.threads,
+            device: self.device,
             ..AttentionConfig::default()
         }
     }
@@ -438,7 +442,7 @@ impl Validate for Config {
 
 impl Validate for AttentionSection {
     fn check(&self, check: &mut Checker<'_>) {
-        // dt, heatmap_sigma and threads, as the model checks them.
+        // dt, heatmap_sigma, threads and device, as the model checks them.
         self.model_config().check(check);
         check.range("heatmap_width", self.heatmap_width, 1, 1024);
         check.range("heatmap_height", self.heatmap_height, 1, 1024);
@@ -561,6 +565,27 @@ mod tests {
         assert_eq!(found, ["gimbal.port = 5: expected path string"]);
         let found = issues("[gimbal]\nbaud = 1000000\n");
         assert_eq!(found, ["gimbal.port = (absent): missing field `port`"]);
+    }
+
+    #[test]
+    fn the_attention_device_reaches_the_model_and_is_checked_against_the_build() {
+        let config = parse("[attention]\ndevice = \"cuda\"\n").unwrap();
+        assert_eq!(config.attention.model_config().device, Device::Cuda);
+        let checked = config.validate();
+        if cfg!(feature = "cuda") {
+            assert!(checked.is_ok(), "{checked:?}");
+        } else {
+            let issues = checked.unwrap_err();
+            assert_eq!(issues.keys(), ["attention.device"]);
+            assert!(issues.to_string().contains("--features cuda"), "{issues}");
+        }
+        let err = parse("[attention]\ndevice = \"npu\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("attention.device") && err.contains("npu"),
+            "{err}"
+        );
     }
 
     #[test]
