@@ -64,7 +64,7 @@ def plot(history: list[dict], out: Path, title: str) -> None:
         right.set_ylabel("validation ScanMatch (gazepilot eval)")
         right.grid(alpha=0.3)
         if sets:
-            right.legend(fontsize=7, ncol=2)
+            right.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     fig.savefig(out)
 
