@@ -23,7 +23,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_path_to_error::Segment;
 
-use crate::attention::{AttentionConfig, Device, GazeLnn, ModelSource};
+use crate::attention::{AttentionConfig, Device, GazeLnn, ModelSource, Precision};
 
 /// Where `gazepilot run` and `gazepilot record` look for the flight config by default (the
 /// path the deployment guide installs it to).
@@ -71,6 +71,8 @@ pub struct AttentionSection {
     pub threads: usize,
     /// Where GazeLNN runs: cpu, or cuda in builds with the `cuda` feature.
     pub device: Device,
+    /// The CfC step's arithmetic: f32, or f16 (tract's fp16 kernels on aarch64).
+    pub step_precision: Precision,
 }
 
 impl Default for AttentionSection {
@@ -85,6 +87,7 @@ impl Default for AttentionSection {
             heatmap_height: 54,
             threads: model.threads,
             device: model.device,
+            step_precision: model.step_precision,
         }
     }
 }
@@ -96,6 +99,7 @@ impl AttentionSection {
             heatmap_sigma: self.heatmap_sigma,
             threads: self.threads,
             device: self.device,
+            step_precision: self.step_precision,
             ..AttentionConfig::default()
         }
     }

@@ -1,7 +1,7 @@
 //! GazeLNN in Rust against the recipe: the embedded model reproduces the PyTorch/onnxruntime
 //! reference maps, and `gazepilot predict` behaves on good and bad input.
 
-use gazepilot::attention::{embedded_manifest, AttentionConfig, GazeLnn, ModelSource};
+use gazepilot::attention::{embedded_manifest, AttentionConfig, GazeLnn, ModelSource, Precision};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -163,6 +163,62 @@ fn a_thread_pool_predicts_what_one_thread_predicts() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f32::max);
     assert!(largest < 1e-5, "maps differ by {largest}");
+}
+
+/// The step in f16 (tract's fp16 kernels on aarch64, emulated elsewhere) keeps the scanpaths of
+/// the sample images within a map cell of the f32 step's and its maps near them.
+#[test]
+fn an_f16_step_keeps_the_f32_scanpaths() {
+    let samples = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/osie-samples");
+    let run = |step_precision| {
+        let config = AttentionConfig {
+            step_precision,
+            ..AttentionConfig::default()
+        };
+        let mut model = GazeLnn::load(&ModelSource::Embedded, config).unwrap();
+        let mut scanpaths = Vec::new();
+        let mut maps = Vec::new();
+        for name in ["1005.jpg", "1010.jpg", "1012.jpg"] {
+            let image = image::open(samples.join(name)).unwrap().to_rgb8();
+            scanpaths.push(model.predict(&image).unwrap().clone());
+            model
+                .run_maps(|_, map| maps.extend_from_slice(map))
+                .unwrap();
+        }
+        (scanpaths, maps)
+    };
+    let (full, full_maps) = run(Precision::F32);
+    let (half, half_maps) = run(Precision::F16);
+    // A cell of the 48x32 map, in the 800x600 images' pixels. Where two peaks of a map are
+    // nearly equal, f16's rounding may pick the other one, and the fixations after it follow
+    // (the decoder inhibits what it fixated), so most fixations, not all, must agree.
+    let cell = [800.0 / 48.0, 600.0 / 32.0];
+    let pairs: Vec<_> = full
+        .iter()
+        .zip(&half)
+        .flat_map(|(a, b)| a.fixations.iter().zip(&b.fixations))
+        .collect();
+    assert_eq!(pairs.len(), 24);
+    let within = pairs
+        .iter()
+        .filter(|(p, q)| (p[0] - q[0]).abs() <= cell[0] && (p[1] - q[1]).abs() <= cell[1])
+        .count();
+    // On the committed model 23 of 24 agree (1012.jpg's third fixation takes the other peak).
+    assert!(
+        within >= 20,
+        "{within} of 24 fixations within a map cell of f32's"
+    );
+    let peak = full_maps.iter().cloned().fold(0.0, f32::max);
+    let largest = full_maps
+        .iter()
+        .zip(&half_maps)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(largest > 0.0, "the f16 step computed in f32");
+    assert!(
+        largest < 0.01 * peak,
+        "maps differ by {largest} (peak {peak})"
+    );
 }
 
 fn gazepilot(args: &[&str]) -> std::process::Output {

@@ -1,7 +1,7 @@
 //! Loading the two exported graphs (encoder, CfC step) as optimised tract plans, and checking
 //! that their metadata describe a model this code can drive.
 
-use super::{AttentionError, Device};
+use super::{AttentionError, Device, Precision};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tract_linalg::multithread::{self, multithread_tract_scope, Executor};
@@ -104,6 +104,9 @@ pub(super) struct Graphs {
     pub frame_units: usize,
     encoder: GraphState,
     step: GraphState,
+    /// The step graph computes in f16: its inputs are cast to f16 and its outputs back to f32,
+    /// so the rest of the model sees f32 whatever the step runs in.
+    step_f16: bool,
     /// Runs the plans' matrix products: on the calling thread, or on this model's own pool
     /// (scoped to each run, so two models in one process never share or fight over one).
     executor: Executor,
@@ -128,11 +131,12 @@ const POOL_ELEMENT_THRESHOLD: usize = 4096;
 
 impl Graphs {
     /// `threads`: 1 for the calling thread alone, more for a pool of that many; `device`: where
-    /// the graphs run.
+    /// the graphs run; `step_precision`: the step's arithmetic.
     pub fn load(
         source: &ModelSource,
         threads: usize,
         device: Device,
+        step_precision: Precision,
     ) -> Result<Self, AttentionError> {
         let (encoder_bytes, step_bytes, origin) = match source {
             ModelSource::Embedded => (
@@ -149,7 +153,7 @@ impl Graphs {
         let encoder_name = format!("{origin}/encoder.onnx");
         let step_name = format!("{origin}/step.onnx");
         let (encoder, encoder_props) = decluttered(&encoder_bytes, &encoder_name)?;
-        let (step, step_props) = decluttered(&step_bytes, &step_name)?;
+        let (mut step, step_props) = decluttered(&step_bytes, &step_name)?;
         let meta = parse_meta(&encoder_props, "encoder", &origin)?;
         let step_meta = parse_meta(&step_props, "step", &origin)?;
         if meta != step_meta {
@@ -167,11 +171,16 @@ impl Graphs {
                 what: origin.clone(),
                 detail,
             })?;
+        let step_f16 = step_precision == Precision::F16;
+        if step_f16 {
+            to_f16(&mut step, &step_name)?;
+        }
         Ok(Self {
             meta,
             frame_units,
             encoder: prepare(encoder, device, &encoder_name)?,
             step: prepare(step, device, &step_name)?,
+            step_f16,
             executor: executor(threads),
         })
     }
@@ -194,15 +203,27 @@ impl Graphs {
         hidden: TValue,
         dt: TValue,
     ) -> Result<(TValue, TValue), AttentionError> {
-        let inputs = tvec![
+        let mut inputs = tvec![
             encoded.features.clone(),
             encoded.frame.clone(),
             prev,
             hidden,
             dt
         ];
+        if self.step_f16 {
+            inputs = inputs
+                .into_iter()
+                .map(cast::<f16>)
+                .collect::<TractResult<_>>()?;
+        }
         let step = &mut self.step;
         let mut out = multithread_tract_scope(self.executor.clone(), || step.run(inputs))?;
+        if self.step_f16 {
+            out = out
+                .into_iter()
+                .map(cast::<f32>)
+                .collect::<TractResult<_>>()?;
+        }
         let hidden = out.pop().expect("the step graph has two outputs");
         let map = out.pop().expect("the step graph has two outputs");
         Ok((map, hidden))
@@ -226,6 +247,14 @@ impl Graphs {
         step_inputs: [TValue; 5],
         runs: usize,
     ) -> Result<Vec<NodeTime>, AttentionError> {
+        let step_inputs: TVec<TValue> = if self.step_f16 {
+            step_inputs
+                .into_iter()
+                .map(cast::<f16>)
+                .collect::<TractResult<_>>()?
+        } else {
+            step_inputs.into_iter().collect()
+        };
         let mut times: Vec<NodeTime> = Vec::new();
         let mut timed = |graph: &'static str,
                          state: &mut GraphState,
@@ -294,6 +323,19 @@ fn decluttered(bytes: &[u8], name: &str) -> Result<(TypedModel, Properties), Att
         .and_then(|m| m.into_decluttered())
         .map_err(&context)?;
     Ok((model, properties))
+}
+
+/// The graph's f32 weights and arithmetic in f16 (its inputs and outputs become f16 too).
+fn to_f16(model: &mut TypedModel, name: &str) -> Result<(), AttentionError> {
+    let context = unusable(name);
+    let translate = tract_onnx::tract_core::transform::get_transform("f32_to_f16")
+        .map_err(&context)?
+        .ok_or_else(|| context(anyhow::anyhow!("tract has no f32_to_f16 transform")))?;
+    model.transform(&*translate).map_err(context)
+}
+
+fn cast<T: Datum>(value: TValue) -> TractResult<TValue> {
+    Ok(value.cast_to::<T>()?.into_owned().into_tvalue())
 }
 
 fn prepare(model: TypedModel, device: Device, name: &str) -> Result<GraphState, AttentionError> {

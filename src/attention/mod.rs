@@ -56,6 +56,38 @@ pub struct AttentionConfig {
     /// Where the graphs run: `cpu`, or `cuda` (tract's CUDA backend, in builds with the cargo
     /// feature `cuda`; the Jetson's GPU).
     pub device: Device,
+    /// The CfC step's arithmetic: f32, or f16 weights and activations (tract's fp16 kernels on
+    /// aarch64 CPUs that have them, as the Orin's Cortex-A78AE does; elsewhere emulated).
+    pub step_precision: Precision,
+}
+
+/// Floating-point precision of a graph's weights and arithmetic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    F16,
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Precision::F32 => "f32",
+            Precision::F16 => "f16",
+        })
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "f16" => Ok(Precision::F16),
+            other => Err(format!("precision {other:?}: expected \"f32\" or \"f16\"")),
+        }
+    }
 }
 
 /// The processor that runs GazeLNN's graphs.
@@ -106,6 +138,7 @@ impl Default for AttentionConfig {
             inhibition_memory: INHIBITION_MEMORY_DEFAULT,
             threads: 1,
             device: Device::Cpu,
+            step_precision: Precision::F32,
         }
     }
 }
@@ -198,7 +231,7 @@ impl GazeLnn {
                 what: "attention config".into(),
                 detail: issues.to_string(),
             })?;
-        let graphs = Graphs::load(source, config.threads, config.device)?;
+        let graphs = Graphs::load(source, config.threads, config.device, config.step_precision)?;
         let meta = graphs.meta.clone();
         let image = Tensor::zero::<f32>(&[1, 3, meta.input_height, meta.input_width])
             .map_err(AttentionError::Tract)?;
@@ -534,6 +567,20 @@ mod tests {
             .parse::<Device>()
             .unwrap_err()
             .contains("\"cpu\" or \"cuda\""));
+    }
+
+    #[test]
+    fn the_step_precision_reads_f32_and_f16_and_names_anything_else() {
+        let read = |text: &str| toml::from_str::<AttentionConfig>(text).map(|c| c.step_precision);
+        assert_eq!(read("").unwrap(), Precision::F32, "f32 unless asked");
+        assert_eq!(read("step_precision = \"f16\"").unwrap(), Precision::F16);
+        let err = read("step_precision = \"int8\"").unwrap_err().to_string();
+        assert!(err.contains("int8"), "{err}");
+        for name in ["f32", "f16"] {
+            assert_eq!(name.parse::<Precision>().unwrap().to_string(), name);
+        }
+        let err = "bf16".parse::<Precision>().unwrap_err();
+        assert!(err.contains("\"f32\" or \"f16\""), "{err}");
     }
 
     #[cfg(not(feature = "cuda"))]

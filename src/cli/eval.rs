@@ -2,7 +2,7 @@
 //! Table I (mean (std) per metric) with the human inter-observer baseline beside it.
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use gazepilot::attention::{AttentionConfig, GazeLnn, ModelSource};
+use gazepilot::attention::{AttentionConfig, GazeLnn, ModelSource, Precision};
 use gazepilot::eval::baselines::{CenterBaseline, IttiKoch};
 use gazepilot::eval::dataset::{Dataset, GroundTruthCut};
 use gazepilot::eval::runner::{evaluate, EvalConfig, ScanpathSource};
@@ -59,6 +59,9 @@ pub struct EvalArgs {
     /// How many of the latest fixations inhibit the next.
     #[arg(long, value_name = "N", default_value_t = AttentionConfig::default().inhibition_memory)]
     pub inhibition_memory: usize,
+    /// GazeLNN's step arithmetic: f32, or f16 (`[attention] step_precision`).
+    #[arg(long, value_name = "P", default_value_t = Precision::F32)]
+    pub step_precision: Precision,
 }
 
 /// GazeLNN behind the evaluation trait: reads the stimulus, predicts, and rescales the
@@ -68,15 +71,10 @@ struct GazeLnnSource {
 }
 
 impl GazeLnnSource {
-    fn load(dir: Option<&Path>, inhibition_radius: f32, inhibition_memory: usize) -> Result<Self> {
+    fn load(dir: Option<&Path>, config: AttentionConfig) -> Result<Self> {
         let source = dir.map_or(ModelSource::Embedded, |dir| {
             ModelSource::Dir(dir.to_path_buf())
         });
-        let config = AttentionConfig {
-            inhibition_radius,
-            inhibition_memory,
-            ..AttentionConfig::default()
-        };
         let model = GazeLnn::load(&source, config)
             .with_context(|| format!("loading GazeLNN from {source:?}"))?;
         Ok(Self { model })
@@ -132,8 +130,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Some(Baseline::IttiKoch) => Some(Box::new(IttiKoch::default())),
         None => Some(Box::new(GazeLnnSource::load(
             args.model.as_deref(),
-            args.inhibition_radius,
-            args.inhibition_memory,
+            AttentionConfig {
+                inhibition_radius: args.inhibition_radius,
+                inhibition_memory: args.inhibition_memory,
+                step_precision: args.step_precision,
+                ..AttentionConfig::default()
+            },
         )?)),
     };
     let bar = indicatif::ProgressBar::new(images.len() as u64).with_style(

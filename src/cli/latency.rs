@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use gazepilot::attention::{AttentionConfig, Device, GazeLnn, ModelSource};
+use gazepilot::attention::{AttentionConfig, Device, GazeLnn, ModelSource, Precision};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -25,6 +25,9 @@ pub struct LatencyArgs {
     /// Where the graphs run (`[attention] device`): cpu, or cuda in builds with `--features cuda`.
     #[arg(long, default_value_t = Device::Cpu, value_name = "DEVICE")]
     device: Device,
+    /// The CfC step's arithmetic (`[attention] step_precision`): f32 or f16.
+    #[arg(long, default_value_t = Precision::F32, value_name = "P")]
+    step_precision: Precision,
 }
 
 pub fn run(args: LatencyArgs) -> Result<()> {
@@ -36,6 +39,7 @@ pub fn run(args: LatencyArgs) -> Result<()> {
     let config = AttentionConfig {
         threads: args.threads,
         device: args.device,
+        step_precision: args.step_precision,
         ..AttentionConfig::default()
     };
     let mut model = GazeLnn::load(&source, config).context("loading GazeLNN")?;
@@ -72,7 +76,7 @@ pub fn run(args: LatencyArgs) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs, "threads": args.threads, "device": args.device.to_string()})
+            serde_json::json!({"runtime": "tract", "encoder_ms": encoder_ms, "step_ms": step_ms, "frame_ms": frame_ms, "frame_with_preprocessing_ms": full_ms, "runs": args.runs, "threads": args.threads, "device": args.device.to_string(), "step_precision": args.step_precision.to_string()})
         );
     } else {
         let threads = match args.threads {
@@ -80,8 +84,8 @@ pub fn run(args: LatencyArgs) -> Result<()> {
             n => format!("{n} threads"),
         };
         println!(
-            "GazeLNN latency (median of {} runs, {threads}, device {})",
-            args.runs, args.device
+            "GazeLNN latency (median of {} runs, {threads}, device {}, step in {})",
+            args.runs, args.device, args.step_precision
         );
         println!("  encoder          {encoder_ms:8.2} ms");
         println!("  one CfC step     {step_ms:8.2} ms");
