@@ -102,8 +102,12 @@ def ceiling_pairs(
     if mode.startswith("prior"):
         if not prior_images:
             raise ValueError(f"mode {mode!r} needs the images to build the prior from")
-        paths = [cells(p) for e in data["images"] if e["image"] in prior_images
-                 for p in kept_scanpaths(e)]
+        paths = [
+            cells(p)
+            for e in data["images"]
+            if e["image"] in prior_images
+            for p in kept_scanpaths(e)
+        ]
         prior = to_pixels(decode(step_maps(paths, per_step), radius))
     pairs = []
     for entry in data["images"]:
@@ -138,31 +142,45 @@ def summarise(lines: list[str]) -> str:
 
 def measure(data_dir: Path, split: str, gazepilot: Path, radius: float) -> dict[str, float]:
     """Mean ScanMatch of the baselines, the embedded model, the humans and both ceilings."""
+
     def run(args: list[str], stdin: str | None = None) -> str:
-        done = subprocess.run([str(gazepilot), *args], input=stdin, capture_output=True,
-                              text=True, check=False)
+        done = subprocess.run(
+            [str(gazepilot), *args], input=stdin, capture_output=True, text=True, check=False
+        )
         if done.returncode != 0:
             raise SystemExit(f"{gazepilot} {' '.join(args)} failed: {done.stderr.strip()}")
         return done.stdout
 
     common = ["eval", "--dataset", str(data_dir), "--split", split, "--json"]
     scores = {}
-    for label, extra in (("centre", ["--baseline", "center"]),
-                         ("Itti-Koch", ["--baseline", "itti-koch"]),
-                         ("GazeLNN", ["--inhibition-radius", str(radius)])):
+    for label, extra in (
+        ("centre", ["--baseline", "center"]),
+        ("Itti-Koch", ["--baseline", "itti-koch"]),
+        ("GazeLNN", ["--inhibition-radius", str(radius)]),
+    ):
         result = json.loads(run(common + extra))
         scores[label] = result["model"]["scanmatch"]["mean"]
     scores["human"] = result["human"]["scanmatch"]["mean"]
     data = json.loads((data_dir / "fixations.json").read_text())
     splits = json.loads((data_dir / "split.json").read_text())
     images, train = set(splits[split]), set(splits["train"])
-    for label, mode in (("train-split prior, per step", "prior-per-step"),
-                        ("ceiling, pooled", "pooled"), ("ceiling, per step", "per-step")):
+    for label, mode in (
+        ("train-split prior, per step", "prior-per-step"),
+        ("ceiling, pooled", "pooled"),
+        ("ceiling, per step", "per-step"),
+    ):
         pairs = json.dumps(ceiling_pairs(data, images, mode, radius, train))
         metric_scores = scanmatch_scores(run(["metrics", "-"], pairs).splitlines())
         scores[label] = sum(metric_scores) / len(metric_scores)
-    order = ["centre", "train-split prior, per step", "Itti-Koch", "GazeLNN", "human",
-             "ceiling, pooled", "ceiling, per step"]
+    order = [
+        "centre",
+        "train-split prior, per step",
+        "Itti-Koch",
+        "GazeLNN",
+        "human",
+        "ceiling, pooled",
+        "ceiling, per step",
+    ]
     return {k: scores[k] for k in order}
 
 
@@ -184,8 +202,13 @@ def draw_chart(scores: dict[str, float], out: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6.4, 3.4), dpi=120)
     bars = ax.barh(labels, [scores[k] for k in labels], color=colours)
     for bar, k in zip(bars, labels):
-        ax.text(bar.get_width() + 0.005, bar.get_y() + bar.get_height() / 2, f"{scores[k]:.3f}",
-                va="center", fontsize=8)
+        ax.text(
+            bar.get_width() + 0.005,
+            bar.get_y() + bar.get_height() / 2,
+            f"{scores[k]:.3f}",
+            va="center",
+            fontsize=8,
+        )
     if "human" in scores:
         ax.axvline(scores["human"], color="#1f77b4", linestyle="--", linewidth=1)
     ax.set_xlim(0, max(scores.values()) * 1.15)
@@ -201,15 +224,30 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--data", type=Path, help="dataset folder (fixations.json, split.json)")
     p.add_argument("--split", default="val")
-    p.add_argument("--mode", choices=["per-step", "pooled", "prior-per-step", "prior-pooled"],
-                   default="per-step", help="prior-*: an image-blind scanpath from the train split")
+    p.add_argument(
+        "--mode",
+        choices=["per-step", "pooled", "prior-per-step", "prior-pooled"],
+        default="per-step",
+        help="prior-*: an image-blind scanpath from the train split",
+    )
     p.add_argument("--radius", type=float, default=3.0, help="inhibition radius in map cells")
-    p.add_argument("--summarise", action="store_true",
-                   help="read `gazepilot metrics` lines on stdin and print the mean ScanMatch")
-    p.add_argument("--chart", type=Path, metavar="PNG",
-                   help="score everything with gazepilot and draw the bars into PNG")
-    p.add_argument("--gazepilot", type=Path, default=Path("../../target/release/gazepilot"),
-                   help="the gazepilot binary --chart runs")
+    p.add_argument(
+        "--summarise",
+        action="store_true",
+        help="read `gazepilot metrics` lines on stdin and print the mean ScanMatch",
+    )
+    p.add_argument(
+        "--chart",
+        type=Path,
+        metavar="PNG",
+        help="score everything with gazepilot and draw the bars into PNG",
+    )
+    p.add_argument(
+        "--gazepilot",
+        type=Path,
+        default=Path("../../target/release/gazepilot"),
+        help="the gazepilot binary --chart runs",
+    )
     args = p.parse_args(argv)
     if args.summarise:
         print(summarise(sys.stdin.readlines()))
@@ -228,8 +266,10 @@ def main(argv: list[str] | None = None) -> None:
         if not args.gazepilot.is_file():
             p.error(f"--gazepilot {args.gazepilot}: no such file (cargo build --release)")
         scores = measure(args.data, args.split, args.gazepilot, args.radius)
-        title = (f"OSIE {args.split} split, inhibition radius {args.radius:g}\n"
-                 "ceilings: the other subjects' fixations through gazepilot's decoder")
+        title = (
+            f"OSIE {args.split} split, inhibition radius {args.radius:g}\n"
+            "ceilings: the other subjects' fixations through gazepilot's decoder"
+        )
         draw_chart(scores, args.chart, title)
         print(json.dumps(scores))
         return

@@ -66,8 +66,10 @@ def stimulus_path(roots: Sequence[Path], key: str) -> Path:
 def check_distinct_names(roots: Sequence[Path]) -> None:
     names = [set_name(r) for r in roots]
     if len(set(names)) != len(names):
-        raise ValueError(f"datasets {[str(r) for r in roots]}: two share a folder name; the "
-                         "recipe keys images by it, so give each set its own")
+        raise ValueError(
+            f"datasets {[str(r) for r in roots]}: two share a folder name; the "
+            "recipe keys images by it, so give each set its own"
+        )
 
 
 def load_split(root: Path, split: str) -> list[str]:
@@ -97,8 +99,10 @@ def mean_duration_ms(sets: Sequence[tuple[Path, list[str]]]) -> float:
     durs = [d for root, images in sets for d in durations_ms(root, images)]
     if not durs:
         roots = [str(root) for root, _ in sets]
-        raise ValueError(f"datasets {roots}: no fixation has a duration; at least one training "
-                         "set must record durations ([x, y, duration_ms])")
+        raise ValueError(
+            f"datasets {roots}: no fixation has a duration; at least one training "
+            "set must record durations ([x, y, duration_ms])"
+        )
     return float(np.mean(durs))
 
 

@@ -95,12 +95,23 @@ def export_graphs(model: GazeLNN, out: Path, meta: dict) -> None:
     common = dict(opset_version=OPSET, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE)
     # No constant folding in torch: it would fold the coordinates' product into one vector and
     # drop w_coords, which warm starts need. gazelnn.fold folds everything but parameters.
-    torch.onnx.export(ExportEncoder(model), (image,), str(out / "encoder.onnx"),
-                      input_names=["image"], output_names=["features", "frame"],
-                      do_constant_folding=False, **common)
-    torch.onnx.export(ExportStep(model.step), step_inputs, str(out / "step.onnx"),
-                      input_names=["features", "frame", "prev_map", "hidden", "dt"],
-                      output_names=["map", "hidden_out"], **common)
+    torch.onnx.export(
+        ExportEncoder(model),
+        (image,),
+        str(out / "encoder.onnx"),
+        input_names=["image"],
+        output_names=["features", "frame"],
+        do_constant_folding=False,
+        **common,
+    )
+    torch.onnx.export(
+        ExportStep(model.step),
+        step_inputs,
+        str(out / "step.onnx"),
+        input_names=["features", "frame", "prev_map", "hidden", "dt"],
+        output_names=["map", "hidden_out"],
+        **common,
+    )
     for role in ("encoder", "step"):
         path = out / f"{role}.onnx"
         graph = onnx.load(str(path))
@@ -151,8 +162,16 @@ def run_onnxruntime(folder: Path, image: np.ndarray, dt: float) -> tuple[np.ndar
     hidden = np.zeros((1, HIDDEN), np.float32)
     maps = []
     for step_dt in rollout_dts(dt):
-        prev, hidden = step.run(None, {"features": feats, "frame": frame, "prev_map": prev,
-                                       "hidden": hidden, "dt": np.full((1, 1), step_dt, np.float32)})
+        prev, hidden = step.run(
+            None,
+            {
+                "features": feats,
+                "frame": frame,
+                "prev_map": prev,
+                "hidden": hidden,
+                "dt": np.full((1, 1), step_dt, np.float32),
+            },
+        )
         maps.append(prev)
     return feats.reshape(-1), np.concatenate(maps).reshape(STEPS, -1)
 
@@ -225,14 +244,29 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--checkpoint", type=Path, help="best.pt of a run (random weights if absent)")
     p.add_argument("--out", type=Path, required=True, help="folder for encoder.onnx, step.onnx")
     p.add_argument("--parity", type=Path, help="write the Rust parity fixture here")
-    p.add_argument("--parity-only", action="store_true",
-                   help="only write --parity, from the graphs already in --out")
-    p.add_argument("--backbone", choices=sorted(TRUNKS), default=DEFAULT_BACKBONE,
-                   help="without --checkpoint: the random-weight model's backbone (for latency)")
-    p.add_argument("--strides", type=parse_strides, default=DEFAULT_STRIDES,
-                   help="without --checkpoint: its strides, e.g. 8,16")
-    p.add_argument("--input-size", type=parse_size, default=DEFAULT_INPUT,
-                   help="without --checkpoint: its input WIDTHxHEIGHT")
+    p.add_argument(
+        "--parity-only",
+        action="store_true",
+        help="only write --parity, from the graphs already in --out",
+    )
+    p.add_argument(
+        "--backbone",
+        choices=sorted(TRUNKS),
+        default=DEFAULT_BACKBONE,
+        help="without --checkpoint: the random-weight model's backbone (for latency)",
+    )
+    p.add_argument(
+        "--strides",
+        type=parse_strides,
+        default=DEFAULT_STRIDES,
+        help="without --checkpoint: its strides, e.g. 8,16",
+    )
+    p.add_argument(
+        "--input-size",
+        type=parse_size,
+        default=DEFAULT_INPUT,
+        help="without --checkpoint: its input WIDTHxHEIGHT",
+    )
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     if args.parity_only:

@@ -76,20 +76,32 @@ def fold_batch_norms(graph: onnx.GraphProto) -> int:
             continue
         conv = producers.get(bn.input[0])
         params = bn.input[1:5]
-        if (conv is None or conv.op_type != "Conv" or uses[bn.input[0]] != 1
-                or any(name not in tensors or uses[name] != 1 for name in params)
-                or conv.input[1] not in tensors or uses[conv.input[1]] != 1):
+        if (
+            conv is None
+            or conv.op_type != "Conv"
+            or uses[bn.input[0]] != 1
+            or any(name not in tensors or uses[name] != 1 for name in params)
+            or conv.input[1] not in tensors
+            or uses[conv.input[1]] != 1
+        ):
             continue
-        gamma, beta, mean, var = (numpy_helper.to_array(tensors[n]).astype(np.float64)
-                                  for n in params)
+        gamma, beta, mean, var = (
+            numpy_helper.to_array(tensors[n]).astype(np.float64) for n in params
+        )
         eps = float(_attribute(bn, "epsilon", 1e-5))
         weight = numpy_helper.to_array(tensors[conv.input[1]])
-        bias = (numpy_helper.to_array(tensors[conv.input[2]]).astype(np.float64)
-                if len(conv.input) > 2 and conv.input[2] else np.zeros(weight.shape[0]))
+        bias = (
+            numpy_helper.to_array(tensors[conv.input[2]]).astype(np.float64)
+            if len(conv.input) > 2 and conv.input[2]
+            else np.zeros(weight.shape[0])
+        )
         scale = gamma / np.sqrt(var + eps)
         shape = (-1,) + (1,) * (weight.ndim - 1)
-        _set_tensor(graph, conv.input[1],
-                    (weight.astype(np.float64) * scale.reshape(shape)).astype(weight.dtype))
+        _set_tensor(
+            graph,
+            conv.input[1],
+            (weight.astype(np.float64) * scale.reshape(shape)).astype(weight.dtype),
+        )
         bias_name = bn.input[2]  # the batch norm's bias name: warm starts look for it there
         _set_tensor(graph, bias_name, ((bias - mean) * scale + beta).astype(weight.dtype))
         del conv.input[2:]
@@ -158,8 +170,10 @@ def fold_pads(graph: onnx.GraphProto) -> int:
             readers.setdefault(name, []).append(node)
     folded = []
     for pad in graph.node:
-        if pad.op_type != "Pad" or _attribute(pad, "mode", b"constant") not in (b"constant",
-                                                                                   "constant"):
+        if pad.op_type != "Pad" or _attribute(pad, "mode", b"constant") not in (
+            b"constant",
+            "constant",
+        ):
             continue
         if len(pad.input) < 2 or pad.input[1] not in tensors or uses[pad.output[0]] != 1:
             continue
@@ -180,8 +194,9 @@ def fold_pads(graph: onnx.GraphProto) -> int:
             continue
         own = list(_attribute(conv, "pads", [0] * (2 * (rank - 2))))
         spatial = rank - 2
-        merged = ([own[k] + begin[2 + k] for k in range(spatial)]
-                  + [own[spatial + k] + end[2 + k] for k in range(spatial)])
+        merged = [own[k] + begin[2 + k] for k in range(spatial)] + [
+            own[spatial + k] + end[2 + k] for k in range(spatial)
+        ]
         for attribute in list(conv.attribute):
             if attribute.name == "pads":
                 conv.attribute.remove(attribute)
@@ -215,11 +230,17 @@ def resizes_to_matmuls(model: onnx.ModelProto) -> int:
     shapes, tensors = _static_shapes(model), _initialisers(graph)
     rewritten = 0
     for position, node in reversed(list(enumerate(graph.node))):
-        if (node.op_type != "Resize" or _attribute(node, "mode", b"nearest") not in (b"linear",)
-                or _attribute(node, "coordinate_transformation_mode", b"half_pixel")
-                not in (b"half_pixel",) or _attribute(node, "antialias", 0)
-                or any(node.input[1:3]) or len(node.input) < 4
-                or node.input[3] not in tensors or node.input[0] not in shapes):
+        if (
+            node.op_type != "Resize"
+            or _attribute(node, "mode", b"nearest") not in (b"linear",)
+            or _attribute(node, "coordinate_transformation_mode", b"half_pixel")
+            not in (b"half_pixel",)
+            or _attribute(node, "antialias", 0)
+            or any(node.input[1:3])
+            or len(node.input) < 4
+            or node.input[3] not in tensors
+            or node.input[0] not in shapes
+        ):
             continue
         shape_in = shapes[node.input[0]]
         shape_out = tuple(int(v) for v in numpy_helper.to_array(tensors[node.input[3]]))
@@ -233,14 +254,16 @@ def resizes_to_matmuls(model: onnx.ModelProto) -> int:
             columns = f"{out}.columns"
             _set_tensor(graph, columns, linear_resize_matrix(w, cols).T.astype(dtype))
             wide = f"{out}.wide" if rows != h else out
-            replacement.append(onnx.helper.make_node("MatMul", [x, columns], [wide],
-                                                     name=f"{node.name}.columns"))
+            replacement.append(
+                onnx.helper.make_node("MatMul", [x, columns], [wide], name=f"{node.name}.columns")
+            )
             x = wide
         if rows != h:
             rows_name = f"{out}.rows"
             _set_tensor(graph, rows_name, linear_resize_matrix(h, rows).astype(dtype))
-            replacement.append(onnx.helper.make_node("MatMul", [rows_name, x], [out],
-                                                     name=f"{node.name}.rows"))
+            replacement.append(
+                onnx.helper.make_node("MatMul", [rows_name, x], [out], name=f"{node.name}.rows")
+            )
         if not replacement:
             replacement.append(onnx.helper.make_node("Identity", [x], [out], name=node.name))
         graph.node.remove(node)
@@ -261,8 +284,11 @@ def drop_unused_initialisers(graph: onnx.GraphProto) -> int:
 def fold_model(model: onnx.ModelProto) -> dict[str, int]:
     """Folds `model` in place; returns what was folded, for the log."""
     graph = model.graph
-    report = {"batch_norms": fold_batch_norms(graph), "constant_nodes": fold_constants(model),
-              "pads": fold_pads(graph)}
+    report = {
+        "batch_norms": fold_batch_norms(graph),
+        "constant_nodes": fold_constants(model),
+        "pads": fold_pads(graph),
+    }
     report["resizes"] = resizes_to_matmuls(model)
     report["unused_initialisers"] = drop_unused_initialisers(graph)
     del graph.value_info[:]  # stale after the rewrite; runtimes infer their own
@@ -282,8 +308,9 @@ def fold_folder(folder: Path) -> dict[str, dict[str, int]]:
     manifest_path = folder / "manifest.json"
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())
-        manifest["files"] = {name: hashlib.sha256((folder / name).read_bytes()).hexdigest()
-                             for name in GRAPHS}
+        manifest["files"] = {
+            name: hashlib.sha256((folder / name).read_bytes()).hexdigest() for name in GRAPHS
+        }
         manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
     return reports
 

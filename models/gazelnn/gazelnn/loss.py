@@ -71,8 +71,6 @@ def step_consensus_kl_loss(
     return (kl * mask).sum() / mask.sum().clamp_min(1)
 
 
-
-
 def pooled_saliency_kl_loss(
     features: torch.Tensor, gt_prob: torch.Tensor, mask: torch.Tensor
 ) -> torch.Tensor:

@@ -37,9 +37,7 @@ DEFAULT_STRIDES = (8, 16, 32)
 DEFAULT_INPUT = (INPUT_W, INPUT_H)  # (width, height) of the encoder's input
 
 
-def gaussian_map(
-    rows: torch.Tensor, cols: torch.Tensor, sigma: float = 1.5
-) -> torch.Tensor:
+def gaussian_map(rows: torch.Tensor, cols: torch.Tensor, sigma: float = 1.5) -> torch.Tensor:
     """Gaussian heatmaps on the 32x48 grid, peak 1, centred at (row, col) in cells.
 
     rows, cols: any shape S; returns S + (MAP_H, MAP_W).
@@ -211,7 +209,9 @@ class Step(nn.Module):
         return self.cell.backbone[0].weight.t().split(widths, dim=0)
 
     def frame_term(
-        self, features: torch.Tensor, w_feat: torch.Tensor | None = None,
+        self,
+        features: torch.Tensor,
+        w_feat: torch.Tensor | None = None,
         w_coord: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """features [F,1,H,W] -> [F, BACKBONE_UNITS]: the frame-constant part of the backbone.

@@ -35,8 +35,14 @@ def plot(history: list[dict], out: Path, title: str) -> None:
     ax.plot(epochs, [h["train"] for h in history], label="train", color="#1f77b4")
     ax.plot(epochs, [h["val"] for h in history], label="validation", color="#d62728", marker="o")
     best = min(history, key=lambda h: h["val"])
-    ax.annotate(f"best {best['val']:.3f} (epoch {best['epoch']})", (best["epoch"], best["val"]),
-                textcoords="offset points", xytext=(0, 12), ha="center", fontsize=8)
+    ax.annotate(
+        f"best {best['val']:.3f} (epoch {best['epoch']})",
+        (best["epoch"], best["val"]),
+        textcoords="offset points",
+        xytext=(0, 12),
+        ha="center",
+        fontsize=8,
+    )
     ax.set_xlabel("epoch")
     ax.set_ylabel("KL-DTW loss per fixation")
     ax.set_title(title, fontsize=9)
@@ -49,17 +55,22 @@ def plot(history: list[dict], out: Path, title: str) -> None:
         for i, name in enumerate(sets or [None]):
             key = f"{SET_PREFIX}{name}" if name else "val_scanmatch"
             colour = f"C{i + 2}"
-            right.plot(x, [h.get(key, float("nan")) for h in scored], color=colour, marker="o",
-                       label=name or "model")
+            right.plot(
+                x,
+                [h.get(key, float("nan")) for h in scored],
+                color=colour,
+                marker="o",
+                label=name or "model",
+            )
             human = [h[f"val_human_{name}"] for h in scored if f"val_human_{name}" in h]
             if human:
-                right.axhline(human[-1], color=colour, linestyle="--", linewidth=1,
-                              label=f"{name} human")
+                right.axhline(
+                    human[-1], color=colour, linestyle="--", linewidth=1, label=f"{name} human"
+                )
         select = "val_human_ratio" if "val_human_ratio" in scored[0] else "val_scanmatch"
         top = max(scored, key=lambda h: h[select])
         right.axvline(top["epoch"], color="grey", linewidth=0.8)
-        right.set_title(f"selected: epoch {top['epoch']} ({select} {top[select]:.3f})",
-                        fontsize=9)
+        right.set_title(f"selected: epoch {top['epoch']} ({select} {top[select]:.3f})", fontsize=9)
         right.set_xlabel("epoch")
         right.set_ylabel("validation ScanMatch (gazepilot eval)")
         right.grid(alpha=0.3)

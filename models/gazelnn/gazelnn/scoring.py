@@ -32,4 +32,3 @@ def eval_table(
         row: {metric: float(v["mean"]) for metric, v in table[row].items()}
         for row in ("model", "human")
     }
-

@@ -51,60 +51,122 @@ from .weights import load_backbone_weights, load_onnx_weights
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--data", type=Path, nargs="+", required=True,
-                   help="dataset folders (OSIE schema); several train together")
+    p.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="dataset folders (OSIE schema); several train together",
+    )
     p.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, history")
-    p.add_argument("--drop-first", type=lambda s: [n for n in s.split(",") if n], default=[],
-                   metavar="SET,...",
-                   help="sets (folder names) whose scanpaths start on a central fixation cross: "
-                   "their first fixation is left out of training (the run prints each set's "
-                   "first-fixation offset from the centre to tell)")
-    p.add_argument("--durations", choices=["dt", "ignore"], default="dt",
-                   help="dt: each step's dt is the previous fixation's duration over the mean; "
-                   "ignore: dt = 1 for every step, as in flight (with sets that lack durations, "
-                   "a constant dt would otherwise tell those sets apart from the rest)")
-    p.add_argument("--balance", action="store_true",
-                   help="each set an equal share of every epoch's images (as many as the sets "
-                   "hold together): small sets repeat, large ones give a new subset each epoch")
+    p.add_argument(
+        "--drop-first",
+        type=lambda s: [n for n in s.split(",") if n],
+        default=[],
+        metavar="SET,...",
+        help="sets (folder names) whose scanpaths start on a central fixation cross: "
+        "their first fixation is left out of training (the run prints each set's "
+        "first-fixation offset from the centre to tell)",
+    )
+    p.add_argument(
+        "--durations",
+        choices=["dt", "ignore"],
+        default="dt",
+        help="dt: each step's dt is the previous fixation's duration over the mean; "
+        "ignore: dt = 1 for every step, as in flight (with sets that lack durations, "
+        "a constant dt would otherwise tell those sets apart from the rest)",
+    )
+    p.add_argument(
+        "--balance",
+        action="store_true",
+        help="each set an equal share of every epoch's images (as many as the sets "
+        "hold together): small sets repeat, large ones give a new subset each epoch",
+    )
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--patience", type=int, default=20, help="early stopping on validation loss")
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--sigma", type=float, default=1.5, help="target Gaussian sigma in map cells")
     p.add_argument("--gamma", type=float, default=0.1, help="soft-DTW smoothing")
-    p.add_argument("--loss", choices=["kl-dtw", "step-consensus"], default="kl-dtw",
-                   help="kl-dtw: the paper's, per subject; step-consensus: KL to the mean of "
-                   "the subjects' step-t maps (what a per-step argmax decoder wants)")
-    p.add_argument("--aux-saliency", type=float, default=0.0, metavar="WEIGHT",
-                   help="add WEIGHT x KL(pooled fixation map || the encoder's map as saliency)")
-    p.add_argument("--saliency-epochs", type=int, default=0, metavar="K",
-                   help="first train the readout alone for K epochs as a saliency map (pooled "
-                   "fixations), so the sequence model starts from a map that already means it")
+    p.add_argument(
+        "--loss",
+        choices=["kl-dtw", "step-consensus"],
+        default="kl-dtw",
+        help="kl-dtw: the paper's, per subject; step-consensus: KL to the mean of "
+        "the subjects' step-t maps (what a per-step argmax decoder wants)",
+    )
+    p.add_argument(
+        "--aux-saliency",
+        type=float,
+        default=0.0,
+        metavar="WEIGHT",
+        help="add WEIGHT x KL(pooled fixation map || the encoder's map as saliency)",
+    )
+    p.add_argument(
+        "--saliency-epochs",
+        type=int,
+        default=0,
+        metavar="K",
+        help="first train the readout alone for K epochs as a saliency map (pooled "
+        "fixations), so the sequence model starts from a map that already means it",
+    )
     p.add_argument("--saliency-lr", type=float, default=1e-3)
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init-onnx", type=Path, help="warm-start from an exported model folder")
-    p.add_argument("--init-step", type=Path,
-                   help="warm-start only the CfC step from an exported model folder")
+    p.add_argument(
+        "--init-step", type=Path, help="warm-start only the CfC step from an exported model folder"
+    )
     p.add_argument("--backbone", choices=sorted(TRUNKS), default=DEFAULT_BACKBONE)
-    p.add_argument("--strides", type=parse_strides, default=DEFAULT_STRIDES,
-                   help="trunk strides the readout reads, e.g. 8 or 8,16 or 8,16,32")
-    p.add_argument("--backbone-weights", type=Path,
-                   help="ImageNet state dict (default for efficientnet-lite0: the PyPI package's; "
-                   "mobilenet-v3-large: a torchvision .pth, else it trains from scratch)")
-    p.add_argument("--input-size", type=parse_size, default=DEFAULT_INPUT,
-                   help="encoder input WIDTHxHEIGHT, multiples of 32 (the map stays 48x32)")
-    p.add_argument("--finetune-blocks", type=int, default=0, metavar="N",
-                   help="0: frozen trunk with cached features; N: also train its last N blocks")
-    p.add_argument("--backbone-lr-scale", type=float, default=0.1,
-                   help="learning rate of fine-tuned trunk blocks, relative to --lr")
-    p.add_argument("--cache", type=Path, default=Path("runs/cache"),
-                   help="folder for the frozen trunk's cached features")
-    p.add_argument("--gazepilot", type=Path,
-                   help="gazepilot binary: score validation ScanMatch each epoch and select on it")
+    p.add_argument(
+        "--strides",
+        type=parse_strides,
+        default=DEFAULT_STRIDES,
+        help="trunk strides the readout reads, e.g. 8 or 8,16 or 8,16,32",
+    )
+    p.add_argument(
+        "--backbone-weights",
+        type=Path,
+        help="ImageNet state dict (default for efficientnet-lite0: the PyPI package's; "
+        "mobilenet-v3-large: a torchvision .pth, else it trains from scratch)",
+    )
+    p.add_argument(
+        "--input-size",
+        type=parse_size,
+        default=DEFAULT_INPUT,
+        help="encoder input WIDTHxHEIGHT, multiples of 32 (the map stays 48x32)",
+    )
+    p.add_argument(
+        "--finetune-blocks",
+        type=int,
+        default=0,
+        metavar="N",
+        help="0: frozen trunk with cached features; N: also train its last N blocks",
+    )
+    p.add_argument(
+        "--backbone-lr-scale",
+        type=float,
+        default=0.1,
+        help="learning rate of fine-tuned trunk blocks, relative to --lr",
+    )
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("runs/cache"),
+        help="folder for the frozen trunk's cached features",
+    )
+    p.add_argument(
+        "--gazepilot",
+        type=Path,
+        help="gazepilot binary: score validation ScanMatch each epoch and select on it",
+    )
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads per process")
     p.add_argument("--max-minutes", type=float, default=math.inf, help="stop after this long")
     p.add_argument("--limit-images", type=int, default=0, help="use only N images (smoke runs)")
-    p.add_argument("--augment", choices=D.AUGMENTATIONS, default="flip",
-                   help="flip: mirror half the samples; strong: also colour jitter and zoom crops")
+    p.add_argument(
+        "--augment",
+        choices=D.AUGMENTATIONS,
+        default="flip",
+        help="flip: mirror half the samples; strong: also colour jitter and zoom crops",
+    )
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args(argv)
 
@@ -193,8 +255,9 @@ def run_epoch(
             inputs = D.normalise(pixels, *NORMALISATION[args.backbone]).unsqueeze(0).to(device)
         target = D.target_maps(cells, args.sigma).to(device)
         with torch.set_grad_enabled(training):
-            pred, features = model(inputs, sample.dts.to(device), with_features=True,
-                                   from_trunk=trunk is not None)
+            pred, features = model(
+                inputs, sample.dts.to(device), with_features=True, from_trunk=trunk is not None
+            )
             mask = sample.mask.to(device)
             if args.loss == "step-consensus":
                 loss = step_consensus_kl_loss(pred, target, mask)
@@ -247,8 +310,10 @@ def warm_up_readout(
         with torch.no_grad():
             val_loss = sum(loss_of(s, False).item() for s in val) / max(len(val), 1)
         if show:
-            print(f"saliency warm-up {epoch}/{args.saliency_epochs}: val KL {val_loss:.4f}",
-                  flush=True)
+            print(
+                f"saliency warm-up {epoch}/{args.saliency_epochs}: val KL {val_loss:.4f}",
+                flush=True,
+            )
 
 
 def trainable_groups(model: GazeLNN, args: argparse.Namespace) -> list[dict]:
@@ -264,9 +329,13 @@ def trainable_groups(model: GazeLNN, args: argparse.Namespace) -> list[dict]:
     blocks = getattr(encoder.backbone, "net", None)
     layers = blocks._blocks if blocks is not None else encoder.backbone.features
     if not 0 <= args.finetune_blocks <= len(layers):
-        raise SystemExit(f"--finetune-blocks {args.finetune_blocks}: expected 0 to "
-                         f"{len(layers)}, the trunk's blocks")
-    tuned = [p for layer in layers[len(layers) - args.finetune_blocks :] for p in layer.parameters()]
+        raise SystemExit(
+            f"--finetune-blocks {args.finetune_blocks}: expected 0 to "
+            f"{len(layers)}, the trunk's blocks"
+        )
+    tuned = [
+        p for layer in layers[len(layers) - args.finetune_blocks :] for p in layer.parameters()
+    ]
     for p in tuned:
         p.requires_grad_(True)
     groups = [{"params": head}]
@@ -288,16 +357,23 @@ def main(argv: list[str] | None = None) -> None:
     D.check_distinct_names(roots)
     unknown = sorted(set(args.drop_first) - {D.set_name(r) for r in roots})
     if unknown:
-        raise SystemExit(f"--drop-first {','.join(unknown)}: not among the sets "
-                         f"{[D.set_name(r) for r in roots]}")
+        raise SystemExit(
+            f"--drop-first {','.join(unknown)}: not among the sets {[D.set_name(r) for r in roots]}"
+        )
     splits = {root: (D.load_split(root, "train"), D.load_split(root, "val")) for root in roots}
     if args.limit_images:
         n = args.limit_images
         splits = {r: (t[:n], v[:n]) for r, (t, v) in splits.items()}
     dt_scale = D.mean_duration_ms([(r, t) for r, (t, _) in splits.items()])
+
     def samples(root: Path, names: list[str]) -> list[D.Sample]:
-        return D.load_samples(root, names, dt_scale, D.set_name(root) in args.drop_first,
-                              with_durations=args.durations == "dt")
+        return D.load_samples(
+            root,
+            names,
+            dt_scale,
+            D.set_name(root) in args.drop_first,
+            with_durations=args.durations == "dt",
+        )
 
     train_by_set = [samples(r, t) for r, (t, _) in splits.items()]
     train = [s for by_set in train_by_set for s in by_set]
@@ -310,8 +386,10 @@ def main(argv: list[str] | None = None) -> None:
         for r, (t, _) in splits.items():
             first, later = D.first_fixation_offsets(r, t)
             dropped = " (left out: --drop-first)" if D.set_name(r) in args.drop_first else ""
-            print(f"{D.set_name(r)}: first fixation {first:.3f} from the centre, later ones "
-                  f"{later:.3f}{dropped}")
+            print(
+                f"{D.set_name(r)}: first fixation {first:.3f} from the centre, later ones "
+                f"{later:.3f}{dropped}"
+            )
 
     model = GazeLNN(args.backbone, args.strides, args.input_size).to(device)
     if show:
@@ -341,8 +419,10 @@ def main(argv: list[str] | None = None) -> None:
     resuming = args.resume and last.exists()
     if args.saliency_epochs and not resuming:
         if trunk is None:
-            raise SystemExit("--saliency-epochs needs the frozen trunk (--finetune-blocks 0 and "
-                             "ImageNet weights)")
+            raise SystemExit(
+                "--saliency-epochs needs the frozen trunk (--finetune-blocks 0 and "
+                "ImageNet weights)"
+            )
         warm_up_readout(model, train, val, trunk, args, device, show)
     if resuming:
         ckpt = torch.load(last, map_location=device)
@@ -353,12 +433,18 @@ def main(argv: list[str] | None = None) -> None:
             print(f"resumed {last} at epoch {state['epoch']}")
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    meta = {"dt_scale_ms": dt_scale, "sigma": args.sigma, "data_hash": D.dataset_hash(roots),
-            "datasets": [D.set_name(r) for r in roots], "drop_first": args.drop_first,
-            "balance": args.balance,
-            "durations": args.durations,
-            "backbone": args.backbone, "strides": list(args.strides),
-            "input_size": list(args.input_size)}
+    meta = {
+        "dt_scale_ms": dt_scale,
+        "sigma": args.sigma,
+        "data_hash": D.dataset_hash(roots),
+        "datasets": [D.set_name(r) for r in roots],
+        "drop_first": args.drop_first,
+        "balance": args.balance,
+        "durations": args.durations,
+        "backbone": args.backbone,
+        "strides": list(args.strides),
+        "input_size": list(args.input_size),
+    }
     started = time.monotonic()
     while state["epoch"] < args.epochs and state["stale"] < args.patience:
         if (time.monotonic() - started) / 60 > args.max_minutes:
@@ -370,10 +456,12 @@ def main(argv: list[str] | None = None) -> None:
         # Equal shards: DDP all-reduces gradients every step, so ranks must step in lock-step.
         order = order[: len(order) // world * world][rank::world]
         t0 = time.monotonic()
-        train_loss = run_epoch(net, order, images, trunk, args, device, optimiser,
-                               f"epoch {epoch}", show)
-        val_loss = run_epoch(model, val[rank::world], images, trunk, args, device, None, "val",
-                             show)
+        train_loss = run_epoch(
+            net, order, images, trunk, args, device, optimiser, f"epoch {epoch}", show
+        )
+        val_loss = run_epoch(
+            model, val[rank::world], images, trunk, args, device, None, "val", show
+        )
         row = {"epoch": epoch, "train": train_loss, "val": val_loss}
         # Lower is better for the selection score: -(ScanMatch / human), or the validation loss.
         score = val_loss
@@ -396,15 +484,24 @@ def main(argv: list[str] | None = None) -> None:
                     f"{D.set_name(r)} {row[f'val_scanmatch_{D.set_name(r)}']:.4f}" for r in roots
                 )
                 scanmatch = f" val ScanMatch {per_set}, / human {row['val_human_ratio']:.4f}"
-            print(f"epoch {epoch}: train {train_loss:.4f} val {val_loss:.4f}{scanmatch}"
-                  f"{' (best)' if improved else ''} {time.monotonic() - t0:.0f}s", flush=True)
-            ckpt = {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
-                    "state": state, "meta": meta}
+            print(
+                f"epoch {epoch}: train {train_loss:.4f} val {val_loss:.4f}{scanmatch}"
+                f"{' (best)' if improved else ''} {time.monotonic() - t0:.0f}s",
+                flush=True,
+            )
+            ckpt = {
+                "model": model.state_dict(),
+                "optimiser": optimiser.state_dict(),
+                "state": state,
+                "meta": meta,
+            }
             torch.save(ckpt, args.out / "last.tmp")
             os.replace(args.out / "last.tmp", last)  # never leave a half-written checkpoint
             if improved:
-                torch.save({"model": model.state_dict(), "state": state, "meta": meta},
-                           args.out / "best.pt")
+                torch.save(
+                    {"model": model.state_dict(), "state": state, "meta": meta},
+                    args.out / "best.pt",
+                )
             (args.out / "history.json").write_text(json.dumps(state["history"], indent=1))
     if show and state["stale"] >= args.patience:
         print(f"early stop: no validation improvement for {args.patience} epochs")

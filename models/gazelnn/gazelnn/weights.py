@@ -59,8 +59,11 @@ def exported_parameters(folder: Path) -> dict[str, dict[str, torch.Tensor]]:
     enc = onnx_initialisers(folder / "encoder.onnx")
     step = onnx_initialisers(folder / "step.onnx")
     pieces = {**enc, **step}
-    encoder = {k.removeprefix("encoder."): v for k, v in enc.items()
-               if not k.startswith("step.") and not k.startswith("w_")}
+    encoder = {
+        k.removeprefix("encoder."): v
+        for k, v in enc.items()
+        if not k.startswith("step.") and not k.startswith("w_")
+    }
     step_params = {k.removeprefix("step."): v for k, v in pieces.items() if k.startswith("step.")}
     split = ("w_features", "w_prev", "w_coords", "w_hidden")
     if BACKBONE_WEIGHT not in step_params and all(k in pieces for k in split):
@@ -95,9 +98,14 @@ def load_onnx_weights(
         unfold_batch_norms(module, loaded)
         state = module.state_dict()
         optional = NEWER_STEP_PARAMETERS if part == "step" else set()
-        missing = [k for k in state
-                   if k not in loaded and "num_batches_tracked" not in k and k not in optional]
+        missing = [
+            k
+            for k in state
+            if k not in loaded and "num_batches_tracked" not in k and k not in optional
+        ]
         if missing:
-            sys.exit(f"{folder / (part + '.onnx')}: lacks weights {missing[:4]}; was it exported "
-                     "by this recipe with the same backbone?")
+            sys.exit(
+                f"{folder / (part + '.onnx')}: lacks weights {missing[:4]}; was it exported "
+                "by this recipe with the same backbone?"
+            )
         module.load_state_dict({k: loaded.get(k, v) for k, v in state.items()})

@@ -51,11 +51,17 @@ def tiny_scenes(tmp_path_factory: pytest.TempPathFactory) -> Path:
         )
         fix = [[w / 2, h / 2]]  # the centre cross, as FIGRIM's first fixation
         fix += [[float(rng.uniform(0, w)), float(rng.uniform(0, h))] for _ in range(6)]
-        images.append({"image": name, "width": w, "height": h,
-                       "subjects": [{"subject": s, "fixations": fix} for s in range(2)]})
-    (root / "fixations.json").write_text(json.dumps(
-        {"image_width": 40, "image_height": 40, "pixel_origin": 0, "images": images}
-    ))
+        images.append(
+            {
+                "image": name,
+                "width": w,
+                "height": h,
+                "subjects": [{"subject": s, "fixations": fix} for s in range(2)],
+            }
+        )
+    (root / "fixations.json").write_text(
+        json.dumps({"image_width": 40, "image_height": 40, "pixel_origin": 0, "images": images})
+    )
     names = [e["image"] for e in images]
     (root / "split.json").write_text(
         json.dumps({"train": names[:2], "val": names[2:3], "test": names[3:]})

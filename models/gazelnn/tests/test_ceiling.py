@@ -19,10 +19,16 @@ def test_inhibition_moves_to_the_next_peak_and_falls_back_when_all_is_inhibited(
 
 def test_per_step_ceiling_reproduces_a_scanpath_every_subject_shares() -> None:
     path = [[100.0 + 80 * t, 50.0 + 60 * t, 200.0] for t in range(8)]
-    data = {"image_width": 800, "image_height": 600,
-            "images": [{"image": "a.jpg",
-                        "subjects": [{"fixations": path} for _ in range(3)]
-                        + [{"fixations": path[:3]}]}]}  # too short: left out
+    data = {
+        "image_width": 800,
+        "image_height": 600,
+        "images": [
+            {
+                "image": "a.jpg",
+                "subjects": [{"fixations": path} for _ in range(3)] + [{"fixations": path[:3]}],
+            }
+        ],
+    }  # too short: left out
     pairs = C.ceiling_pairs(data, {"a.jpg"}, "per-step", radius=3)["pairs"]
     assert len(pairs) == 3
     for pair in pairs:
@@ -63,9 +69,15 @@ def test_chart_scores_every_bar_through_gazepilot_and_draws_them(
     fake.write_text(FAKE_GAZEPILOT.format(python=sys.executable))
     fake.chmod(0o755)
     scores = C.measure(tiny_dataset, "val", fake, radius=3)
-    assert scores == {"centre": 0.2, "Itti-Koch": 0.3, "GazeLNN": 0.4, "human": 0.5,
-                      "train-split prior, per step": 0.6, "ceiling, pooled": 0.6,
-                      "ceiling, per step": 0.6}
+    assert scores == {
+        "centre": 0.2,
+        "Itti-Koch": 0.3,
+        "GazeLNN": 0.4,
+        "human": 0.5,
+        "train-split prior, per step": 0.6,
+        "ceiling, pooled": 0.6,
+        "ceiling, per step": 0.6,
+    }
     out = tmp_path / "chart.png"
     C.draw_chart(scores, out, "test")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -79,10 +91,15 @@ def test_chart_scores_every_bar_through_gazepilot_and_draws_them(
 def test_the_prior_is_one_image_blind_scanpath_built_from_the_prior_images_only() -> None:
     early = [[100.0 + 80 * t, 50.0 + 60 * t, 200.0] for t in range(8)]
     late = [[700.0 - 80 * t, 550.0 - 60 * t, 200.0] for t in range(8)]
-    data = {"image_width": 800, "image_height": 600,
-            "images": [{"image": "train.jpg", "subjects": [{"fixations": early}] * 2},
-                       {"image": "a.jpg", "subjects": [{"fixations": late}] * 2},
-                       {"image": "b.jpg", "subjects": [{"fixations": late}] * 3}]}
+    data = {
+        "image_width": 800,
+        "image_height": 600,
+        "images": [
+            {"image": "train.jpg", "subjects": [{"fixations": early}] * 2},
+            {"image": "a.jpg", "subjects": [{"fixations": late}] * 2},
+            {"image": "b.jpg", "subjects": [{"fixations": late}] * 3},
+        ],
+    }
     pairs = C.ceiling_pairs(data, {"a.jpg", "b.jpg"}, "prior-per-step", 3, {"train.jpg"})["pairs"]
     assert len(pairs) == 5
     assert all(p["b"] == pairs[0]["b"] for p in pairs)  # the same for every image and subject

@@ -17,17 +17,26 @@ from gazelnn.fold import fold_model
 
 EXPORT = Path(__file__).resolve().parents[1] / "export"
 # What torch's export leaves and a folded graph must not hold.
-FOLDED_AWAY = {"BatchNormalization", "Cast", "Constant", "Shape", "Gather", "Pad",
-               "ConstantOfShape", "Resize"}
+FOLDED_AWAY = {
+    "BatchNormalization",
+    "Cast",
+    "Constant",
+    "Shape",
+    "Gather",
+    "Pad",
+    "ConstantOfShape",
+    "Resize",
+}
 
 
 def torch_like_block(rng: np.random.Generator) -> onnx.ModelProto:
-    """"Same" padding computed from the input's shape (as torch exports it), a Conv without
+    """ "Same" padding computed from the input's shape (as torch exports it), a Conv without
     bias, a BatchNormalization, a Clip whose bounds are cast constants."""
     c_in, c_out = 3, 4
     init = [
-        numpy_helper.from_array(rng.standard_normal((c_out, c_in, 3, 3)).astype(np.float32),
-                                "conv.weight"),
+        numpy_helper.from_array(
+            rng.standard_normal((c_out, c_in, 3, 3)).astype(np.float32), "conv.weight"
+        ),
         numpy_helper.from_array(rng.uniform(0.5, 2, c_out).astype(np.float32), "bn.weight"),
         numpy_helper.from_array(rng.standard_normal(c_out).astype(np.float32), "bn.bias"),
         numpy_helper.from_array(rng.standard_normal(c_out).astype(np.float32), "bn.running_mean"),
@@ -35,31 +44,45 @@ def torch_like_block(rng: np.random.Generator) -> onnx.ModelProto:
     ]
     nodes = [
         helper.make_node("Shape", ["x"], ["shape"]),
-        helper.make_node("Constant", [], ["rank_index"],
-                         value=numpy_helper.from_array(np.array(2, np.int64))),
+        helper.make_node(
+            "Constant", [], ["rank_index"], value=numpy_helper.from_array(np.array(2, np.int64))
+        ),
         helper.make_node("Gather", ["shape", "rank_index"], ["height"]),
-        helper.make_node("Constant", [], ["zero"],
-                         value=numpy_helper.from_array(np.array(0, np.int64))),
+        helper.make_node(
+            "Constant", [], ["zero"], value=numpy_helper.from_array(np.array(0, np.int64))
+        ),
         helper.make_node("Sub", ["height", "height"], ["nothing"]),  # 0, from the shape
-        helper.make_node("Constant", [], ["one_pad"],
-                         value=numpy_helper.from_array(np.array([0, 0, 1, 1, 0, 0, 1, 1],
-                                                                np.int64))),
+        helper.make_node(
+            "Constant",
+            [],
+            ["one_pad"],
+            value=numpy_helper.from_array(np.array([0, 0, 1, 1, 0, 0, 1, 1], np.int64)),
+        ),
         helper.make_node("Add", ["one_pad", "nothing"], ["pads"]),
         helper.make_node("Pad", ["x", "pads"], ["padded"]),
         helper.make_node("Conv", ["padded", "conv.weight"], ["conv"], kernel_shape=[3, 3]),
-        helper.make_node("BatchNormalization",
-                         ["conv", "bn.weight", "bn.bias", "bn.running_mean", "bn.running_var"],
-                         ["bn"], epsilon=1e-3),
-        helper.make_node("Constant", [], ["low64"],
-                         value=numpy_helper.from_array(np.array(0.0, np.float64))),
+        helper.make_node(
+            "BatchNormalization",
+            ["conv", "bn.weight", "bn.bias", "bn.running_mean", "bn.running_var"],
+            ["bn"],
+            epsilon=1e-3,
+        ),
+        helper.make_node(
+            "Constant", [], ["low64"], value=numpy_helper.from_array(np.array(0.0, np.float64))
+        ),
         helper.make_node("Cast", ["low64"], ["low"], to=TensorProto.FLOAT),
-        helper.make_node("Constant", [], ["high"],
-                         value=numpy_helper.from_array(np.array(6.0, np.float32))),
+        helper.make_node(
+            "Constant", [], ["high"], value=numpy_helper.from_array(np.array(6.0, np.float32))
+        ),
         helper.make_node("Clip", ["bn", "low", "high"], ["y"]),
     ]
     graph = helper.make_graph(
-        nodes, "block", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, c_in, 8, 12])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, c_out, 8, 12])], init)
+        nodes,
+        "block",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, c_in, 8, 12])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, c_out, 8, 12])],
+        init,
+    )
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
 
 
@@ -104,23 +127,34 @@ def test_the_committed_graphs_are_folded() -> None:
 
 @pytest.mark.parametrize("size_in", [(4, 6), (8, 12), (5, 7), (32, 48), (64, 96)])
 def test_a_bilinear_resize_becomes_matmuls_that_compute_torchs_resize(
-        size_in: tuple[int, int]) -> None:
+    size_in: tuple[int, int],
+) -> None:
     """Upsampling by whole and fractional factors, the identity, downsampling: the matrices
     reproduce torch's bilinear resize (align_corners=False), as exported."""
     rng = np.random.default_rng(2)
     x = rng.standard_normal((1, 3, *size_in)).astype(np.float32)
     sizes = numpy_helper.from_array(np.array([1, 3, 32, 48], np.int64), "sizes")
-    node = helper.make_node("Resize", ["x", "", "", "sizes"], ["y"], mode="linear",
-                            coordinate_transformation_mode="half_pixel")
+    node = helper.make_node(
+        "Resize",
+        ["x", "", "", "sizes"],
+        ["y"],
+        mode="linear",
+        coordinate_transformation_mode="half_pixel",
+    )
     graph = helper.make_graph(
-        [node], "resize", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, *size_in])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 32, 48])], [sizes])
+        [node],
+        "resize",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, *size_in])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 32, 48])],
+        [sizes],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     before = run(model, x)
     assert fold_model(model)["resizes"] == 1
     assert "Resize" not in {n.op_type for n in model.graph.node}
     after = run(model, x)
-    expected = torch.nn.functional.interpolate(torch.from_numpy(x), size=(32, 48),
-                                               mode="bilinear", align_corners=False).numpy()
+    expected = torch.nn.functional.interpolate(
+        torch.from_numpy(x), size=(32, 48), mode="bilinear", align_corners=False
+    ).numpy()
     assert np.abs(before - expected).max() < 1e-5
     assert np.abs(after - expected).max() < 1e-5

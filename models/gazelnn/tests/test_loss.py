@@ -71,8 +71,9 @@ def test_step_consensus_is_smallest_at_the_subjects_mean_and_ignores_padding() -
     mask[1, 5:] = False
     garbage = gt.clone()
     garbage[1, 5:] = _maps([(30.0, 1.0)] * 8)[0, 5:]
-    assert torch.allclose(step_consensus_kl_loss(at_a, gt, mask),
-                          step_consensus_kl_loss(at_a, garbage, mask))
+    assert torch.allclose(
+        step_consensus_kl_loss(at_a, gt, mask), step_consensus_kl_loss(at_a, garbage, mask)
+    )
 
 
 def test_pooled_saliency_is_smallest_when_the_encoder_map_matches_the_fixations() -> None:

@@ -24,8 +24,9 @@ def test_encoder_and_step_shapes() -> None:
         assert feats.abs().max() <= 1.0  # tanh output
         frame = model.step.frame_term(feats)
         assert frame.shape == (1, BACKBONE_UNITS)
-        logits, hidden = model.step(feats, frame, centre_map(5), torch.zeros(5, HIDDEN),
-                                    torch.ones(5, 1))
+        logits, hidden = model.step(
+            feats, frame, centre_map(5), torch.zeros(5, HIDDEN), torch.ones(5, 1)
+        )
         assert logits.shape == (5, MAP_SIZE) and hidden.shape == (5, HIDDEN)
         out = model(torch.zeros(1, 3, 128, 192), torch.ones(3, STEPS))
     assert out.shape == (3, STEPS, MAP_SIZE)
@@ -42,8 +43,9 @@ def test_the_split_step_is_ncps_cfc_cell_on_the_whole_input() -> None:
     with torch.no_grad():
         logits, split = step(feats, step.frame_term(feats), prev, hidden, dt)
         peak_one = prev.reshape(3, MAP_SIZE) / prev.reshape(3, MAP_SIZE).amax(1, keepdim=True)
-        whole = torch.cat([feats.reshape(1, MAP_SIZE).expand(3, -1), peak_one,
-                           step.coords.expand(3, -1)], dim=1)
+        whole = torch.cat(
+            [feats.reshape(1, MAP_SIZE).expand(3, -1), peak_one, step.coords.expand(3, -1)], dim=1
+        )
         _, reference = step.cell(whole, hidden, dt)
     assert torch.allclose(split, reference, atol=1e-5)
     # The feature map also reaches the logits directly, times the gain.

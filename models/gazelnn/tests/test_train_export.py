@@ -18,8 +18,16 @@ from gazelnn.weights import load_backbone_weights, load_onnx_weights
 
 def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
-    common = ["--data", str(tiny_dataset), "--out", str(run), "--threads", "1",
-              "--cache", str(tmp_path / "cache")]
+    common = [
+        "--data",
+        str(tiny_dataset),
+        "--out",
+        str(run),
+        "--threads",
+        "1",
+        "--cache",
+        str(tmp_path / "cache"),
+    ]
     train.main([*common, "--epochs", "1", "--saliency-epochs", "1"])
     history = json.loads((run / "history.json").read_text())
     assert [h["epoch"] for h in history] == [1]
@@ -96,8 +104,22 @@ def test_phase_one_trains_the_readout_and_step_on_a_frozen_trunk(
     tiny_dataset: Path, tmp_path: Path
 ) -> None:
     run = tmp_path / "frozen"
-    train.main(["--data", str(tiny_dataset), "--out", str(run), "--threads", "1", "--epochs", "1",
-                "--strides", "8", "--cache", str(tmp_path / "cache")])
+    train.main(
+        [
+            "--data",
+            str(tiny_dataset),
+            "--out",
+            str(run),
+            "--threads",
+            "1",
+            "--epochs",
+            "1",
+            "--strides",
+            "8",
+            "--cache",
+            str(tmp_path / "cache"),
+        ]
+    )
     trained = GazeLNN("efficientnet-lite0", (8,))
     trained.load_state_dict(torch.load(run / "last.pt")["model"])
     pretrained = GazeLNN("efficientnet-lite0", (8,))
@@ -105,23 +127,46 @@ def test_phase_one_trains_the_readout_and_step_on_a_frozen_trunk(
     trunk_after, head_after = trunk_and_head(trained)
     trunk_before, head_before = trunk_and_head(pretrained)
     assert all(torch.equal(trunk_after[k], v) for k, v in trunk_before.items())
-    assert not torch.equal(head_after["encoder.squeeze.weight"], head_before["encoder.squeeze.weight"])
+    assert not torch.equal(
+        head_after["encoder.squeeze.weight"], head_before["encoder.squeeze.weight"]
+    )
 
 
 def test_phase_two_tunes_only_the_last_blocks(tiny_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "tuned"
-    train.main(["--data", str(tiny_dataset), "--out", str(run), "--threads", "1", "--epochs", "1",
-                "--strides", "8", "--finetune-blocks", "1", "--backbone-lr-scale", "1"])
+    train.main(
+        [
+            "--data",
+            str(tiny_dataset),
+            "--out",
+            str(run),
+            "--threads",
+            "1",
+            "--epochs",
+            "1",
+            "--strides",
+            "8",
+            "--finetune-blocks",
+            "1",
+            "--backbone-lr-scale",
+            "1",
+        ]
+    )
     trained = GazeLNN("efficientnet-lite0", (8,))
     trained.load_state_dict(torch.load(run / "last.pt")["model"])
     pretrained = GazeLNN("efficientnet-lite0", (8,))
     load_backbone_weights(pretrained, None)
     after, before = trunk_and_head(trained)[0], trunk_and_head(pretrained)[0]
-    changed = {k.split(".")[4] for k, v in before.items()
-               if k.endswith("weight") and "_blocks" in k and not torch.equal(after[k], v)}
+    changed = {
+        k.split(".")[4]
+        for k, v in before.items()
+        if k.endswith("weight") and "_blocks" in k and not torch.equal(after[k], v)
+    }
     assert changed == {"4"}  # the last of the five blocks that reach stride 8
-    assert torch.equal(after["encoder.backbone.net._conv_stem.weight"],
-                       before["encoder.backbone.net._conv_stem.weight"])
+    assert torch.equal(
+        after["encoder.backbone.net._conv_stem.weight"],
+        before["encoder.backbone.net._conv_stem.weight"],
+    )
 
 
 def test_two_sets_train_together_and_select_on_their_human_ratios(
@@ -141,8 +186,23 @@ def test_two_sets_train_together_and_select_on_their_human_ratios(
     )
     fake.chmod(0o755)
     run = tmp_path / "run"
-    train.main(["--data", str(tiny_dataset), str(tiny_scenes), "--out", str(run), "--threads", "1",
-                "--cache", str(tmp_path / "cache"), "--epochs", "1", "--gazepilot", str(fake)])
+    train.main(
+        [
+            "--data",
+            str(tiny_dataset),
+            str(tiny_scenes),
+            "--out",
+            str(run),
+            "--threads",
+            "1",
+            "--cache",
+            str(tmp_path / "cache"),
+            "--epochs",
+            "1",
+            "--gazepilot",
+            str(fake),
+        ]
+    )
     (row,) = json.loads((run / "history.json").read_text())
     assert row[f"val_scanmatch_{tiny_dataset.name}"] == 0.40
     assert row[f"val_scanmatch_{tiny_scenes.name}"] == 0.30
