@@ -62,7 +62,17 @@ pub struct AttentionConfig {
 }
 
 /// Floating-point precision of a graph's weights and arithmetic.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     #[default]
@@ -70,28 +80,18 @@ pub enum Precision {
     F16,
 }
 
-impl std::fmt::Display for Precision {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Precision::F32 => "f32",
-            Precision::F16 => "f16",
-        })
-    }
-}
-
-impl std::str::FromStr for Precision {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "f32" => Ok(Precision::F32),
-            "f16" => Ok(Precision::F16),
-            other => Err(format!("precision {other:?}: expected \"f32\" or \"f16\"")),
-        }
-    }
-}
-
 /// The processor that runs GazeLNN's graphs.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Device {
     #[default]
@@ -109,24 +109,26 @@ impl Device {
     }
 }
 
-impl std::fmt::Display for Device {
+// Displayed by the names the command line and the config file take (clap's), so messages and
+// JSON name a value as a user writes it.
+impl std::fmt::Display for Precision {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Device::Cpu => "cpu",
-            Device::Cuda => "cuda",
-        })
+        write_value_name(self, f)
     }
 }
 
-impl std::str::FromStr for Device {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "cpu" => Ok(Device::Cpu),
-            "cuda" => Ok(Device::Cuda),
-            other => Err(format!("device {other:?}: expected \"cpu\" or \"cuda\"")),
-        }
+impl std::fmt::Display for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write_value_name(self, f)
     }
+}
+
+fn write_value_name(
+    value: &impl clap::ValueEnum,
+    f: &mut std::fmt::Formatter<'_>,
+) -> std::fmt::Result {
+    let name = value.to_possible_value().expect("no variant is skipped");
+    f.write_str(name.get_name())
 }
 
 impl Default for AttentionConfig {
@@ -471,6 +473,7 @@ fn argmax_inhibited(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::ValueEnum;
 
     #[test]
     fn inhibition_of_return_moves_to_the_next_peak() {
@@ -560,13 +563,16 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("gpu"));
-        for name in ["cpu", "cuda"] {
-            assert_eq!(name.parse::<Device>().unwrap().to_string(), name);
+        // The command line parses and, refusing a value, lists these names.
+        let names: Vec<_> = Device::value_variants()
+            .iter()
+            .map(Device::to_string)
+            .collect();
+        assert_eq!(names, ["cpu", "cuda"]);
+        for name in names {
+            assert_eq!(Device::from_str(&name, false).unwrap().to_string(), name);
         }
-        assert!("tpu"
-            .parse::<Device>()
-            .unwrap_err()
-            .contains("\"cpu\" or \"cuda\""));
+        assert!(Device::from_str("tpu", false).is_err());
     }
 
     #[test]
@@ -576,11 +582,15 @@ mod tests {
         assert_eq!(read("step_precision = \"f16\"").unwrap(), Precision::F16);
         let err = read("step_precision = \"int8\"").unwrap_err().to_string();
         assert!(err.contains("int8"), "{err}");
-        for name in ["f32", "f16"] {
-            assert_eq!(name.parse::<Precision>().unwrap().to_string(), name);
+        let names: Vec<_> = Precision::value_variants()
+            .iter()
+            .map(Precision::to_string)
+            .collect();
+        assert_eq!(names, ["f32", "f16"]);
+        for name in names {
+            assert_eq!(Precision::from_str(&name, false).unwrap().to_string(), name);
         }
-        let err = "bf16".parse::<Precision>().unwrap_err();
-        assert!(err.contains("\"f32\" or \"f16\""), "{err}");
+        assert!(Precision::from_str("bf16", false).is_err());
     }
 
     #[cfg(not(feature = "cuda"))]

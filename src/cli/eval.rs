@@ -60,7 +60,7 @@ pub struct EvalArgs {
     #[arg(long, value_name = "N", default_value_t = AttentionConfig::default().inhibition_memory)]
     pub inhibition_memory: usize,
     /// GazeLNN's step arithmetic: f32, or f16 (`[attention] step_precision`).
-    #[arg(long, value_name = "P", default_value_t = Precision::F32)]
+    #[arg(long, value_enum, value_name = "P", default_value_t = Precision::F32)]
     pub step_precision: Precision,
 }
 

@@ -23,10 +23,10 @@ pub struct LatencyArgs {
     #[arg(long, default_value_t = 1, value_name = "N")]
     threads: usize,
     /// Where the graphs run (`[attention] device`): cpu, or cuda in builds with `--features cuda`.
-    #[arg(long, default_value_t = Device::Cpu, value_name = "DEVICE")]
+    #[arg(long, value_enum, default_value_t = Device::Cpu, value_name = "DEVICE")]
     device: Device,
     /// The CfC step's arithmetic (`[attention] step_precision`): f32 or f16.
-    #[arg(long, default_value_t = Precision::F32, value_name = "P")]
+    #[arg(long, value_enum, default_value_t = Precision::F32, value_name = "P")]
     step_precision: Precision,
 }
 
