@@ -1,7 +1,9 @@
 //! GazeLNN in Rust against the recipe: the embedded model reproduces the PyTorch/onnxruntime
 //! reference maps, and `gazepilot predict` behaves on good and bad input.
 
-use gazepilot::attention::{embedded_manifest, AttentionConfig, GazeLnn, ModelSource, Precision};
+use gazepilot::attention::{
+    embedded_manifest, AttentionConfig, GazeLnn, ModelSource, Precision, Scanpath,
+};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -134,34 +136,41 @@ fn predictions_are_in_image_pixels_and_repeatable() {
     assert!((peak - 1.0).abs() < 1e-6);
 }
 
-#[test]
-fn a_thread_pool_predicts_what_one_thread_predicts() {
-    let image =
-        image::open(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/osie-samples/1005.jpg"))
-            .unwrap()
-            .to_rgb8();
-    let scanpath = |threads| {
-        let config = AttentionConfig {
-            threads,
-            ..AttentionConfig::default()
-        };
-        let mut model = GazeLnn::load(&ModelSource::Embedded, config).unwrap();
-        let mut maps = Vec::new();
-        model.predict(&image).unwrap();
+/// The scanpaths of sample images under `config`, and every map each frame's steps gave.
+fn sample_predictions(config: AttentionConfig, names: &[&str]) -> (Vec<Scanpath>, Vec<f32>) {
+    let samples = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/osie-samples");
+    let mut model = GazeLnn::load(&ModelSource::Embedded, config).unwrap();
+    let mut scanpaths = Vec::new();
+    let mut maps = Vec::new();
+    for name in names {
+        let image = image::open(samples.join(name)).unwrap().to_rgb8();
+        scanpaths.push(model.predict(&image).unwrap().clone());
         model
             .run_maps(|_, map| maps.extend_from_slice(map))
             .unwrap();
-        (model.predict(&image).unwrap().clone(), maps)
+    }
+    (scanpaths, maps)
+}
+
+fn largest_difference(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_thread_pool_predicts_what_one_thread_predicts() {
+    let with_threads = |threads| AttentionConfig {
+        threads,
+        ..AttentionConfig::default()
     };
-    let (one, one_maps) = scanpath(1);
-    let (pool, pool_maps) = scanpath(2);
+    let (one, one_maps) = sample_predictions(with_threads(1), &["1005.jpg"]);
+    let (pool, pool_maps) = sample_predictions(with_threads(2), &["1005.jpg"]);
     assert_eq!(one, pool);
     // Splitting a product over threads may reorder its sums, never change what it computes.
-    let largest = one_maps
-        .iter()
-        .zip(&pool_maps)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max);
+    let largest = largest_difference(&one_maps, &pool_maps);
     assert!(largest < 1e-5, "maps differ by {largest}");
 }
 
@@ -169,26 +178,13 @@ fn a_thread_pool_predicts_what_one_thread_predicts() {
 /// the sample images within a map cell of the f32 step's and its maps near them.
 #[test]
 fn an_f16_step_keeps_the_f32_scanpaths() {
-    let samples = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/osie-samples");
-    let run = |step_precision| {
-        let config = AttentionConfig {
-            step_precision,
-            ..AttentionConfig::default()
-        };
-        let mut model = GazeLnn::load(&ModelSource::Embedded, config).unwrap();
-        let mut scanpaths = Vec::new();
-        let mut maps = Vec::new();
-        for name in ["1005.jpg", "1010.jpg", "1012.jpg"] {
-            let image = image::open(samples.join(name)).unwrap().to_rgb8();
-            scanpaths.push(model.predict(&image).unwrap().clone());
-            model
-                .run_maps(|_, map| maps.extend_from_slice(map))
-                .unwrap();
-        }
-        (scanpaths, maps)
+    let images = ["1005.jpg", "1010.jpg", "1012.jpg"];
+    let in_precision = |step_precision| AttentionConfig {
+        step_precision,
+        ..AttentionConfig::default()
     };
-    let (full, full_maps) = run(Precision::F32);
-    let (half, half_maps) = run(Precision::F16);
+    let (full, full_maps) = sample_predictions(in_precision(Precision::F32), &images);
+    let (half, half_maps) = sample_predictions(in_precision(Precision::F16), &images);
     // A cell of the 48x32 map, in the 800x600 images' pixels. Where two peaks of a map are
     // nearly equal, f16's rounding may pick the other one, and the fixations after it follow
     // (the decoder inhibits what it fixated), so most fixations, not all, must agree.
@@ -209,11 +205,7 @@ fn an_f16_step_keeps_the_f32_scanpaths() {
         "{within} of 24 fixations within a map cell of f32's"
     );
     let peak = full_maps.iter().cloned().fold(0.0, f32::max);
-    let largest = full_maps
-        .iter()
-        .zip(&half_maps)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max);
+    let largest = largest_difference(&full_maps, &half_maps);
     assert!(largest > 0.0, "the f16 step computed in f32");
     assert!(
         largest < 0.01 * peak,
