@@ -14,6 +14,7 @@ use tract_onnx::prelude::*;
 use super::features::{
     scaled_action, write_features, FeaturesMut, ACTION_DIM, OCCUPANCY_CHANNELS, STATE_DIM,
 };
+use super::safety::SafetyFilter;
 use super::{Action, ActionLimits, CameraMode, Observation, Policy, SplitPolicy};
 use crate::perception::CameraAngles;
 
@@ -346,6 +347,8 @@ pub struct FallbackStats {
 pub struct WithFallback {
     learned: LearnedPolicy,
     reactive: SplitPolicy,
+    /// Braking and the contact guard over the network's velocity (`[policy] safety_filter`).
+    shield: Option<SafetyFilter>,
     pub stats: FallbackStats,
 }
 
@@ -357,8 +360,16 @@ impl WithFallback {
         Self {
             learned,
             reactive,
+            shield: None,
             stats: FallbackStats::default(),
         }
+    }
+
+    /// The network's horizontal velocity through `shield` each step (the reactive policy's own
+    /// steps have it already).
+    pub fn shielded(mut self, shield: SafetyFilter) -> Self {
+        self.shield = Some(shield);
+        self
     }
 
     fn fall_back(&mut self, obs: &Observation, reason: String) -> Action {
@@ -380,7 +391,14 @@ impl Policy for WithFallback {
     fn act(&mut self, obs: &Observation) -> Action {
         self.stats.steps += 1;
         match self.learned.try_act(obs) {
-            Ok(action) if is_finite(&action) => action,
+            Ok(mut action) if is_finite(&action) => {
+                if let Some(shield) = &self.shield {
+                    let horizontal = shield.filter_observed(action.velocity_m_s.xy(), obs);
+                    action.velocity_m_s.x = horizontal.x;
+                    action.velocity_m_s.y = horizontal.y;
+                }
+                action
+            }
             Ok(_) => self.fall_back(obs, "the network's action is not finite".into()),
             Err(error) => self.fall_back(obs, format!("{error:#}")),
         }
@@ -573,6 +591,38 @@ mod tests {
         // The next good observation is the network's again.
         policy.act(&obs);
         assert_eq!((policy.stats.steps, policy.stats.fallbacks), (4, 2));
+    }
+
+    #[test]
+    fn the_shield_takes_out_the_networks_approach_to_what_boxes_the_vehicle_in() {
+        let (mut env, reactive) = training_observation(7);
+        let (_, reference) = training_observation(7);
+        let config = SimConfig::default_config().unwrap().policy.reactive;
+        let mut shielded =
+            WithFallback::new(embedded(), reactive).shielded(SafetyFilter::new(config));
+        let mut bare = WithFallback::new(embedded(), reference);
+        let mut obs = env.reset().unwrap().clone();
+        obs.map = None; // the obstacles below, in the grid only
+        obs.occupancy.clear();
+        // Free space: the shield changes nothing.
+        let (a, b) = (shielded.act(&obs), bare.act(&obs));
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        // Boxed in at 0.35 m on every side (inside the 0.6 m safety radius): no horizontal
+        // motion is left, the rest of the action is the network's.
+        for k in 0..16 {
+            let angle = k as f32 * std::f32::consts::PI / 8.0;
+            for _ in 0..2 {
+                obs.occupancy.insert(0.35 * angle.cos(), 0.35 * angle.sin());
+            }
+        }
+        let (a, b) = (shielded.act(&obs), bare.act(&obs));
+        assert!(
+            b.velocity_m_s.xy().norm() > 1e-3,
+            "the network would move: {b:?}"
+        );
+        assert!(a.velocity_m_s.xy().norm() < 0.01, "{a:?}");
+        assert_eq!(a.velocity_m_s.z, b.velocity_m_s.z);
+        assert_eq!((a.yaw_rate_rad_s, a.camera), (b.yaw_rate_rad_s, b.camera));
     }
 
     #[test]

@@ -19,6 +19,7 @@ pub mod navigator;
 pub mod observation;
 pub mod planner;
 pub mod reactive;
+pub mod safety;
 
 use serde::{Deserialize, Serialize};
 
@@ -66,6 +67,9 @@ pub struct PolicyConfig {
     pub limits: ActionLimits,
     /// Weight of the newest action in the exponential smoothing, in (0, 1]; 1 = no smoothing.
     pub smoothing: f32,
+    /// The learned policy's velocity passes through the reactive navigator's braking and
+    /// contact guard (`policy::safety`); the reactive policy always flies with them.
+    pub safety_filter: bool,
     pub reactive: ReactiveConfig,
 }
 
@@ -77,6 +81,7 @@ impl Default for PolicyConfig {
             camera_mode: CameraMode::Active,
             limits: ActionLimits::default(),
             smoothing: 0.5,
+            safety_filter: true,
             reactive: ReactiveConfig::default(),
         }
     }
@@ -117,7 +122,11 @@ impl PolicyConfig {
                 let network =
                     learned::LearnedPolicy::load(&source, self.camera_mode, &self.limits)?;
                 tracing::info!(model = ?source, "learned policy loaded");
-                Box::new(learned::WithFallback::new(network, reactive))
+                let policy = learned::WithFallback::new(network, reactive);
+                match self.safety_filter {
+                    true => Box::new(policy.shielded(safety::SafetyFilter::new(self.reactive))),
+                    false => Box::new(policy),
+                }
             }
         })
     }

@@ -7,6 +7,7 @@ use nalgebra::{Vector2, Vector3};
 use super::observation::Observation;
 use super::planner::LocalPlanner;
 use super::reactive::ReactiveConfig;
+use super::safety::{contact_points, SafetyFilter, CONTACT_HALF_HEIGHT_M};
 use crate::perception::frames::{vehicle_to_local_ned, wrap_angle};
 use crate::perception::OccupancyGrid;
 
@@ -34,13 +35,6 @@ pub trait Navigator {
     /// Forgets any state carried between steps.
     fn reset(&mut self) {}
 }
-
-/// Braking passes per step (see `horizontal_velocity`).
-const BRAKING_PASSES: usize = 3;
-
-/// Obstacles this far above or below the vehicle's centre can touch it (the occupancy grid's
-/// default height band).
-const CONTACT_HALF_HEIGHT_M: f32 = 0.5;
 
 /// Head-on, one side must carry this much less obstacle weight (relative) to be "freer".
 const SIDE_MARGIN: f32 = 0.2;
@@ -103,53 +97,8 @@ impl PotentialField {
             velocity += direction * (weight * c.repulsion_gain * c.cruise_speed_m_s);
             velocity += slide * (weight * c.tangential_gain * c.cruise_speed_m_s);
         }
-        // Braking: the speed of approach to the nearest obstacle ahead is capped by its distance.
-        // Only that component is removed, so sliding along a wall survives. A few passes, since
-        // removing one approach can point the velocity at the next obstacle.
-        let half_width = c.braking_half_angle_deg.to_radians();
-        for _ in 0..BRAKING_PASSES {
-            if velocity.norm() < 1e-6 {
-                return Vector2::zeros();
-            }
-            let heading = velocity.y.atan2(velocity.x);
-            let Some(obstacle) = grid.nearest_obstacle_towards(heading, half_width) else {
-                break;
-            };
-            let room = (obstacle.distance_m - c.stop_distance_m)
-                / (c.slow_down_distance_m - c.stop_distance_m);
-            let cap = c.cruise_speed_m_s * room.clamp(0.0, 1.0);
-            let toward = if obstacle.distance_m > 1e-6 {
-                obstacle.position_m / obstacle.distance_m
-            } else {
-                velocity.normalize()
-            };
-            let approach = velocity.dot(&toward);
-            if approach <= cap {
-                break;
-            }
-            velocity -= toward * (approach - cap);
-        }
-        // Contact guard: no approach at all to what lies within the safety radius, whatever
-        // its bearing. The braking cone looks ahead only, and a vehicle cutting a door's corner
-        // meets the jamb beside it (in the office, with the map on, one stayed pressed there).
-        for _ in 0..BRAKING_PASSES {
-            let mut pushed = false;
-            for &point in contacts {
-                let distance = point.norm();
-                if distance < 1e-6 {
-                    continue;
-                }
-                let toward = point / distance;
-                let approach = velocity.dot(&toward);
-                if approach > 0.0 {
-                    velocity -= toward * approach;
-                    pushed = true;
-                }
-            }
-            if !pushed {
-                break;
-            }
-        }
+        // Braking ahead and the contact guard all round (see `super::safety`).
+        let velocity = SafetyFilter::new(c).filter(velocity, grid, contacts);
         let speed = velocity.norm();
         if speed > c.cruise_speed_m_s {
             velocity * (c.cruise_speed_m_s / speed)
@@ -328,26 +277,5 @@ impl Navigator for PotentialField {
             velocity_m_s: Vector3::new(horizontal.x, horizontal.y, vertical),
             yaw_rate_rad_s: yaw_rate,
         }
-    }
-}
-
-/// What lies within `radius_m` of the vehicle (yaw-only vehicle frame): the map's occupied
-/// voxels where there is a map (0.1 m: a 0.25 m grid cell's centre may lie a cell's half
-/// diagonal from the surface, too coarse to both pass a door and keep off its jambs), else the
-/// grid's occupied cells.
-fn contact_points(obs: &Observation, radius_m: f32) -> Vec<Vector2<f32>> {
-    match &obs.map {
-        Some(map) => {
-            let world_to_vehicle = vehicle_to_local_ned(obs.state.yaw_rad).inverse();
-            map.occupied_near(&obs.state.position_ned_m, radius_m, CONTACT_HALF_HEIGHT_M)
-                .into_iter()
-                .map(|ne| (world_to_vehicle * Vector3::new(ne.x, ne.y, 0.0)).xy())
-                .collect()
-        }
-        None => obs
-            .occupancy
-            .occupied_cells()
-            .filter(|cell| cell.norm() < radius_m)
-            .collect(),
     }
 }
