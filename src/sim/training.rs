@@ -34,6 +34,7 @@ use crate::bus::{Checker, Validate};
 use crate::config::LogConfig;
 use crate::gimbal::GimbalConfig;
 use crate::perception::{BodyTilt, CameraAngles, DepthImageRef, HeatmapRef, PerceptionConfig};
+use crate::policy::safety::SafetyFilter;
 use crate::policy::{
     Action, ActionLimits, ActionShaper, Observation, ObservationBuilder, ObservationInputs, Policy,
     RobotState, SplitPolicy,
@@ -309,6 +310,10 @@ pub struct TrainEnv {
     perception: PerceptionConfig,
     builder: ObservationBuilder,
     shaper: ActionShaper,
+    /// The runtime's shield over a learned policy's velocity (`[policy] safety_filter`), so
+    /// that a learner trains in the states it will fly into; the expert's velocity has passed
+    /// it already, and a second pass removes only an approach the first turned toward.
+    shield: Option<SafetyFilter>,
     /// The reactive policy, for behaviour cloning and as the baseline.
     expert: SplitPolicy,
     heatmap: Vec<f32>,
@@ -358,6 +363,10 @@ impl TrainEnv {
             .policy
             .reactive_policy()
             .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
+        let shield = config
+            .policy
+            .safety_filter
+            .then(|| SafetyFilter::new(config.policy.reactive));
         let steps_per_tick = ((1000.0 / s.step_ms as f64) / s.policy_hz).round() as u32;
         let servo_params = s.servo_params();
         let gimbal = config.gimbal.clone().expect("the sim config has a gimbal");
@@ -378,6 +387,7 @@ impl TrainEnv {
             perception: config.perception,
             builder,
             shaper,
+            shield,
             expert,
             heatmap: vec![0.0; hw as usize * hh as usize],
             heatmap_size: (hw as usize, hh as usize),
@@ -425,9 +435,15 @@ impl TrainEnv {
     /// Flies `action` for one policy period; the new observation is [`observation`](Self::observation).
     pub fn step(&mut self, action: &Action) -> Result<Transition> {
         let state = *self.episode.vehicle.state();
+        let mut action = *action;
+        if let Some(shield) = &self.shield {
+            let horizontal =
+                shield.filter_observed(action.velocity_m_s.xy(), self.builder.observation());
+            (action.velocity_m_s.x, action.velocity_m_s.y) = (horizontal.x, horizontal.y);
+        }
         let shaped = self
             .shaper
-            .shape(action, state.yaw as f32)
+            .shape(&action, state.yaw as f32)
             .map_err(|rejected| anyhow::anyhow!("unusable action: {rejected}"))?;
         let v = shaped.setpoint.velocity_ned_m_s;
         self.episode
@@ -1012,6 +1028,13 @@ mod tests {
         TrainEnv::new(&sim, EnvConfig::default(), seed).unwrap()
     }
 
+    /// The env without the runtime's shield: the actions fly as given.
+    fn bare_env(seed: u64, config: EnvConfig) -> TrainEnv {
+        let mut sim = SimConfig::default_config().unwrap();
+        sim.policy.safety_filter = false;
+        TrainEnv::new(&sim, config, seed).unwrap()
+    }
+
     /// Forward (x) at `speed` m/s in the body frame, the camera centred.
     fn forward(speed: f32) -> Action {
         Action {
@@ -1174,7 +1197,7 @@ mod tests {
 
     #[test]
     fn a_collision_costs_once_and_the_flight_goes_on_unless_collisions_end_episodes() {
-        let mut env = env(3);
+        let mut env = bare_env(3, EnvConfig::default());
         let run = rollout(&mut env, &[forward(2.0); 150]);
         let hit = run
             .iter()
@@ -1197,18 +1220,28 @@ mod tests {
             "{penalised} penalties after step {hit}"
         );
 
-        let sim = SimConfig::default_config().unwrap();
         let ending = EnvConfig {
             end_on_collision: true,
             ..EnvConfig::default()
         };
-        let run = rollout(
-            &mut TrainEnv::new(&sim, ending, 3).unwrap(),
-            &[forward(2.0); 150],
-        );
+        let run = rollout(&mut bare_env(3, ending), &[forward(2.0); 150]);
         let end = run.iter().position(|(t, ..)| t.terminated).unwrap();
         assert_eq!(end, hit, "the same flight, ended at its first contact");
         assert!(!run[end].0.truncated && !run[end].0.success);
+    }
+
+    #[test]
+    fn the_shield_keeps_a_flight_straight_at_a_wall_off_it() {
+        // The flight of the test above, with the sim config's `[policy] safety_filter` on.
+        let mut env = env(3);
+        let run = rollout(&mut env, &[forward(2.0); 150]);
+        assert!(
+            run.iter().all(|(t, ..)| !t.collided),
+            "a contact behind the shield"
+        );
+        assert_eq!(env.episode.vehicle.collisions(), 0);
+        let (start, end) = (run[0].2, run[run.len() - 1].2);
+        assert!((end - start).xy().norm() > 1.0, "it flew: {start} -> {end}");
     }
 
     #[test]
@@ -1396,7 +1429,12 @@ mod tests {
 
     #[test]
     fn without_autoreset_an_ended_episode_keeps_its_final_observation() {
-        let mut envs = vec_env(1, 1).with_autoreset(false);
+        // Unshielded, so that flying ahead meets something.
+        let mut sim = SimConfig::default_config().unwrap();
+        sim.policy.safety_filter = false;
+        let mut envs = VecEnv::new(&sim, &EnvConfig::default(), 1, 20, 1)
+            .unwrap()
+            .with_autoreset(false);
         let mut batch = envs.batch();
         envs.reset(batch.as_mut()).unwrap();
         let mut collided = false;

@@ -31,6 +31,9 @@ class EnvSettings:
     # the map's known fraction (100 there), and per unseen share of the space within 1 m.
     information_gain: float | None = None
     unknown_near: float | None = None
+    # Every action's velocity through the runtime's braking and contact guard, as `[policy]
+    # safety_filter` shields a learned policy in flight (default: the sim config's, on).
+    safety_filter: bool | None = None
 
     @classmethod
     def from_table(cls, table: dict[str, Any]) -> EnvSettings:

@@ -50,7 +50,7 @@ def test_one_seed_gives_one_rollout_whatever_the_threads() -> None:
 
 
 def test_an_ended_episode_restarts_in_the_same_step() -> None:
-    env = GazepilotVectorEnv(1, seed=3, end_on_collision=True)
+    env = GazepilotVectorEnv(1, seed=3, end_on_collision=True, safety_filter=False)
     obs, _ = env.reset()
     first_goal = obs["state"][0, :3].copy()
     for step in range(150):
@@ -64,17 +64,38 @@ def test_an_ended_episode_restarts_in_the_same_step() -> None:
     assert not np.allclose(obs["state"][0, :3], first_goal)
 
 
-def test_a_collision_is_flown_through_by_default() -> None:
-    env = GazepilotVectorEnv(1, seed=3)
+def _hits_flying_ahead(env: GazepilotVectorEnv, speed: float = 1.0) -> tuple[int, int, bool, bool]:
+    """Collisions in 150 steps straight ahead (`speed` of full); the last step, how it ended."""
     env.reset()
     hits = 0
     for step in range(150):
-        _, _, terminated, truncated, info = env.step(FORWARD[None, :])
+        _, _, terminated, truncated, info = env.step(FORWARD[None, :] * speed)
         hits += int(info["collision"][0])
         if terminated[0] or truncated[0]:
             break
+    return hits, step, bool(terminated[0]), bool(truncated[0])
+
+
+def test_a_collision_is_flown_through_by_default() -> None:
+    hits, step, terminated, truncated = _hits_flying_ahead(
+        GazepilotVectorEnv(1, seed=3, safety_filter=False)
+    )
     assert hits >= 1, "flying straight ahead at full speed hit nothing"
-    assert truncated[0] and not terminated[0] and step == 149
+    assert truncated and not terminated and step == 149
+
+
+def test_the_runtimes_shield_is_on_by_default_and_takes_out_collisions() -> None:
+    # At the expert's cruise speed (half of full), three rooms. The shield cannot keep off
+    # what the camera never saw (sliding along a wall into a corner beside it), so not all.
+    def hits(**shield: bool) -> int:
+        return sum(
+            _hits_flying_ahead(GazepilotVectorEnv(1, seed=seed, **shield), speed=0.5)[0]
+            for seed in (3, 4, 5)
+        )
+
+    bare, shielded = hits(safety_filter=False), hits()
+    assert shielded < bare, f"collisions: {shielded} shielded, {bare} bare"
+    assert hits(safety_filter=True) == shielded
 
 
 def test_bad_actions_are_errors_that_say_what_was_expected() -> None:

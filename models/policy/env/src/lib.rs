@@ -57,9 +57,11 @@ fn with_buffers(
 /// `VecEnv(num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=True,
 /// end_on_collision=None, new_voxel=None, new_fixation_voxel=None,
 /// occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None,
-/// information_gain=None, unknown_near=None)`; `None` keeps the env's default (a collision does
-/// not end an episode, no exploration term, the embedded sim config's obstacle memory and map:
-/// on, so the occupancy grid is cut from what the camera has seen and the expert explores).
+/// information_gain=None, unknown_near=None, safety_filter=None)`; `None` keeps the env's default
+/// (a collision does not end an episode, no exploration term, the embedded sim config's obstacle
+/// memory and map: on, so the occupancy grid is cut from what the camera has seen and the expert
+/// explores; its `[policy] safety_filter`: on, every action's velocity through the runtime's
+/// braking and contact guard).
 #[pyclass(name = "VecEnv", module = "gazepilot_env._native")]
 struct PyVecEnv {
     // A pyclass must be shareable between threads; the reactive expert inside is not, so the
@@ -81,7 +83,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None, information_gain=None, unknown_near=None))]
+    #[pyo3(signature = (num_envs, seed=0, threads=1, episode_steps=150, world="random", autoreset=true, end_on_collision=None, new_voxel=None, new_fixation_voxel=None, occupancy_memory_frames=None, map=None, map_ray_stride=None, expert_heading_offset_deg=None, information_gain=None, unknown_near=None, safety_filter=None))]
     #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn new(
         num_envs: usize,
@@ -99,10 +101,14 @@ impl PyVecEnv {
         expert_heading_offset_deg: Option<f32>,
         information_gain: Option<f32>,
         unknown_near: Option<f32>,
+        safety_filter: Option<bool>,
     ) -> PyResult<Self> {
         let mut sim = SimConfig::default_config().map_err(value_error)?;
         if let Some(enabled) = map {
             sim.perception.map.enabled = enabled;
+        }
+        if let Some(shield) = safety_filter {
+            sim.policy.safety_filter = shield;
         }
         if let Some(offset) = expert_heading_offset_deg {
             // Validated with the sim config.

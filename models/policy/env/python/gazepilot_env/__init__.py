@@ -21,7 +21,9 @@ Stepping releases the GIL and writes into arrays allocated once.
   its course (default the sim config's ``[policy.reactive] max_heading_offset_deg``).
   ``information_gain`` and ``unknown_near`` weigh the predecessor's information term: the gain
   in the map's known fraction (its weight there: 100) and the unseen share of the space within
-  a metre of the vehicle (0 by default, the paper's reward).
+  a metre of the vehicle (0 by default, the paper's reward). ``safety_filter`` passes every
+  action's velocity through the runtime's braking and contact guard, as ``[policy]
+  safety_filter`` shields a learned policy in flight (default the sim config's: on).
   ``camera_limits_deg`` is the
   gimbal's (pitch, yaw) range the env flies. The returned arrays are the env's own buffers, overwritten by the next call: copy
   what you keep.
@@ -120,6 +122,7 @@ class GazepilotVectorEnv(VectorEnv):
         expert_heading_offset_deg: float | None = None,
         information_gain: float | None = None,
         unknown_near: float | None = None,
+        safety_filter: bool | None = None,
     ) -> None:
         self._settings = {
             "threads": threads,
@@ -134,6 +137,7 @@ class GazepilotVectorEnv(VectorEnv):
             "expert_heading_offset_deg": expert_heading_offset_deg,
             "information_gain": information_gain,
             "unknown_near": unknown_near,
+            "safety_filter": safety_filter,
         }
         self._native = VecEnv(num_envs, seed, **self._settings)
         self._buffers = _Buffers(self._native)
