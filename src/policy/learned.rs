@@ -391,14 +391,10 @@ impl Policy for WithFallback {
     fn act(&mut self, obs: &Observation) -> Action {
         self.stats.steps += 1;
         match self.learned.try_act(obs) {
-            Ok(mut action) if is_finite(&action) => {
-                if let Some(shield) = &self.shield {
-                    let horizontal = shield.filter_observed(action.velocity_m_s.xy(), obs);
-                    action.velocity_m_s.x = horizontal.x;
-                    action.velocity_m_s.y = horizontal.y;
-                }
-                action
-            }
+            Ok(action) if is_finite(&action) => match &self.shield {
+                Some(shield) => shield.shield(action, obs),
+                None => action,
+            },
             Ok(_) => self.fall_back(obs, "the network's action is not finite".into()),
             Err(error) => self.fall_back(obs, format!("{error:#}")),
         }

@@ -14,6 +14,7 @@
 
 use nalgebra::{Vector2, Vector3};
 
+use super::action::Action;
 use super::observation::Observation;
 use super::reactive::ReactiveConfig;
 use crate::perception::frames::vehicle_to_local_ned;
@@ -37,11 +38,14 @@ impl SafetyFilter {
         Self { config }
     }
 
-    /// `velocity` (yaw-only vehicle frame, m/s) with the approaches the rules forbid removed,
-    /// the obstacles taken from `obs` (see [`contact_points`]).
-    pub fn filter_observed(&self, velocity: Vector2<f32>, obs: &Observation) -> Vector2<f32> {
+    /// `action` with the approaches the rules forbid removed from its horizontal velocity, the
+    /// obstacles taken from `obs` (see [`contact_points`]); the rest of the action as it was.
+    pub fn shield(&self, mut action: Action, obs: &Observation) -> Action {
         let contacts = contact_points(obs, self.config.safety_radius_m);
-        self.filter(velocity, &obs.occupancy, &contacts)
+        let v = &mut action.velocity_m_s;
+        let horizontal = self.filter(v.xy(), &obs.occupancy, &contacts);
+        (v.x, v.y) = (horizontal.x, horizontal.y);
+        action
     }
 
     /// `velocity` with the approaches removed: braking toward `grid`'s obstacles, the guard

@@ -435,12 +435,10 @@ impl TrainEnv {
     /// Flies `action` for one policy period; the new observation is [`observation`](Self::observation).
     pub fn step(&mut self, action: &Action) -> Result<Transition> {
         let state = *self.episode.vehicle.state();
-        let mut action = *action;
-        if let Some(shield) = &self.shield {
-            let horizontal =
-                shield.filter_observed(action.velocity_m_s.xy(), self.builder.observation());
-            (action.velocity_m_s.x, action.velocity_m_s.y) = (horizontal.x, horizontal.y);
-        }
+        let action = match &self.shield {
+            Some(shield) => shield.shield(*action, self.builder.observation()),
+            None => *action,
+        };
         let shaped = self
             .shaper
             .shape(&action, state.yaw as f32)
