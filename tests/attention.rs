@@ -65,14 +65,8 @@ fn embedded_model_matches_the_recipe_reference() {
     let features = model
         .run_maps(|_, map| maps.extend_from_slice(map))
         .unwrap();
-    let worst = |a: &[f32], b: &[f32]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
-    };
-    let feature_err = worst(&features, &reference[..cells]);
-    let map_err = worst(&maps, &reference[cells..]);
+    let feature_err = largest_difference(&features, &reference[..cells]);
+    let map_err = largest_difference(&maps, &reference[cells..]);
     assert!(feature_err < 1e-4, "features differ by {feature_err}");
     assert!(map_err < 1e-4, "maps differ by {map_err}");
 
