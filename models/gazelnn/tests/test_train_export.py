@@ -16,23 +16,28 @@ from gazelnn.model import GazeLNN
 from gazelnn.weights import load_backbone_weights, load_onnx_weights
 
 
+def train_on(data: list[Path], run: Path, *flags: str) -> None:
+    """The recipe on the test sets into `run`, on one thread, with `flags` added."""
+    train.main(["--data", *map(str, data), "--out", str(run), "--threads", "1", *flags])
+
+
+def trained_and_pretrained(run: Path, strides: tuple[int, ...]) -> tuple[GazeLNN, GazeLNN]:
+    """The model `run` trained last, and the ImageNet-initialised one it started from."""
+    trained = GazeLNN("efficientnet-lite0", strides)
+    trained.load_state_dict(torch.load(run / "last.pt")["model"])
+    pretrained = GazeLNN("efficientnet-lite0", strides)
+    load_backbone_weights(pretrained, None)
+    return trained, pretrained
+
+
 def test_train_resume_export_and_warm_start(tiny_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
-    common = [
-        "--data",
-        str(tiny_dataset),
-        "--out",
-        str(run),
-        "--threads",
-        "1",
-        "--cache",
-        str(tmp_path / "cache"),
-    ]
-    train.main([*common, "--epochs", "1", "--saliency-epochs", "1"])
+    cache = ["--cache", str(tmp_path / "cache")]
+    train_on([tiny_dataset], run, *cache, "--epochs", "1", "--saliency-epochs", "1")
     history = json.loads((run / "history.json").read_text())
     assert [h["epoch"] for h in history] == [1]
     assert len(list((tmp_path / "cache").glob("trunk-*.pt"))) == 1
-    train.main([*common, "--epochs", "2", "--resume"])
+    train_on([tiny_dataset], run, *cache, "--epochs", "2", "--resume")
     history = json.loads((run / "history.json").read_text())
     assert [h["epoch"] for h in history] == [1, 2]
 
@@ -104,26 +109,10 @@ def test_phase_one_trains_the_readout_and_step_on_a_frozen_trunk(
     tiny_dataset: Path, tmp_path: Path
 ) -> None:
     run = tmp_path / "frozen"
-    train.main(
-        [
-            "--data",
-            str(tiny_dataset),
-            "--out",
-            str(run),
-            "--threads",
-            "1",
-            "--epochs",
-            "1",
-            "--strides",
-            "8",
-            "--cache",
-            str(tmp_path / "cache"),
-        ]
+    train_on(
+        [tiny_dataset], run, "--epochs", "1", "--strides", "8", "--cache", str(tmp_path / "cache")
     )
-    trained = GazeLNN("efficientnet-lite0", (8,))
-    trained.load_state_dict(torch.load(run / "last.pt")["model"])
-    pretrained = GazeLNN("efficientnet-lite0", (8,))
-    load_backbone_weights(pretrained, None)
+    trained, pretrained = trained_and_pretrained(run, (8,))
     trunk_after, head_after = trunk_and_head(trained)
     trunk_before, head_before = trunk_and_head(pretrained)
     assert all(torch.equal(trunk_after[k], v) for k, v in trunk_before.items())
@@ -134,28 +123,12 @@ def test_phase_one_trains_the_readout_and_step_on_a_frozen_trunk(
 
 def test_phase_two_tunes_only_the_last_blocks(tiny_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "tuned"
-    train.main(
-        [
-            "--data",
-            str(tiny_dataset),
-            "--out",
-            str(run),
-            "--threads",
-            "1",
-            "--epochs",
-            "1",
-            "--strides",
-            "8",
-            "--finetune-blocks",
-            "1",
-            "--backbone-lr-scale",
-            "1",
-        ]
+    train_on(
+        [tiny_dataset],
+        run,
+        *("--epochs", "1", "--strides", "8", "--finetune-blocks", "1", "--backbone-lr-scale", "1"),
     )
-    trained = GazeLNN("efficientnet-lite0", (8,))
-    trained.load_state_dict(torch.load(run / "last.pt")["model"])
-    pretrained = GazeLNN("efficientnet-lite0", (8,))
-    load_backbone_weights(pretrained, None)
+    trained, pretrained = trained_and_pretrained(run, (8,))
     after, before = trunk_and_head(trained)[0], trunk_and_head(pretrained)[0]
     changed = {
         k.split(".")[4]
@@ -186,22 +159,10 @@ def test_two_sets_train_together_and_select_on_their_human_ratios(
     )
     fake.chmod(0o755)
     run = tmp_path / "run"
-    train.main(
-        [
-            "--data",
-            str(tiny_dataset),
-            str(tiny_scenes),
-            "--out",
-            str(run),
-            "--threads",
-            "1",
-            "--cache",
-            str(tmp_path / "cache"),
-            "--epochs",
-            "1",
-            "--gazepilot",
-            str(fake),
-        ]
+    train_on(
+        [tiny_dataset, tiny_scenes],
+        run,
+        *("--cache", str(tmp_path / "cache"), "--epochs", "1", "--gazepilot", str(fake)),
     )
     (row,) = json.loads((run / "history.json").read_text())
     assert row[f"val_scanmatch_{tiny_dataset.name}"] == 0.40
