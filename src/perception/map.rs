@@ -362,23 +362,46 @@ impl VoxelMap {
     }
 
     fn update(&mut self, k: [i32; 3], hit: bool) {
-        if let Some(slot) = self.slot(k) {
-            let before = self.evidence[slot];
-            let base = if before == 0 { EVEN } else { before };
-            let after = match hit {
-                true => base.saturating_add(HIT),
-                false => base.saturating_sub(MISS).max(1),
-            };
-            self.evidence[slot] = after;
-            if before == 0 || (before > EVEN) != (after > EVEN) {
-                let nz = self.dims[2] as usize;
-                let (column, z) = (slot / nz, slot % nz);
-                let (word, bit) = (column * self.column_words + z / 64, 1 << (z % 64));
-                self.known_bits[word] |= bit;
-                if (before > EVEN) != (after > EVEN) {
-                    self.occupied_bits[word] ^= bit;
-                }
+        if let Some(column) = self.column(k[0], k[1]) {
+            if let Some(z) = self.ring(2, k[2]) {
+                self.update_slot(column, z, hit);
             }
+        }
+    }
+
+    /// [`VoxelMap::update`] of the voxel at ring height `z` of column slot `column`.
+    #[inline]
+    fn update_slot(&mut self, column: usize, z: usize, hit: bool) {
+        let slot = column * self.dims[2] as usize + z;
+        let before = self.evidence[slot];
+        // Most of a frame's misses fall on voxels already as free as can be (every ray
+        // crosses the space next to the camera): nothing to write.
+        if before == 1 && !hit {
+            return;
+        }
+        let base = if before == 0 { EVEN } else { before };
+        let after = match hit {
+            true => base.saturating_add(HIT),
+            false => base.saturating_sub(MISS).max(1),
+        };
+        self.evidence[slot] = after;
+        if before == 0 || (before > EVEN) != (after > EVEN) {
+            let (word, bit) = (column * self.column_words + z / 64, 1 << (z % 64));
+            self.known_bits[word] |= bit;
+            if (before > EVEN) != (after > EVEN) {
+                self.occupied_bits[word] ^= bit;
+            }
+        }
+    }
+
+    /// Where world voxel `k` lies in the window and in the ring, for a walk to step from.
+    fn cursor(&self, k: [i32; 3]) -> RingCursor {
+        let offset: [i32; 3] = std::array::from_fn(|a| k[a].wrapping_sub(self.origin[a]));
+        RingCursor {
+            offset,
+            ring: std::array::from_fn(|a| {
+                (offset[a].wrapping_add(self.ring_origin[a])).rem_euclid(self.dims[a])
+            }),
         }
     }
 
@@ -406,6 +429,16 @@ impl VoxelMap {
         depth: &DepthFrame,
         camera_to_world: &Isometry3<f32>,
     ) -> Result<(), PerceptionError> {
+        self.integrate_with(depth, camera_to_world, Self::cast)
+    }
+
+    /// [`VoxelMap::integrate`] with `cast` walking each ray.
+    fn integrate_with(
+        &mut self,
+        depth: &DepthFrame,
+        camera_to_world: &Isometry3<f32>,
+        mut cast: impl FnMut(&mut Self, &Vector3<f32>, &Vector3<f32>, bool),
+    ) -> Result<(), PerceptionError> {
         if (depth.width(), depth.height()) != (self.rays.width(), self.rays.height()) {
             return Err(PerceptionError::FrameSize {
                 what: "depth frame for the map",
@@ -432,7 +465,7 @@ impl VoxelMap {
             };
             // The ray table's rays have z = 1, so depth z reaches `ray * z`.
             let end = origin + rotation * (ray * length);
-            self.cast(&origin, &end, hit);
+            cast(self, &origin, &end, hit);
         }
         Ok(())
     }
@@ -441,21 +474,56 @@ impl VoxelMap {
     /// Free space stops one voxel edge short of a return: a ray meeting a wall at a slant
     /// crosses the wall's neighbouring voxels just before its end, and would erase them.
     fn cast(&mut self, from: &Vector3<f32>, to: &Vector3<f32>, hit: bool) {
-        let r = self.config.resolution_m;
         let end = self.index_of(to);
-        let length = (to - from).norm();
-        let free_to = match hit {
+        let walk = VoxelWalk::new(from, &self.free_to(from, to, hit), self.config.resolution_m);
+        let cursor = self.cursor(walk.current);
+        self.miss_along(walk, cursor, end);
+        self.update(end, hit);
+    }
+
+    /// Where a ray's free space ends: one voxel edge short of a return, at its end without one.
+    fn free_to(&self, from: &Vector3<f32>, to: &Vector3<f32>, hit: bool) -> Vector3<f32> {
+        let (r, length) = (self.config.resolution_m, (to - from).norm());
+        match hit {
             true if length > r => from + (to - from) * (1.0 - r / length),
             true => *from,
             false => *to,
+        }
+    }
+
+    /// A miss in every voxel of `walk` that the window holds, up to `end`. The walk keeps its
+    /// place in the ring as it steps, one axis at a time, in scalars the loop keeps in
+    /// registers: a frame is mostly this loop, and looking each voxel up anew (three bounds
+    /// checks and a wrap per axis) cost a fifth more; indexing arrays by the axis stepped, a
+    /// fifth again.
+    fn miss_along(&mut self, walk: VoxelWalk, cursor: RingCursor, end: [i32; 3]) {
+        let [nx, ny, nz] = self.dims;
+        let (mut x, mut y, mut z) = (walk.current[0], walk.current[1], walk.current[2]);
+        let [sx, sy, sz] = walk.step;
+        let [mut tx, mut ty, mut tz] = walk.next;
+        let [dx, dy, dz] = walk.delta;
+        let [mut ox, mut oy, mut oz] = cursor.offset;
+        let [mut rx, mut ry, mut rz] = cursor.ring;
+        let wrap = |ring: i32, dim: i32| match ring {
+            r if r < 0 => dim - 1,
+            r if r >= dim => 0,
+            r => r,
         };
-        for k in VoxelWalk::new(from, &free_to, r) {
-            if k == end {
+        for _ in 0..walk.left {
+            if [x, y, z] == end {
                 break;
             }
-            self.update(k, false);
+            if (ox as u32) < nx as u32 && (oy as u32) < ny as u32 && (oz as u32) < nz as u32 {
+                self.update_slot((rx * ny + ry) as usize, rz as usize, false);
+            }
+            if tx < ty && tx < tz {
+                (x, ox, rx, tx) = (x + sx, ox.wrapping_add(sx), wrap(rx + sx, nx), tx + dx);
+            } else if ty <= tx && ty < tz {
+                (y, oy, ry, ty) = (y + sy, oy.wrapping_add(sy), wrap(ry + sy, ny), ty + dy);
+            } else {
+                (z, oz, rz, tz) = (z + sz, oz.wrapping_add(sz), wrap(rz + sz, nz), tz + dz);
+            }
         }
-        self.update(end, hit);
     }
 
     /// The fraction of the voxels on the segment `from -> to` (NED metres) that are unknown,
@@ -748,6 +816,13 @@ struct ColumnInGrid<'a> {
     right_m: f32,
 }
 
+/// A walk's start as the window sees it: its offset from the window's lowest corner (inside
+/// when every axis is within the window's size) and its ring coordinates.
+struct RingCursor {
+    offset: [i32; 3],
+    ring: [i32; 3],
+}
+
 /// The voxels a segment passes through, in order (Amanatides & Woo's traversal).
 struct VoxelWalk {
     current: [i32; 3],
@@ -800,6 +875,14 @@ impl Iterator for VoxelWalk {
     type Item = [i32; 3];
 
     fn next(&mut self) -> Option<[i32; 3]> {
+        self.advance().map(|(here, _)| here)
+    }
+}
+
+impl VoxelWalk {
+    /// The voxel the walk is at, and the axis along which it steps to the next.
+    #[inline]
+    fn advance(&mut self) -> Option<([i32; 3], usize)> {
         if self.left == 0 {
             return None;
         }
@@ -816,7 +899,7 @@ impl Iterator for VoxelWalk {
         };
         self.current[axis] += self.step[axis];
         self.next[axis] += self.delta[axis];
-        Some(here)
+        Some((here, axis))
     }
 }
 
@@ -1104,7 +1187,54 @@ mod tests {
         ));
     }
 
+    /// The cast as first written, each voxel looked up on its own (the reference the walk
+    /// that keeps its place in the ring must agree with).
+    fn cast_voxel_by_voxel(map: &mut VoxelMap, from: &Vector3<f32>, to: &Vector3<f32>, hit: bool) {
+        let end = map.index_of(to);
+        let free_to = map.free_to(from, to, hit);
+        for k in VoxelWalk::new(from, &free_to, map.config.resolution_m) {
+            if k == end {
+                break;
+            }
+            map.update(k, false);
+        }
+        map.update(end, hit);
+    }
+
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        #[test]
+        fn the_ring_walk_leaves_the_map_a_voxel_by_voxel_walk_leaves(
+            frames in prop::collection::vec(
+                (
+                    prop::array::uniform3(-9.0f32..9.0),
+                    prop::array::uniform3(-3.2f32..3.2),
+                    prop::collection::vec((0.3f32..9.0, prop::bool::weighted(0.8)), 96 * 54),
+                ),
+                1..4,
+            ),
+            no_return_free_m in prop::sample::select(vec![0.0f32, 2.5]),
+        ) {
+            // Small windows, so that rays leave them and poses scroll them on every axis.
+            let config = MapConfig { extent_m: [6.0, 5.0, 3.0], no_return_free_m, ..MapConfig::default() };
+            let mut fast = VoxelMap::new(config, &CAMERA).unwrap();
+            let mut reference = fast.clone();
+            for (at, angles, cells) in frames {
+                let mut frame = DepthFrame::new(96, 54, 0.3, 9.0);
+                for (i, (metres, hit)) in cells.into_iter().enumerate() {
+                    frame.metres[i] = metres;
+                    frame.hit[i] = hit;
+                }
+                let pose = Isometry3::from_parts(
+                    Translation3::from(Vector3::from(at)),
+                    UnitQuaternion::from_euler_angles(angles[0], angles[1], angles[2]),
+                );
+                fast.integrate(&frame, &pose).unwrap();
+                reference.integrate_with(&frame, &pose, cast_voxel_by_voxel).unwrap();
+                prop_assert!(fast == reference, "the maps differ after a frame from {:?}", at);
+            }
+        }
+
         #[test]
         fn a_walk_steps_face_to_face_from_the_start_voxel_to_the_end_voxel(
             a in prop::array::uniform3(-5.0f32..5.0),
