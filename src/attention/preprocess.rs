@@ -1,130 +1,64 @@
-//! Frame preprocessing: resize to the network's input with the same antialiased triangle
-//! (bilinear) filter the recipe trains with (PIL's `Image.BILINEAR`), ImageNet-normalise, and
-//! write planar CHW floats straight into the input tensor. Filter tables and the intermediate
-//! buffer are kept and rebuilt only when the frame size changes, so a camera stream allocates
-//! nothing per frame.
+//! Frame preprocessing: resize to the network's input with the antialiased triangle (bilinear)
+//! convolution the recipe trains with (Pillow's `Image.resize(size, Image.BILINEAR)`, to 8-bit
+//! pixels as Pillow does), ImageNet-normalise, and write planar CHW floats straight into the
+//! input tensor. The resize is fast_image_resize's (SIMD on x86-64 and aarch64, after Pillow's
+//! algorithm); its buffers and the output image are kept, so a camera stream allocates nothing
+//! per frame once its size is known.
 
-/// Taps of a separable 1-D resampling filter: output `i` reads `len[i]` inputs from `start[i]`.
-#[derive(Debug, Default)]
-struct Taps {
-    start: Vec<usize>,
-    len: Vec<usize>,
-    /// `stride` weights per output, normalised to sum 1.
-    weights: Vec<f32>,
-    stride: usize,
-}
-
-impl Taps {
-    fn new(input: usize, output: usize) -> Self {
-        let scale = input as f64 / output as f64;
-        let filter_scale = scale.max(1.0);
-        let support = filter_scale; // the triangle filter's support is 1 input pixel, widened
-        let stride = (support * 2.0).ceil() as usize + 2;
-        let mut taps = Taps {
-            start: Vec::with_capacity(output),
-            len: Vec::with_capacity(output),
-            weights: vec![0.0; output * stride],
-            stride,
-        };
-        for i in 0..output {
-            let centre = (i as f64 + 0.5) * scale;
-            let lo = ((centre - support + 0.5).floor().max(0.0)) as usize;
-            let hi = ((centre + support + 0.5).floor() as usize).min(input);
-            let row = &mut taps.weights[i * stride..(i + 1) * stride];
-            let mut total = 0.0;
-            for (k, j) in (lo..hi).take(stride).enumerate() {
-                let x = (j as f64 - centre + 0.5) / filter_scale;
-                let w = (1.0 - x.abs()).max(0.0);
-                row[k] = w as f32;
-                total += w;
-            }
-            let len = (hi - lo).min(stride);
-            if total > 0.0 {
-                row[..len].iter_mut().for_each(|w| *w /= total as f32);
-            } else {
-                row[0] = 1.0; // a degenerate 1-px source: copy it
-            }
-            taps.start.push(lo.min(input - 1));
-            taps.len.push(len.max(1));
-        }
-        taps
-    }
-
-    fn weights(&self, i: usize) -> &[f32] {
-        &self.weights[i * self.stride..i * self.stride + self.len[i]]
-    }
-}
+use fast_image_resize::images::{Image, ImageRef};
+use fast_image_resize::{FilterType, PixelType, ResizeAlg, ResizeOptions, Resizer};
 
 /// Resizes interleaved RGB8 frames to the network input and normalises them.
-#[derive(Debug)]
 pub struct Resampler {
-    out_w: usize,
-    out_h: usize,
     /// Per-channel `1 / (255 * std)` and `mean / std`, so normalising is one multiply-subtract.
     scale: [f32; 3],
     offset: [f32; 3],
-    source: (usize, usize),
-    horizontal: Taps,
-    vertical: Taps,
-    /// Horizontal pass result: source rows x output columns x 3.
-    rows: Vec<f32>,
+    resizer: Resizer,
+    options: ResizeOptions,
+    /// The resized frame, interleaved RGB8 at the network's input size.
+    resized: Image<'static>,
+}
+
+impl std::fmt::Debug for Resampler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Resampler")
+            .field("out", &(self.resized.width(), self.resized.height()))
+            .field("scale", &self.scale)
+            .field("offset", &self.offset)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Resampler {
     pub fn new(out_w: usize, out_h: usize, mean: [f32; 3], std: [f32; 3]) -> Self {
         Self {
-            out_w,
-            out_h,
             scale: std.map(|s| 1.0 / (255.0 * s)),
             offset: [mean[0] / std[0], mean[1] / std[1], mean[2] / std[2]],
-            source: (0, 0),
-            horizontal: Taps::default(),
-            vertical: Taps::default(),
-            rows: Vec::new(),
+            resizer: Resizer::new(),
+            options: ResizeOptions::new().resize_alg(ResizeAlg::Convolution(FilterType::Bilinear)),
+            resized: Image::new(out_w as u32, out_h as u32, PixelType::U8x3),
         }
     }
 
-    /// `rgb`: interleaved RGB8, `width` x `height`; `out`: planar [3, out_h, out_w].
+    /// `rgb`: interleaved RGB8, `width` x `height` (neither 0); `out`: planar [3, out_h, out_w].
     pub fn resample_into(&mut self, rgb: &[u8], width: usize, height: usize, out: &mut [f32]) {
+        assert!(width > 0 && height > 0, "an empty frame ({width}x{height})");
         assert_eq!(rgb.len(), width * height * 3, "RGB8 buffer size");
-        assert_eq!(out.len(), 3 * self.out_w * self.out_h, "output tensor size");
-        if self.source != (width, height) {
-            self.horizontal = Taps::new(width, self.out_w);
-            self.vertical = Taps::new(height, self.out_h);
-            self.rows = vec![0.0; height * self.out_w * 3];
-            self.source = (width, height);
-        }
-        for y in 0..height {
-            let src = &rgb[y * width * 3..(y + 1) * width * 3];
-            let dst = &mut self.rows[y * self.out_w * 3..(y + 1) * self.out_w * 3];
-            for x in 0..self.out_w {
-                let start = self.horizontal.start[x];
-                let mut acc = [0.0f32; 3];
-                for (k, w) in self.horizontal.weights(x).iter().enumerate() {
-                    let p = &src[(start + k) * 3..(start + k) * 3 + 3];
-                    acc[0] += w * p[0] as f32;
-                    acc[1] += w * p[1] as f32;
-                    acc[2] += w * p[2] as f32;
-                }
-                dst[x * 3..x * 3 + 3].copy_from_slice(&acc);
-            }
-        }
-        let plane = self.out_w * self.out_h;
-        for y in 0..self.out_h {
-            let start = self.vertical.start[y];
-            let weights = self.vertical.weights(y);
-            for x in 0..self.out_w {
-                let mut acc = [0.0f32; 3];
-                for (k, w) in weights.iter().enumerate() {
-                    let p = &self.rows[((start + k) * self.out_w + x) * 3..][..3];
-                    acc[0] += w * p[0];
-                    acc[1] += w * p[1];
-                    acc[2] += w * p[2];
-                }
-                for c in 0..3 {
-                    out[c * plane + y * self.out_w + x] = acc[c] * self.scale[c] - self.offset[c];
-                }
-            }
+        let plane = (self.resized.width() * self.resized.height()) as usize;
+        assert_eq!(out.len(), 3 * plane, "output tensor size");
+        let source = ImageRef::new(width as u32, height as u32, rgb, PixelType::U8x3)
+            .expect("the buffer size is checked above");
+        self.resizer
+            .resize(&source, &mut self.resized, &self.options)
+            .expect("both images are non-empty RGB8");
+        let (red, rest) = out.split_at_mut(plane);
+        let (green, blue) = rest.split_at_mut(plane);
+        let [sr, sg, sb] = self.scale;
+        let [or, og, ob] = self.offset;
+        for (i, pixel) in self.resized.buffer().chunks_exact(3).enumerate() {
+            red[i] = pixel[0] as f32 * sr - or;
+            green[i] = pixel[1] as f32 * sg - og;
+            blue[i] = pixel[2] as f32 * sb - ob;
         }
     }
 }
@@ -181,5 +115,43 @@ mod tests {
         let rgb = vec![9u8; 3]; // a 1x1 frame
         r.resample_into(&rgb, 1, 1, &mut out);
         assert!(out.iter().all(|v| (v - 9.0).abs() < 1e-3));
+    }
+
+    /// The frame tests/fixtures/pil-resize/make.py resizes with Pillow.
+    fn pil_source() -> (Vec<u8>, usize, usize) {
+        let (w, h) = (61, 37);
+        let rgb = (0..w * h * 3).map(|i| ((i * 7919) % 251) as u8).collect();
+        (rgb, w, h)
+    }
+
+    #[test]
+    fn frames_resize_as_pillow_resizes_them_for_training() {
+        let (rgb, w, h) = pil_source();
+        for (ow, oh, pil) in [
+            (
+                19,
+                13,
+                &include_bytes!("../../tests/fixtures/pil-resize/19x13.rgb")[..],
+            ),
+            (
+                8,
+                5,
+                &include_bytes!("../../tests/fixtures/pil-resize/8x5.rgb")[..],
+            ),
+            (
+                90,
+                50,
+                &include_bytes!("../../tests/fixtures/pil-resize/90x50.rgb")[..],
+            ),
+        ] {
+            let mut r = Resampler::new(ow, oh, [0.0; 3], [1.0 / 255.0; 3]);
+            let mut out = vec![0.0; 3 * ow * oh];
+            r.resample_into(&rgb, w, h, &mut out);
+            let plane = ow * oh;
+            let worst = (0..plane * 3)
+                .map(|i| (out[(i % 3) * plane + i / 3] - pil[i] as f32).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst <= 1.0, "{ow}x{oh}: {worst} levels from Pillow's");
+        }
     }
 }
