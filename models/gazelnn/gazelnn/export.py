@@ -92,7 +92,11 @@ def export_graphs(model: GazeLNN, out: Path, meta: dict) -> None:
     step_inputs = (feats, frame, centre_map(1), torch.zeros(1, HIDDEN), torch.ones(1, 1))
     # PRESERVE keeps BatchNorm as its own op, so initialisers keep the PyTorch names that
     # warm starts match on; gazelnn.fold then folds it into its convolution under those names.
-    common = dict(opset_version=OPSET, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE)
+    common = {
+        "opset_version": OPSET,
+        "dynamo": False,
+        "training": torch.onnx.TrainingMode.PRESERVE,
+    }
     # No constant folding in torch: it would fold the coordinates' product into one vector and
     # drop w_coords, which warm starts need. gazelnn.fold folds everything but parameters.
     torch.onnx.export(

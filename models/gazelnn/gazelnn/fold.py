@@ -177,9 +177,12 @@ def fold_pads(graph: onnx.GraphProto) -> int:
             continue
         if len(pad.input) < 2 or pad.input[1] not in tensors or uses[pad.output[0]] != 1:
             continue
-        if len(pad.input) > 2 and pad.input[2]:
-            if pad.input[2] not in tensors or numpy_helper.to_array(tensors[pad.input[2]]).any():
-                continue
+        if (
+            len(pad.input) > 2
+            and pad.input[2]
+            and (pad.input[2] not in tensors or numpy_helper.to_array(tensors[pad.input[2]]).any())
+        ):
+            continue
         if len(pad.input) > 3 and pad.input[3]:
             continue  # explicit axes: not produced by torch's export
         conv = readers.get(pad.output[0], [None])[0]

@@ -8,10 +8,9 @@ from pathlib import Path
 import numpy as np
 import onnx
 import onnxruntime as ort
-from onnx import TensorProto, helper, numpy_helper
-
 import pytest
 import torch
+from onnx import TensorProto, helper, numpy_helper
 
 from gazelnn.fold import fold_model
 
