@@ -50,6 +50,9 @@ def main() -> None:
     parser.add_argument("--envs", type=int, help="environments per process")
     parser.add_argument("--epochs", type=int, help="PPO epochs per update")
     parser.add_argument("--minibatches", type=int, help="minibatches per epoch")
+    parser.add_argument(
+        "--shared-trunk", action="store_true", help="one trunk for actor and critic"
+    )
     parser.add_argument("--no-map", action="store_true", help="the env without the map")
     parser.add_argument("--map-ray-stride", type=int, help="every n-th depth cell into the map")
     args = parser.parse_args()
@@ -60,6 +63,8 @@ def main() -> None:
     for key in ("envs", "epochs", "minibatches"):
         if getattr(args, key) is not None:
             table[key] = getattr(args, key)
+    if args.shared_trunk:
+        table["shared_trunk"] = True
     settings = ppo.PpoConfig(**table)
     batch = settings.envs * settings.rollout * RANK.world
     if args.steps < batch:
@@ -87,7 +92,8 @@ def main() -> None:
         print(
             f"{steps} env steps in {wall:.1f} s: {steps / wall:.0f} steps/s "
             f"({RANK.world} process(es), {args.threads} thread(s) each, {settings.envs} envs, "
-            f"{settings.epochs} epochs x {settings.minibatches} minibatches, env {env_settings}); "
+            f"{settings.epochs} epochs x {settings.minibatches} minibatches, "
+            f"shared trunk {settings.shared_trunk}, env {env_settings}); "
             f"env {env_s[0]:.1f} s ({env_s[0] / wall:.0%}), updates {update_s[0]:.1f} s "
             f"({update_s[0] / wall:.0%}), the rest (acting, recording) "
             f"{wall - env_s[0] - update_s[0]:.1f} s"

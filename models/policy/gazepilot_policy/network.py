@@ -211,14 +211,16 @@ class ActiveCameraNet(nn.Module):
         observations = {"heatmap": heatmap, "depth": depth, "occupancy": occupancy, "state": state}
         return self.step(observations, hidden)
 
+    def features_of(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``features`` of observations with ``depth`` or its ``depth_code``."""
+        o = observations
+        return self.features(o["heatmap"], self.depth_code(o), o["occupancy"], o["state"])
+
     def step(
         self, observations: dict[str, torch.Tensor], hidden: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One step of a batch of observations with ``depth`` or its ``depth_code``."""
-        o = observations
-        hidden = self.gru(
-            self.features(o["heatmap"], self.depth_code(o), o["occupancy"], o["state"]), hidden
-        )
+        hidden = self.gru(self.features_of(observations), hidden)
         return self.output(hidden), hidden
 
     def unroll(
@@ -231,18 +233,26 @@ class ActiveCameraNet(nn.Module):
         (B, gru) before the first step, starts (B, L) true where an episode begins (the hidden
         state is zeroed there). Returns the outputs (B, L, out) and the hidden state after the
         last step."""
+        hiddens, hidden = self.unroll_hidden(observations, hidden, starts)
+        return self.output(hiddens), hidden
+
+    def unroll_hidden(
+        self,
+        observations: dict[str, torch.Tensor],
+        hidden: torch.Tensor,
+        starts: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``unroll`` up to the GRU: its output at every step (B, L, gru) and after the last."""
         b, length = starts.shape
         flat = {k: v.reshape(b * length, *v.shape[2:]) for k, v in observations.items()}
         # The encoders and the MLP see every step at once; only the GRU runs step by step.
-        x = self.features(flat["heatmap"], self.depth_code(flat), flat["occupancy"], flat["state"])
-        x = x.view(b, length, -1)
+        x = self.features_of(flat).view(b, length, -1)
         outputs = []
         for t in range(length):
             hidden = torch.where(starts[:, t : t + 1], torch.zeros_like(hidden), hidden)
             hidden = self.gru(x[:, t], hidden)
             outputs.append(hidden)
-        hiddens = torch.stack(outputs, dim=1)
-        return self.output(hiddens), hidden
+        return torch.stack(outputs, dim=1), hidden
 
 
 def channels_last(*nets: nn.Module) -> None:

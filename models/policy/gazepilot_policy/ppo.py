@@ -53,6 +53,10 @@ class PpoConfig:
     clip: float = 0.2
     entropy: float = 0.0
     initial_log_std: float = -1.6
+    # One trunk (encoders, MLP, GRU) for the actor and the critic, the critic a value head on the
+    # actor's GRU (the predecessor's shared actor-critic): a minibatch runs the trunk once
+    # instead of twice. The value head starts from the warm-started critic's.
+    shared_trunk: bool = False
 
 
 class _Recurrent:
@@ -86,11 +90,16 @@ class _Recurrent:
             offset += g.numel()
 
     def run(self, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        hiddens, h = self.trunk(inputs)
+        return self.net.output(hiddens), h
+
+    def trunk(self, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The GRU's output at every step (batch, gru) and its state after the last."""
         obs = unflatten_tensorized_space(self.observation_space, inputs["observations"])
         hidden = inputs["rnn"][0]
         if not self.training:
-            out, h = self.net.step(obs, hidden[0])
-            return out, h.unsqueeze(0)
+            h = self.net.gru(self.net.features_of(obs), hidden[0])
+            return h, h.unsqueeze(0)
         length = self.sequence_length
         seq = {k: v.reshape(-1, length, *v.shape[1:]) for k, v in obs.items()}
         # The stored state before each step; the sequence starts from its first.
@@ -98,8 +107,8 @@ class _Recurrent:
         ended = inputs["terminated"].reshape(-1, length) | inputs["truncated"].reshape(-1, length)
         starts = torch.zeros_like(ended)
         starts[:, 1:] = ended[:, :-1]
-        out, h = self.net.unroll(seq, h0, starts)
-        return out.reshape(-1, out.shape[-1]), h.unsqueeze(0)
+        hiddens, h = self.net.unroll_hidden(seq, h0, starts)
+        return hiddens.reshape(-1, hiddens.shape[-1]), h.unsqueeze(0)
 
 
 class Actor(_Recurrent, GaussianMixin, Model):
@@ -127,6 +136,44 @@ class Critic(_Recurrent, DeterministicMixin, Model):
     def compute(self, inputs, role=""):
         out, h = self.run(inputs)
         return out, {"rnn": [h]}
+
+
+class SharedActorCritic(_Recurrent, GaussianMixin, DeterministicMixin, Model):
+    """The actor's network with a value head on its GRU: skrl's shared model (``policy`` and
+    ``value`` the same object). skrl asks for the action and then for the value of the same
+    observations, in the rollout and in every minibatch; the trunk's output of the first is kept
+    for the second, so the trunk runs, and is backpropagated, once."""
+
+    def __init__(
+        self, net, value_head, observation_space, action_space, num_envs, sequence_length, log_std
+    ):
+        Model.__init__(
+            self, observation_space=observation_space, action_space=action_space, device="cpu"
+        )
+        GaussianMixin.__init__(self, clip_actions=True, clip_log_std=True, role="policy")
+        DeterministicMixin.__init__(self, clip_actions=False, role="value")
+        self.net, self.num_envs, self.sequence_length = net, num_envs, sequence_length
+        self.value_head = value_head
+        self.log_std = torch.nn.Parameter(torch.full((net.out_dim,), log_std))
+        self._kept: tuple[Any, Any, torch.Tensor, torch.Tensor] | None = None
+
+    def act(self, inputs, *, role=""):
+        if role == "policy":
+            return GaussianMixin.act(self, inputs, role=role)
+        return DeterministicMixin.act(self, inputs, role=role)
+
+    def compute(self, inputs, role=""):
+        kept = self._kept
+        self._kept = None
+        if role == "value" and kept is not None:
+            observations, rnn, hiddens, h = kept
+            if observations is inputs["observations"] and rnn is inputs["rnn"][0]:
+                return self.value_head(hiddens), {"rnn": [h]}
+        hiddens, h = self.trunk(inputs)
+        if role == "value":
+            return self.value_head(hiddens), {"rnn": [h]}
+        self._kept = (inputs["observations"], inputs["rnn"][0], hiddens, h)
+        return self.net.output(hiddens), {"log_std": self.log_std, "rnn": [h]}
 
 
 # Episode figures are means over the last this many episodes: the envs start together, so the
@@ -202,10 +249,26 @@ def make_agent(
     )
     env = wrap_env(DepthCodes(native, actor_net), wrapper="gymnasium")
     obs_space, act_space = env.observation_space, env.action_space
-    actor = Actor(
-        actor_net, obs_space, act_space, config.envs, config.sequence_length, config.initial_log_std
-    )
-    critic = Critic(critic_net, obs_space, act_space, config.envs, config.sequence_length)
+    if config.shared_trunk:
+        actor = critic = SharedActorCritic(
+            actor_net,
+            critic_net.head,
+            obs_space,
+            act_space,
+            config.envs,
+            config.sequence_length,
+            config.initial_log_std,
+        )
+    else:
+        actor = Actor(
+            actor_net,
+            obs_space,
+            act_space,
+            config.envs,
+            config.sequence_length,
+            config.initial_log_std,
+        )
+        critic = Critic(critic_net, obs_space, act_space, config.envs, config.sequence_length)
     cfg = PPO_CFG(
         rollouts=config.rollout,
         learning_epochs=config.epochs,

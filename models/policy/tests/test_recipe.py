@@ -12,8 +12,8 @@ import torch
 from gazepilot_env import GazepilotVectorEnv
 
 from gazepilot_policy import bc, dagger, expert, ppo
-from gazepilot_policy.errors import errors
 from gazepilot_policy.envsettings import EnvSettings
+from gazepilot_policy.errors import errors
 from gazepilot_policy.export import INPUTS, export
 from gazepilot_policy.network import DepthEncoder, NetworkConfig, build
 
@@ -140,6 +140,44 @@ def test_ppo_runs_updates_and_changes_the_actor() -> None:
     assert all(np.isfinite(curves.policy_loss)) and all(np.isfinite(curves.value_loss))
     after = list(actor.mlp.parameters())
     assert any(not torch.equal(a, b) for a, b in zip(before, after))
+
+
+def test_a_shared_trunk_runs_once_for_the_action_and_the_value_and_both_heads_learn() -> None:
+    actor, critic = nets()
+    config = ppo.PpoConfig(
+        envs=2, threads=1, rollout=4, sequence_length=4, minibatches=2, shared_trunk=True
+    )
+    agent, env = ppo.make_agent(actor, critic, config, seed=7, settings=EnvSettings(map=False))
+    assert agent.policy is agent.value
+    calls = [0]
+    actor.gru.register_forward_hook(lambda *_: calls.__setitem__(0, calls[0] + 1))
+    # One step of the rollout: the action, then the value of the same observations.
+    observations, _ = env.reset()
+    hidden = [torch.zeros(1, 2, actor.config.gru)]
+    with torch.no_grad():
+        actions, _ = agent.policy.act({"observations": observations, "rnn": hidden}, role="policy")
+        value, _ = agent.value.act({"observations": observations, "rnn": hidden}, role="value")
+    assert calls[0] == 1, "the value reused the action's trunk"
+    assert actions.shape == (2, 6) and value.shape == (2, 1)
+    # The value is the value head on the actor's own GRU state.
+    obs = {
+        k: torch.as_tensor(v)
+        for k, v in ppo.unflatten_tensorized_space(env.observation_space, observations).items()
+    }
+    with torch.no_grad():
+        h = actor.gru(actor.features_of(obs), hidden[0][0])
+        assert torch.allclose(value, critic.head(h), atol=1e-6)
+        # Other observations are not answered from what was kept.
+        calls[0] = 0
+        agent.value.act({"observations": observations.clone(), "rnn": hidden}, role="value")
+    assert calls[0] == 1
+    before = [p.detach().clone() for p in (*actor.mlp.parameters(), *critic.head.parameters())]
+    curves = ppo.train(agent, env, config, minutes=5.0, max_steps=16, curves=ppo.Curves())
+    assert curves.steps == [8, 16]
+    assert all(np.isfinite(curves.policy_loss)) and all(np.isfinite(curves.value_loss))
+    after = [*actor.mlp.parameters(), *critic.head.parameters()]
+    assert not any(torch.equal(a, b) for a, b in zip(before[-2:], after[-2:])), "value head"
+    assert any(not torch.equal(a, b) for a, b in zip(before[:-2], after[:-2])), "trunk"
 
 
 def test_depth_codes_stand_for_the_depth_images_the_networks_would_encode() -> None:
