@@ -362,17 +362,14 @@ impl VoxelMap {
     }
 
     fn update(&mut self, k: [i32; 3], hit: bool) {
-        if let Some(column) = self.column(k[0], k[1]) {
-            if let Some(z) = self.ring(2, k[2]) {
-                self.update_slot(column, z, hit);
-            }
+        if let Some(slot) = self.slot(k) {
+            self.update_slot(slot, hit);
         }
     }
 
-    /// [`VoxelMap::update`] of the voxel at ring height `z` of column slot `column`.
+    /// [`VoxelMap::update`] of the voxel in `slot`.
     #[inline]
-    fn update_slot(&mut self, column: usize, z: usize, hit: bool) {
-        let slot = column * self.dims[2] as usize + z;
+    fn update_slot(&mut self, slot: usize, hit: bool) {
         let before = self.evidence[slot];
         // Most of a frame's misses fall on voxels already as free as can be (every ray
         // crosses the space next to the camera): nothing to write.
@@ -386,11 +383,20 @@ impl VoxelMap {
         };
         self.evidence[slot] = after;
         if before == 0 || (before > EVEN) != (after > EVEN) {
-            let (word, bit) = (column * self.column_words + z / 64, 1 << (z % 64));
-            self.known_bits[word] |= bit;
-            if (before > EVEN) != (after > EVEN) {
-                self.occupied_bits[word] ^= bit;
-            }
+            self.mark_bits(slot, before, after);
+        }
+    }
+
+    /// The column bits of the voxel in `slot` after its evidence went from `before` to
+    /// `after`: seen now, and occupied when `after` is (rare: the division stays off the walk).
+    #[cold]
+    fn mark_bits(&mut self, slot: usize, before: u8, after: u8) {
+        let nz = self.dims[2] as usize;
+        let (column, z) = (slot / nz, slot % nz);
+        let (word, bit) = (column * self.column_words + z / 64, 1 << (z % 64));
+        self.known_bits[word] |= bit;
+        if (before > EVEN) != (after > EVEN) {
+            self.occupied_bits[word] ^= bit;
         }
     }
 
@@ -491,38 +497,77 @@ impl VoxelMap {
         }
     }
 
-    /// A miss in every voxel of `walk` that the window holds, up to `end`. The walk keeps its
-    /// place in the ring as it steps, one axis at a time, in scalars the loop keeps in
-    /// registers: a frame is mostly this loop, and looking each voxel up anew (three bounds
-    /// checks and a wrap per axis) cost a fifth more; indexing arrays by the axis stepped, a
-    /// fifth again.
+    /// A miss in every voxel of `walk` that the window holds, up to `end`. A frame is mostly
+    /// this loop, so it keeps to what each step needs, in scalars that stay in registers: the
+    /// voxel's slot, moved by the step's stride (and back by the ring's size where the ring
+    /// wraps), and its offsets in the window. Two facts spare the rest: a walk steps one face
+    /// at a time away from its start, so it can meet `end` only at the step as many faces
+    /// away; and a walk that leaves the (convex) window never comes back into it.
     fn miss_along(&mut self, walk: VoxelWalk, cursor: RingCursor, end: [i32; 3]) {
-        let [nx, ny, nz] = self.dims;
-        let (mut x, mut y, mut z) = (walk.current[0], walk.current[1], walk.current[2]);
-        let [sx, sy, sz] = walk.step;
+        let dims = self.dims;
+        if (0..3).any(|a| (cursor.offset[a] as u32) >= dims[a] as u32) {
+            // Not integrate's case (the window is centred on the camera): a start outside.
+            return self.miss_voxel_by_voxel(walk, end);
+        }
+        let meet = (0..3)
+            .map(|a| walk.current[a].abs_diff(end[a]))
+            .sum::<u32>();
+        let end_offset: [i32; 3] = std::array::from_fn(|a| end[a].wrapping_sub(self.origin[a]));
+        let [nx, ny, nz] = dims;
+        let stride = [ny * nz, nz, 1];
+        // Per axis: the slot's move for one step, where the ring wraps (as an offset in the
+        // window; the step onto it moves the slot back across the ring) and by how much.
+        let axis = |a: usize| {
+            let (s, ring, offset) = (walk.step[a], cursor.ring[a], cursor.offset[a]);
+            let wrap_at = match s {
+                1 => offset + (dims[a] - ring),
+                _ => offset - ring - 1,
+            };
+            (s, s * stride[a], wrap_at, s * dims[a] * stride[a])
+        };
+        let ((sx, mx, wx, jx), (sy, my, wy, jy), (sz, mz, wz, jz)) = (axis(0), axis(1), axis(2));
+        let [mut ox, mut oy, mut oz] = cursor.offset;
         let [mut tx, mut ty, mut tz] = walk.next;
         let [dx, dy, dz] = walk.delta;
-        let [mut ox, mut oy, mut oz] = cursor.offset;
-        let [mut rx, mut ry, mut rz] = cursor.ring;
-        let wrap = |ring: i32, dim: i32| match ring {
-            r if r < 0 => dim - 1,
-            r if r >= dim => 0,
-            r => r,
-        };
-        for _ in 0..walk.left {
-            if [x, y, z] == end {
+        let r = cursor.ring;
+        let mut slot = ((r[0] * ny + r[1]) * nz + r[2]) as isize;
+        for i in 0..walk.left {
+            if i == meet && [ox, oy, oz] == end_offset {
                 break;
             }
-            if (ox as u32) < nx as u32 && (oy as u32) < ny as u32 && (oz as u32) < nz as u32 {
-                self.update_slot((rx * ny + ry) as usize, rz as usize, false);
-            }
+            self.update_slot(slot as usize, false);
             if tx < ty && tx < tz {
-                (x, ox, rx, tx) = (x + sx, ox.wrapping_add(sx), wrap(rx + sx, nx), tx + dx);
+                ox = ox.wrapping_add(sx);
+                if ox as u32 >= nx as u32 {
+                    break;
+                }
+                slot += (mx - if ox == wx { jx } else { 0 }) as isize;
+                tx += dx;
             } else if ty <= tx && ty < tz {
-                (y, oy, ry, ty) = (y + sy, oy.wrapping_add(sy), wrap(ry + sy, ny), ty + dy);
+                oy = oy.wrapping_add(sy);
+                if oy as u32 >= ny as u32 {
+                    break;
+                }
+                slot += (my - if oy == wy { jy } else { 0 }) as isize;
+                ty += dy;
             } else {
-                (z, oz, rz, tz) = (z + sz, oz.wrapping_add(sz), wrap(rz + sz, nz), tz + dz);
+                oz = oz.wrapping_add(sz);
+                if oz as u32 >= nz as u32 {
+                    break;
+                }
+                slot += (mz - if oz == wz { jz } else { 0 }) as isize;
+                tz += dz;
             }
+        }
+    }
+
+    /// [`VoxelMap::miss_along`] one voxel at a time, each looked up anew.
+    fn miss_voxel_by_voxel(&mut self, walk: VoxelWalk, end: [i32; 3]) {
+        for k in walk {
+            if k == end {
+                break;
+            }
+            self.update(k, false);
         }
     }
 
@@ -684,7 +729,8 @@ impl VoxelMap {
     ) {
         let reach = grid_reach_m(grid);
         let occupied = |slot: usize, heights: &[u64]| {
-            self.bits_in_band(&self.occupied_bits, slot, heights) > 0
+            let words = &self.occupied_bits[slot * self.column_words..][..self.column_words];
+            words.iter().zip(heights).any(|(w, m)| w & m != 0)
         };
         self.for_each_column(
             position_ned,
@@ -716,6 +762,7 @@ impl VoxelMap {
         let lateral = grid.cells_lateral() as usize;
         // Every column counts: unseen ones hold unknown voxels.
         let every = |_: usize, _: &[u64]| true;
+        let mut voxels_per_column = None;
         self.for_each_column(
             position_ned,
             yaw_rad,
@@ -726,8 +773,12 @@ impl VoxelMap {
                 if let Some((row, col)) = grid.cell_of(column.forward_m, column.right_m) {
                     let cell = row as usize * lateral + col as usize;
                     let known = self.bits_in_band(&self.known_bits, column.slot, column.heights);
+                    // The same band in every column.
+                    let voxels = *voxels_per_column.get_or_insert_with(|| {
+                        column.heights.iter().map(|w| w.count_ones()).sum::<u32>()
+                    });
                     counts[cell][0] += known;
-                    counts[cell][1] += column.heights.iter().map(|w| w.count_ones()).sum::<u32>();
+                    counts[cell][1] += voxels;
                 }
             },
         );
@@ -761,11 +812,22 @@ impl VoxelMap {
         let hi: [i32; 3] = std::array::from_fn(|a| hi[a].min(self.origin[a] + self.dims[a] - 1));
         let (sin, cos) = yaw_rad.sin_cos();
         let heights = self.height_mask(lo[2]..=hi[2]);
+        let ny = self.dims[1] as usize;
+        // lo and hi lie in the window, so their rings exist; y's ring steps along with y.
+        let (Some(ring_y_lo), true) = (self.ring(1, lo[1]), lo[0] <= hi[0]) else {
+            return;
+        };
         for x in lo[0]..=hi[0] {
+            let Some(ring_x) = self.ring(0, x) else {
+                continue;
+            };
+            let mut ring_y = ring_y_lo;
             for y in lo[1]..=hi[1] {
-                let Some(slot) = self.column(x, y).filter(|&slot| keep(slot, &heights)) else {
+                let slot = ring_x * ny + ring_y;
+                ring_y = if ring_y + 1 == ny { 0 } else { ring_y + 1 };
+                if !keep(slot, &heights) {
                     continue;
-                };
+                }
                 let north = (x as f32 + 0.5) * r - position_ned.x;
                 let east = (y as f32 + 0.5) * r - position_ned.y;
                 // World -> yaw-only vehicle frame: the inverse yaw rotation.
@@ -1192,12 +1254,7 @@ mod tests {
     fn cast_voxel_by_voxel(map: &mut VoxelMap, from: &Vector3<f32>, to: &Vector3<f32>, hit: bool) {
         let end = map.index_of(to);
         let free_to = map.free_to(from, to, hit);
-        for k in VoxelWalk::new(from, &free_to, map.config.resolution_m) {
-            if k == end {
-                break;
-            }
-            map.update(k, false);
-        }
+        map.miss_voxel_by_voxel(VoxelWalk::new(from, &free_to, map.config.resolution_m), end);
         map.update(end, hit);
     }
 
