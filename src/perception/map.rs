@@ -1058,6 +1058,28 @@ mod tests {
     }
 
     #[test]
+    fn rays_from_outside_the_window_or_leaving_it_mark_what_a_voxel_by_voxel_walk_marks() {
+        // The window spans -8..8 m north and east, -3..3 m down.
+        let rays = [
+            ([-12.0, 0.05, -1.05], [5.0, 0.35, -1.05], true),
+            ([0.05, -10.0, -4.0], [1.0, 3.0, 0.5], false),
+            ([0.05, 0.05, -1.05], [9.5, 6.0, -3.5], true),
+        ];
+        let mut fast = map();
+        let mut reference = fast.clone();
+        for (from, to, hit) in rays.map(|(a, b, hit)| (Vector3::from(a), Vector3::from(b), hit)) {
+            fast.cast(&from, &to, hit);
+            cast_voxel_by_voxel(&mut reference, &from, &to, hit);
+            assert!(fast == reference, "the maps differ after {from} -> {to}");
+        }
+        let state = |p: [f32; 3]| fast.state_at(&Vector3::from(p));
+        assert_eq!(state([-7.95, 0.1, -1.05]), VoxelState::Free);
+        assert_eq!(state([5.0, 0.35, -1.05]), VoxelState::Occupied);
+        assert_eq!(state([0.5, -7.0, -3.05]), VoxelState::Unknown);
+        assert!(fast.counts().free > 250, "{:?}", fast.counts());
+    }
+
+    #[test]
     fn unknown_along_and_in_view_tell_seen_space_from_unseen() {
         let mut map = map();
         let pose = looking_north(Vector3::new(0.05, 0.05, -1.05));
