@@ -497,67 +497,25 @@ impl VoxelMap {
         }
     }
 
-    /// A miss in every voxel of `walk` that the window holds, up to `end`. A frame is mostly
-    /// this loop, so it keeps to what each step needs, in scalars that stay in registers: the
-    /// voxel's slot, moved by the step's stride (and back by the ring's size where the ring
-    /// wraps), and its offsets in the window. Two facts spare the rest: a walk steps one face
-    /// at a time away from its start, so it can meet `end` only at the step as many faces
-    /// away; and a walk that leaves the (convex) window never comes back into it.
+    /// A miss in every voxel of `walk` that the window holds, up to `end`.
     fn miss_along(&mut self, walk: VoxelWalk, cursor: RingCursor, end: [i32; 3]) {
-        let dims = self.dims;
-        if (0..3).any(|a| (cursor.offset[a] as u32) >= dims[a] as u32) {
+        let Some(mut slots) = RingWalk::new(walk, &cursor, self.dims) else {
             // Not integrate's case (the window is centred on the camera): a start outside.
             return self.miss_voxel_by_voxel(walk, end);
-        }
+        };
+        // A walk steps one face at a time away from its start, so it can meet `end` only at
+        // the step as many faces away.
         let meet = (0..3)
             .map(|a| walk.current[a].abs_diff(end[a]))
             .sum::<u32>();
         let end_offset: [i32; 3] = std::array::from_fn(|a| end[a].wrapping_sub(self.origin[a]));
-        let [nx, ny, nz] = dims;
-        let stride = [ny * nz, nz, 1];
-        // Per axis: the slot's move for one step, where the ring wraps (as an offset in the
-        // window; the step onto it moves the slot back across the ring) and by how much.
-        let axis = |a: usize| {
-            let (s, ring, offset) = (walk.step[a], cursor.ring[a], cursor.offset[a]);
-            let wrap_at = match s {
-                1 => offset + (dims[a] - ring),
-                _ => offset - ring - 1,
-            };
-            (s, s * stride[a], wrap_at, s * dims[a] * stride[a])
-        };
-        let ((sx, mx, wx, jx), (sy, my, wy, jy), (sz, mz, wz, jz)) = (axis(0), axis(1), axis(2));
-        let [mut ox, mut oy, mut oz] = cursor.offset;
-        let [mut tx, mut ty, mut tz] = walk.next;
-        let [dx, dy, dz] = walk.delta;
-        let r = cursor.ring;
-        let mut slot = ((r[0] * ny + r[1]) * nz + r[2]) as isize;
-        for i in 0..walk.left {
-            if i == meet && [ox, oy, oz] == end_offset {
+        let mut i = 0;
+        while let Some(slot) = slots.next_slot() {
+            if i == meet && slots.offset() == end_offset {
                 break;
             }
-            self.update_slot(slot as usize, false);
-            if tx < ty && tx < tz {
-                ox = ox.wrapping_add(sx);
-                if ox as u32 >= nx as u32 {
-                    break;
-                }
-                slot += (mx - if ox == wx { jx } else { 0 }) as isize;
-                tx += dx;
-            } else if ty <= tx && ty < tz {
-                oy = oy.wrapping_add(sy);
-                if oy as u32 >= ny as u32 {
-                    break;
-                }
-                slot += (my - if oy == wy { jy } else { 0 }) as isize;
-                ty += dy;
-            } else {
-                oz = oz.wrapping_add(sz);
-                if oz as u32 >= nz as u32 {
-                    break;
-                }
-                slot += (mz - if oz == wz { jz } else { 0 }) as isize;
-                tz += dz;
-            }
+            self.update_slot(slot, false);
+            i += 1;
         }
     }
 
@@ -609,12 +567,43 @@ impl VoxelMap {
         let mut unknown = 0;
         for d in directions {
             let end = origin + camera_to_world.rotation * (d.normalize() * range_m);
-            for k in VoxelWalk::new(&origin, &end, r) {
-                match self.state(k) {
-                    VoxelState::Occupied => break,
-                    VoxelState::Unknown if (top..=bottom).contains(&k[2]) => unknown += 1,
+            let walk = VoxelWalk::new(&origin, &end, r);
+            let cursor = self.cursor(walk.current);
+            let Some(mut slots) = RingWalk::new(walk, &cursor, self.dims) else {
+                unknown += self.unknown_in_band_voxel_by_voxel(walk, top..=bottom);
+                continue;
+            };
+            // The band as offsets in the window.
+            let band = (top - self.origin[2])..=(bottom - self.origin[2]);
+            while let Some(slot) = slots.next_slot() {
+                match self.evidence[slot] {
+                    e if e > EVEN => break,
+                    0 if band.contains(&slots.offset()[2]) => unknown += 1,
                     _ => {}
                 }
+            }
+            if slots.left_window {
+                // Beyond the window every voxel is unknown; the walk goes on there.
+                let mut rest = slots.walk;
+                rest.current = std::array::from_fn(|a| self.origin[a] + slots.offset()[a]);
+                unknown += rest.filter(|k| (top..=bottom).contains(&k[2])).count() as u32;
+            }
+        }
+        unknown
+    }
+
+    /// [`VoxelMap::unknown_in_view`]'s count along one walk, each voxel looked up anew.
+    fn unknown_in_band_voxel_by_voxel(
+        &self,
+        walk: VoxelWalk,
+        band: std::ops::RangeInclusive<i32>,
+    ) -> u32 {
+        let mut unknown = 0;
+        for k in walk {
+            match self.state(k) {
+                VoxelState::Occupied => break,
+                VoxelState::Unknown if band.contains(&k[2]) => unknown += 1,
+                _ => {}
             }
         }
         unknown
@@ -885,7 +874,100 @@ struct RingCursor {
     ring: [i32; 3],
 }
 
+/// A [`VoxelWalk`] through the window's ring buffer, voxel slot by voxel slot. A frame is
+/// mostly this loop, so it keeps to what each step needs, in scalars that stay in registers:
+/// the slot, moved by the step's stride (and back by the ring's size where the ring wraps),
+/// and the offsets in the window, whose bounds it checks only on the axis stepped: a walk that
+/// leaves the (convex) window never comes back into it.
+struct RingWalk {
+    walk: VoxelWalk,
+    offset: [i32; 3],
+    dims: [i32; 3],
+    slot: isize,
+    /// Per axis: the slot's move for one step, the offset where the ring wraps, and the move
+    /// back across the ring on the step onto it.
+    moves: [(isize, i32, isize); 3],
+    /// Whether [`RingWalk::next_slot`] has given the walk's first voxel.
+    started: bool,
+    /// Whether the walk ended by leaving the window, with `walk.left` voxels to go outside.
+    left_window: bool,
+}
+
+impl RingWalk {
+    /// The walk from `cursor`'s voxel, if the window holds it.
+    fn new(walk: VoxelWalk, cursor: &RingCursor, dims: [i32; 3]) -> Option<Self> {
+        if (0..3).any(|a| (cursor.offset[a] as u32) >= dims[a] as u32) {
+            return None;
+        }
+        let stride = [dims[1] * dims[2], dims[2], 1];
+        let moves = std::array::from_fn(|a| {
+            let (s, ring, offset) = (walk.step[a], cursor.ring[a], cursor.offset[a]);
+            let wrap_at = match s {
+                1 => offset + (dims[a] - ring),
+                _ => offset - ring - 1,
+            };
+            (
+                (s * stride[a]) as isize,
+                wrap_at,
+                (s * dims[a] * stride[a]) as isize,
+            )
+        });
+        let r = cursor.ring;
+        Some(Self {
+            walk,
+            offset: cursor.offset,
+            dims,
+            slot: ((r[0] * dims[1] + r[1]) * dims[2] + r[2]) as isize,
+            moves,
+            started: false,
+            left_window: false,
+        })
+    }
+
+    /// The slot of the walk's next voxel, `None` once it has ended or left the window.
+    /// Each axis has its own branch on named fields: indexed by the axis stepped, the walk's
+    /// state left the registers and a frame took three times as long.
+    #[inline]
+    fn next_slot(&mut self) -> Option<usize> {
+        if self.started {
+            let w = &mut self.walk;
+            let [tx, ty, tz] = w.next;
+            let (axis, t, delta) = if tx < ty && tx < tz {
+                (0, &mut w.next[0], w.delta[0])
+            } else if ty <= tx && ty < tz {
+                (1, &mut w.next[1], w.delta[1])
+            } else {
+                (2, &mut w.next[2], w.delta[2])
+            };
+            *t += delta;
+            let (offset, dim, (step, wrap_at, back), s) = match axis {
+                0 => (&mut self.offset[0], self.dims[0], self.moves[0], w.step[0]),
+                1 => (&mut self.offset[1], self.dims[1], self.moves[1], w.step[1]),
+                _ => (&mut self.offset[2], self.dims[2], self.moves[2], w.step[2]),
+            };
+            *offset = offset.wrapping_add(s);
+            if *offset as u32 >= dim as u32 {
+                self.left_window = true;
+                return None;
+            }
+            self.slot += step - if *offset == wrap_at { back } else { 0 };
+        }
+        if self.walk.left == 0 {
+            return None;
+        }
+        self.walk.left -= 1;
+        self.started = true;
+        Some(self.slot as usize)
+    }
+
+    /// The offset in the window of the voxel [`RingWalk::next_slot`] gave last.
+    fn offset(&self) -> [i32; 3] {
+        self.offset
+    }
+}
+
 /// The voxels a segment passes through, in order (Amanatides & Woo's traversal).
+#[derive(Clone, Copy)]
 struct VoxelWalk {
     current: [i32; 3],
     step: [i32; 3],
@@ -1312,6 +1394,42 @@ mod tests {
                 reference.integrate_with(&frame, &pose, cast_voxel_by_voxel).unwrap();
                 prop_assert!(fast == reference, "the maps differ after a frame from {:?}", at);
             }
+        }
+
+        #[test]
+        fn the_volumetric_gain_counts_what_a_voxel_by_voxel_walk_counts(
+            seen_from in prop::array::uniform3(-2.0f32..2.0),
+            cells in prop::collection::vec((0.3f32..6.0, prop::bool::weighted(0.7)), 96 * 54),
+            camera in prop::array::uniform3(-4.0f32..4.0),
+            angles in prop::array::uniform3(-3.2f32..3.2),
+            directions in prop::collection::vec(prop::array::uniform3(-1.0f32..1.0), 1..24),
+            range_m in 0.5f32..9.0,
+        ) {
+            // A small window (6 x 5 x 3 m), so that gain rays leave it, some from outside it.
+            let config = MapConfig { extent_m: [6.0, 5.0, 3.0], ..MapConfig::default() };
+            let mut map = VoxelMap::new(config, &CAMERA).unwrap();
+            let mut frame = DepthFrame::new(96, 54, 0.3, 9.0);
+            for (i, (metres, hit)) in cells.into_iter().enumerate() {
+                frame.metres[i] = metres;
+                frame.hit[i] = hit;
+            }
+            map.integrate(&frame, &looking_north(Vector3::from(seen_from))).unwrap();
+            let pose = Isometry3::from_parts(
+                Translation3::from(Vector3::from(camera)),
+                UnitQuaternion::from_euler_angles(angles[0], angles[1], angles[2]),
+            );
+            let directions: Vec<Vector3<f32>> = directions.into_iter().map(Vector3::from).collect();
+            let fast = map.unknown_in_view(&pose, &directions, range_m, 1.0);
+            let origin = pose.translation.vector;
+            let band = ((origin.z - 1.0) / 0.1).floor() as i32..=((origin.z + 1.0) / 0.1).floor() as i32;
+            let reference: u32 = directions
+                .iter()
+                .map(|d| {
+                    let end = origin + pose.rotation * (d.normalize() * range_m);
+                    map.unknown_in_band_voxel_by_voxel(VoxelWalk::new(&origin, &end, 0.1), band.clone())
+                })
+                .sum();
+            prop_assert_eq!(fast, reference);
         }
 
         #[test]
