@@ -424,7 +424,7 @@ impl VoxelMap {
     /// Whether column `(x, y)` holds an occupied voxel at a height of `mask`.
     fn column_occupied(&self, x: i32, y: i32, mask: &[u64]) -> bool {
         self.column(x, y)
-            .is_some_and(|column| self.bits_in_band(&self.occupied_bits, column, mask) > 0)
+            .is_some_and(|column| self.any_in_band(&self.occupied_bits, column, mask))
     }
 
     /// Integrates one depth frame taken with the camera at `camera_to_world` (optical frame to
@@ -511,7 +511,7 @@ impl VoxelMap {
         let end_offset: [i32; 3] = std::array::from_fn(|a| end[a].wrapping_sub(self.origin[a]));
         let mut i = 0;
         while let Some(slot) = slots.next_slot() {
-            if i == meet && slots.offset() == end_offset {
+            if i == meet && slots.offset == end_offset {
                 break;
             }
             self.update_slot(slot, false);
@@ -564,6 +564,8 @@ impl VoxelMap {
             ((origin.z - half_height_m) / r).floor() as i32,
             ((origin.z + half_height_m) / r).floor() as i32,
         );
+        // The band as offsets in the window.
+        let band = (top - self.origin[2])..=(bottom - self.origin[2]);
         let mut unknown = 0;
         for d in directions {
             let end = origin + camera_to_world.rotation * (d.normalize() * range_m);
@@ -573,19 +575,17 @@ impl VoxelMap {
                 unknown += self.unknown_in_band_voxel_by_voxel(walk, top..=bottom);
                 continue;
             };
-            // The band as offsets in the window.
-            let band = (top - self.origin[2])..=(bottom - self.origin[2]);
             while let Some(slot) = slots.next_slot() {
                 match self.evidence[slot] {
                     e if e > EVEN => break,
-                    0 if band.contains(&slots.offset()[2]) => unknown += 1,
+                    0 if band.contains(&slots.offset[2]) => unknown += 1,
                     _ => {}
                 }
             }
             if slots.left_window {
                 // Beyond the window every voxel is unknown; the walk goes on there.
                 let mut rest = slots.walk;
-                rest.current = std::array::from_fn(|a| self.origin[a] + slots.offset()[a]);
+                rest.current = std::array::from_fn(|a| self.origin[a] + slots.offset[a]);
                 unknown += rest.filter(|k| (top..=bottom).contains(&k[2])).count() as u32;
             }
         }
@@ -622,7 +622,7 @@ impl VoxelMap {
         self.for_each_column_near(centre_ned, radius_m, half_height_m, |near| {
             if near
                 .slot
-                .is_some_and(|column| self.bits_in_band(&self.occupied_bits, column, near.mask) > 0)
+                .is_some_and(|column| self.any_in_band(&self.occupied_bits, column, near.mask))
             {
                 occupied.push(near.offset);
             }
@@ -717,10 +717,8 @@ impl VoxelMap {
         grid: &mut OccupancyGrid,
     ) {
         let reach = grid_reach_m(grid);
-        let occupied = |slot: usize, heights: &[u64]| {
-            let words = &self.occupied_bits[slot * self.column_words..][..self.column_words];
-            words.iter().zip(heights).any(|(w, m)| w & m != 0)
-        };
+        let occupied =
+            |slot: usize, heights: &[u64]| self.any_in_band(&self.occupied_bits, slot, heights);
         self.for_each_column(
             position_ned,
             yaw_rad,
@@ -832,12 +830,24 @@ impl VoxelMap {
 
     /// Set bits of `bits` (one of the per-voxel bitsets) in column `slot` within `heights`.
     fn bits_in_band(&self, bits: &[u64], slot: usize, heights: &[u64]) -> u32 {
-        let words = &bits[slot * self.column_words..][..self.column_words];
-        words
+        self.column_bits(bits, slot)
             .iter()
             .zip(heights)
             .map(|(w, m)| (w & m).count_ones())
             .sum()
+    }
+
+    /// Whether any bit of `bits` in column `slot` within `heights` is set (no popcount).
+    fn any_in_band(&self, bits: &[u64], slot: usize, heights: &[u64]) -> bool {
+        self.column_bits(bits, slot)
+            .iter()
+            .zip(heights)
+            .any(|(w, m)| w & m != 0)
+    }
+
+    /// Column `slot`'s words of `bits`.
+    fn column_bits<'b>(&self, bits: &'b [u64], slot: usize) -> &'b [u64] {
+        &bits[slot * self.column_words..][..self.column_words]
     }
 }
 
@@ -881,6 +891,7 @@ struct RingCursor {
 /// leaves the (convex) window never comes back into it.
 struct RingWalk {
     walk: VoxelWalk,
+    /// The offset in the window of the voxel [`RingWalk::next_slot`] gave last.
     offset: [i32; 3],
     dims: [i32; 3],
     slot: isize,
@@ -959,11 +970,6 @@ impl RingWalk {
         self.started = true;
         Some(self.slot as usize)
     }
-
-    /// The offset in the window of the voxel [`RingWalk::next_slot`] gave last.
-    fn offset(&self) -> [i32; 3] {
-        self.offset
-    }
 }
 
 /// The voxels a segment passes through, in order (Amanatides & Woo's traversal).
@@ -1019,14 +1025,6 @@ impl Iterator for VoxelWalk {
     type Item = [i32; 3];
 
     fn next(&mut self) -> Option<[i32; 3]> {
-        self.advance().map(|(here, _)| here)
-    }
-}
-
-impl VoxelWalk {
-    /// The voxel the walk is at, and the axis along which it steps to the next.
-    #[inline]
-    fn advance(&mut self) -> Option<([i32; 3], usize)> {
         if self.left == 0 {
             return None;
         }
@@ -1043,7 +1041,7 @@ impl VoxelWalk {
         };
         self.current[axis] += self.step[axis];
         self.next[axis] += self.delta[axis];
-        Some((here, axis))
+        Some(here)
     }
 }
 
