@@ -8,6 +8,7 @@ pub mod attention;
 pub mod bus;
 pub mod camera;
 pub mod config;
+pub mod cpu;
 pub mod eval;
 pub mod flight;
 pub mod gimbal;

@@ -39,6 +39,12 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    // Before anything else: code compiled for CPU features this CPU lacks would stop on an
+    // illegal instruction instead of saying why.
+    if let Err(refusal) = gazepilot::cpu::check() {
+        eprintln!("error: {refusal}");
+        return std::process::ExitCode::from(2);
+    }
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
