@@ -1,6 +1,7 @@
 """Behaviour cloning from the reactive expert: the warm start before RL.
 
-The actor learns the expert's actions (mean squared error on the action means), the critic the
+The actor learns the expert's actions (mean squared error on the action means; with the network's
+``camera_bins``, cross-entropy on the camera's angles: the expert's nearest), the critic the
 discounted returns the expert earned, both on sequences so the GRU learns to carry state.
 """
 
@@ -13,7 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from .expert import Rollouts
-from .network import ACTION_DIM, ActiveCameraNet, channels_last
+from .network import ACTION_DIM, BODY_DIM, ActiveCameraNet, angle_bins, channels_last
 from .progress import Progress
 
 
@@ -103,9 +104,9 @@ def train(
                 sets, returns, picks[i * batch_size : (i + 1) * batch_size], length
             )
             zeros = torch.zeros(starts.shape[0], actor.config.gru)
-            means, _ = actor.unroll(obs, zeros, starts)
+            hiddens, _ = actor.unroll_hidden(obs, zeros, starts)
             values, _ = critic.unroll(obs, zeros, starts)
-            actor_loss = ((means - expert).square() * weights).mean()
+            actor_loss = actor_loss_of(actor, hiddens, expert, weights)
             critic_loss = F.mse_loss(values.squeeze(-1), ret)
             optimiser.zero_grad()
             (actor_loss + 0.1 * critic_loss).backward()
@@ -119,6 +120,26 @@ def train(
     progress.close()
     fit.held_out_actor_mse = actor_mse(actor, sets, length, held)
     return fit
+
+
+def actor_loss_of(
+    actor: ActiveCameraNet, hiddens: torch.Tensor, expert: torch.Tensor, weights: torch.Tensor
+) -> torch.Tensor:
+    """The actor's loss on its GRU outputs (..., gru) against the expert's actions (..., 6): the
+    weighted squared error of each value, averaged; with ``camera_bins`` the camera's two are
+    the weighted cross-entropy of the expert's nearest angle instead."""
+    out = actor.head(hiddens)
+    if actor.config.camera_bins is None:
+        return ((torch.tanh(out) - expert).square() * weights).mean()
+    body, pitch, yaw = actor.split_head(out)
+    terms = (torch.tanh(body) - expert[..., :BODY_DIM]).square() * weights[:BODY_DIM]
+    loss = terms.sum(-1).mean()
+    for k, logits in ((BODY_DIM, pitch), (BODY_DIM + 1, yaw)):
+        target = angle_bins(expert[..., k], logits.shape[-1])
+        loss = loss + weights[k] * F.cross_entropy(
+            logits.reshape(-1, logits.shape[-1]), target.reshape(-1)
+        )
+    return loss / ACTION_DIM
 
 
 def _action_weights(weights: list[float] | None) -> torch.Tensor:

@@ -27,7 +27,7 @@ RANK = distributed.setup()
 
 from . import ppo
 from .envsettings import EnvSettings
-from .network import DepthEncoder, NetworkConfig, build
+from .network import NetworkConfig, from_weights, reheaded
 
 HERE = Path(__file__).resolve().parent.parent
 EXPORT = HERE / "export"
@@ -76,12 +76,9 @@ def main() -> None:
     if args.map_ray_stride:
         env_settings = dataclasses.replace(env_settings, map_ray_stride=args.map_ray_stride)
     weights = torch.load(EXPORT / "weights.pt", weights_only=False)
-    config = NetworkConfig()
-    depth = DepthEncoder(config.depth_features)
-    depth.load_state_dict(weights["depth"])
-    actor, critic = build(config, depth)
-    actor.load_state_dict(weights["actor"])
-    critic.load_state_dict(weights["critic"])
+    # PPO trains the regression head: the committed trunk with one (the same cost either way).
+    weights = {**weights, "actor": reheaded(weights["actor"], NetworkConfig()), "network": {}}
+    actor, critic = from_weights(weights)
     agent, env = ppo.make_agent(actor, critic, settings, 1234, env_settings, RANK)
     env_s, update_s = [0.0], [0.0]
     env.step = _timed(env.step, env_s)

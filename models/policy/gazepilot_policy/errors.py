@@ -20,7 +20,7 @@ import torch
 from . import expert
 from .envsettings import EnvSettings
 from .evaluate import actor_pilot
-from .network import ActiveCameraNet, DepthEncoder, NetworkConfig, build
+from .network import ActiveCameraNet, from_weights
 
 HERE = Path(__file__).resolve().parent.parent
 VALUES = ["velocity forward", "velocity right", "velocity down", "yaw rate", "camera pitch",
@@ -56,11 +56,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     weights = torch.load(args.weights, weights_only=False)
-    config = NetworkConfig()
-    depth = DepthEncoder(config.depth_features)
-    depth.load_state_dict(weights["depth"])
-    actor, _ = build(config, depth)
-    actor.load_state_dict(weights["actor"])
+    actor, _ = from_weights(weights)
     recipe = tomllib.loads((HERE / "recipe.toml").read_text())
     settings = EnvSettings.from_table(recipe.get("env", {}))
     mse, variance = errors(actor, args.envs, args.steps, args.seed, args.threads, settings)

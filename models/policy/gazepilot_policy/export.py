@@ -148,6 +148,7 @@ def export(
         "layout": layout(net),
         "action_scaling": ACTION_SCALING,
         "camera_limits": camera_limits,
+        "network": net.config.table(),
         "parameters": sum(p.numel() for p in net.parameters()),
         "trained": trained,
     }

@@ -24,6 +24,8 @@ IMAGE = (54, 96)
 GRID = (2, 64, 64)
 STATE_DIM = 10
 ACTION_DIM = 6
+# The action values before the camera's two: velocity forward, right, down and the yaw rate.
+BODY_DIM = 4
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,31 @@ class NetworkConfig:
     occupancy_features: int = 64
     mlp: tuple[int, ...] = (256, 128, 64)
     gru: int = 64
+    # The camera's head. None: the two angles regressed (tanh). (pitch, yaw): that many evenly
+    # spaced angles over each axis's range, one picked per axis (the most likely): the
+    # exploring expert aims at such a grid, often at either end of the yaw range, and a
+    # regression of its aims averages the two ends into the middle.
+    camera_bins: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        bins = self.camera_bins
+        if bins is not None and (len(bins) != 2 or min(bins) < 2):
+            raise ValueError(
+                f"camera_bins {bins}: expected two numbers of angles (pitch, yaw), each at least 2"
+            )
+
+    @staticmethod
+    def from_table(table: dict) -> NetworkConfig:
+        """A recipe's ``[network]`` table (or a weights file's ``network``): camera_bins only."""
+        unknown = sorted(set(table) - {"camera_bins"})
+        if unknown:
+            raise ValueError(f"[network] {unknown}: unknown keys; expected camera_bins")
+        bins = table.get("camera_bins")
+        return NetworkConfig(camera_bins=None if bins is None else tuple(bins))
+
+    def table(self) -> dict:
+        """The ``from_table`` table of this config."""
+        return {} if self.camera_bins is None else {"camera_bins": list(self.camera_bins)}
 
 
 class _Residual(nn.Module):
@@ -163,7 +190,7 @@ class ActiveCameraNet(nn.Module):
             mlp += [nn.Linear(a, b), nn.ELU()]
         self.mlp = nn.Sequential(*mlp)
         self.gru = nn.GRUCell(widths[-1], config.gru)
-        self.head = nn.Linear(config.gru, out_dim)
+        self.head = nn.Linear(config.gru, head_width(config, out_dim))
 
     def encode_depth(self, depth: torch.Tensor) -> torch.Tensor:
         """The frozen depth encoder's features of depth images (B, 54, 96)."""
@@ -197,8 +224,21 @@ class ActiveCameraNet(nn.Module):
         return self.encode_depth(observations["depth"])
 
     def output(self, hidden: torch.Tensor) -> torch.Tensor:
+        """The actor's 6 action values in [-1, 1] (the camera's: the most likely angles with
+        ``camera_bins``), the critic's value."""
         out = self.head(hidden)
-        return torch.tanh(out) if self.out_dim == ACTION_DIM else out
+        if self.out_dim != ACTION_DIM:
+            return out
+        if self.config.camera_bins is None:
+            return torch.tanh(out)
+        body, pitch, yaw = self.split_head(out)
+        return torch.cat([torch.tanh(body), likeliest_angle(pitch), likeliest_angle(yaw)], -1)
+
+    def split_head(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """An actor's head output with ``camera_bins``: the body's 4 values before tanh, the
+        camera pitch's and yaw's logits."""
+        pitch, yaw = self.config.camera_bins or (1, 1)
+        return torch.split(out, [BODY_DIM, pitch, yaw], dim=-1)
 
     def forward(
         self,
@@ -255,12 +295,59 @@ class ActiveCameraNet(nn.Module):
         return torch.stack(outputs, dim=1), hidden
 
 
+def head_width(config: NetworkConfig, out_dim: int) -> int:
+    """The head's outputs: the critic's value, the actor's 6 values or, with ``camera_bins``,
+    the body's 4 and a logit per camera angle."""
+    if out_dim != ACTION_DIM or config.camera_bins is None:
+        return out_dim
+    return BODY_DIM + sum(config.camera_bins)
+
+
+def likeliest_angle(logits: torch.Tensor) -> torch.Tensor:
+    """The angle in [-1, 1] of the most likely of n evenly spaced ones (..., n) -> (..., 1)."""
+    n = logits.shape[-1]
+    return logits.argmax(-1, keepdim=True).to(logits.dtype) * (2.0 / (n - 1)) - 1.0
+
+
+def angle_bins(angles: torch.Tensor, n: int) -> torch.Tensor:
+    """The nearest of n evenly spaced angles over [-1, 1] to each of `angles`, as its index."""
+    return ((angles.clamp(-1.0, 1.0) + 1.0) * ((n - 1) / 2.0)).round().long()
+
+
+def reheaded(actor_state: dict, config: NetworkConfig) -> dict:
+    """An actor's weights with the head `config` asks for: the trunk's and the body's rows kept,
+    a camera head of another kind started afresh (a regression head's weights warm-starting
+    a model with ``camera_bins``, or the other way)."""
+    width = head_width(config, ACTION_DIM)
+    if actor_state["head.weight"].shape[0] == width:
+        return actor_state
+    fresh = nn.Linear(actor_state["head.weight"].shape[1], width)
+    state = dict(actor_state)
+    for name, tensor in (("weight", fresh.weight), ("bias", fresh.bias)):
+        tensor = tensor.detach().clone()
+        tensor[:BODY_DIM] = actor_state[f"head.{name}"][:BODY_DIM]
+        state[f"head.{name}"] = tensor
+    return state
+
+
 def channels_last(*nets: nn.Module) -> None:
     """Trains `nets` with channel-last convolutions: a minibatch's forward and backward passes
     took two thirds of their channel-first time on the 2-core host (the maps have 1 to 32
     channels). The export returns to the plain layout."""
     for net in nets:
         net.to(memory_format=torch.channels_last)
+
+
+def from_weights(weights: dict) -> tuple[ActiveCameraNet, ActiveCameraNet]:
+    """The actor and the critic of a weights file (``train``'s, the export's ``weights.pt``);
+    files from before ``network`` was recorded hold the default network."""
+    config = NetworkConfig.from_table(weights.get("network", {}))
+    depth = DepthEncoder(config.depth_features)
+    depth.load_state_dict(weights["depth"])
+    actor, critic = build(config, depth)
+    actor.load_state_dict(weights["actor"])
+    critic.load_state_dict(weights["critic"])
+    return actor, critic
 
 
 def build(config: NetworkConfig, depth: DepthEncoder) -> tuple[ActiveCameraNet, ActiveCameraNet]:

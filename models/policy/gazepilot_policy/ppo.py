@@ -243,6 +243,13 @@ def make_agent(
 ) -> tuple[PPO_RNN, Any]:
     """The agent and its `config.envs` environments (under torchrun, this process's: each rank
     flies its own seeds; skrl broadcasts rank 0's weights)."""
+    if actor_net.config.camera_bins is not None:
+        # The policy here is a Gaussian over the 6 values; the picked angles have no gradient.
+        raise ValueError(
+            f"PPO trains a Gaussian over the 6 action values; this actor picks its camera angles "
+            f"from camera_bins {actor_net.config.camera_bins}: PPO needs the regression head "
+            f"(no [network] camera_bins), or --ppo-minutes 0"
+        )
     channels_last(actor_net, critic_net)
     native = GazepilotVectorEnv(
         config.envs, seed=seed + 1_000_003 * rank.rank, threads=config.threads, **settings.kwargs()

@@ -1,7 +1,7 @@
 """Trains the active-camera policy: expert rollouts, the depth autoencoder, behaviour cloning,
 DAgger, PPO, then the export the runtime embeds.
 
-    python -m gazepilot_policy.train --run runs/main [--ppo-minutes 30] [--init export/weights.pt]
+    python -m gazepilot_policy.train --run runs/main [--init export/weights.pt] [--ppo-minutes M]
 
 Every stage saves ``<run>/checkpoint.pt``; running the same command again resumes after the
 last finished stage (PPO from its last update). ``--init`` warm-starts from committed weights
@@ -36,7 +36,7 @@ from . import bc, dagger, depth_ae, expert, plots, ppo
 from .envsettings import EnvSettings
 from .evaluate import evaluate
 from .export import export
-from .network import DepthEncoder, NetworkConfig, build
+from .network import DepthEncoder, NetworkConfig, build, reheaded
 
 STAGES = ["expert", "depth", "bc", "dagger", "ppo"]
 
@@ -100,7 +100,8 @@ def main() -> None:
     parser.add_argument("--run", type=Path, required=True, help="run directory (resumable)")
     parser.add_argument("--config", type=Path, default=here / "recipe.toml")
     parser.add_argument("--init", type=Path, help="weights.pt to warm-start PPO from")
-    parser.add_argument("--ppo-minutes", type=float, default=30.0)
+    # PPO after cloning only where it raises the sweep (POLICY.md): none unless asked for.
+    parser.add_argument("--ppo-minutes", type=float, default=0.0)
     parser.add_argument("--ppo-steps", type=int, default=20_000_000)
     parser.add_argument("--export", type=Path, help="write the runtime's files here")
     parser.add_argument("--threads", type=int, default=2, help="torch's CPU threads")
@@ -111,12 +112,24 @@ def main() -> None:
     torch.manual_seed(0)
     config = _load_config(args.config)
     settings = EnvSettings.from_table(config.get("env", {}))
-    net_config = NetworkConfig()
+    try:
+        net_config = NetworkConfig.from_table(config.get("network", {}))
+    except (ValueError, TypeError) as e:
+        raise SystemExit(f"{args.config}: {e}") from e
+    if net_config.camera_bins is not None and args.ppo_minutes > 0:
+        raise SystemExit(
+            f"{args.config}: [network] camera_bins {list(net_config.camera_bins)} with "
+            f"--ppo-minutes {args.ppo_minutes}: PPO trains the regression camera head only; "
+            f"give --ppo-minutes 0 or drop camera_bins"
+        )
     run = Run(args.run, writes=RANK.main)
     timings: dict[str, float] = run.state.setdefault("wall_s", {})
 
     if args.init is not None and not run.done("bc"):
         weights = torch.load(args.init, weights_only=False)
+        # The recipe's camera head on the init's trunk (a new kind of head starts afresh).
+        weights["actor"] = reheaded(weights["actor"], net_config)
+        weights["network"] = net_config.table()
         run.save(weights=weights, init_from=str(args.init), done=["expert", "depth", "bc"])
 
     def stage(name: str) -> float:
@@ -287,6 +300,7 @@ def _weights(actor: torch.nn.Module, critic: torch.nn.Module) -> dict[str, Any]:
         "actor": actor.state_dict(),
         "critic": critic.state_dict(),
         "depth": actor.depth.state_dict(),
+        "network": actor.config.table(),
     }
 
 

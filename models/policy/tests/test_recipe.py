@@ -15,7 +15,7 @@ from gazepilot_policy import bc, dagger, expert, ppo
 from gazepilot_policy.envsettings import EnvSettings
 from gazepilot_policy.errors import errors
 from gazepilot_policy.export import INPUTS, export
-from gazepilot_policy.network import DepthEncoder, NetworkConfig, build
+from gazepilot_policy.network import DepthEncoder, NetworkConfig, build, from_weights
 
 EXPORT = Path(__file__).resolve().parent.parent / "export"
 
@@ -246,8 +246,7 @@ def test_the_committed_policy_is_pytorch_equals_onnxruntime() -> None:
     session = ort.InferenceSession(str(EXPORT / "policy.onnx"))
     assert _parity(EXPORT / "parity.json", session) < 1e-4
     weights = torch.load(EXPORT / "weights.pt", weights_only=False)
-    actor, _ = nets()
-    actor.load_state_dict(weights["actor"])
+    actor, _ = from_weights(weights)
     actor.eval()
     steps = json.loads((EXPORT / "parity.json").read_text())["steps"]
     with torch.no_grad():
