@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -142,8 +143,8 @@ def test_ppo_refuses_a_binned_camera_and_names_the_way_out() -> None:
 
 def test_the_recipe_refuses_camera_bins_with_ppo_before_any_work(tmp_path: Path) -> None:
     recipe = (HERE / "recipe.toml").read_text()
-    if "camera_bins" not in recipe:
-        recipe = recipe.replace("[dagger]\n", "[network]\ncamera_bins = [5, 9]\n\n[dagger]\n")
+    if "camera_bins" not in tomllib.loads(recipe).get("network", {}):
+        recipe = recipe.replace("[network]\n", "[network]\ncamera_bins = [5, 9]\n")
     config = tmp_path / "recipe.toml"
     config.write_text(recipe)
     done = subprocess.run(
