@@ -1,7 +1,7 @@
 """Trains the active-camera policy: expert rollouts, the depth autoencoder, behaviour cloning,
 DAgger, PPO, then the export the runtime embeds.
 
-    python -m gazepilot_policy.train --run runs/main [--init export/weights.pt] [--ppo-minutes M]
+    python -m gazepilot_policy.train --run runs/main [--ppo-minutes 30] [--init export/weights.pt]
 
 Every stage saves ``<run>/checkpoint.pt``; running the same command again resumes after the
 last finished stage (PPO from its last update). ``--init`` warm-starts from committed weights
@@ -100,8 +100,7 @@ def main() -> None:
     parser.add_argument("--run", type=Path, required=True, help="run directory (resumable)")
     parser.add_argument("--config", type=Path, default=here / "recipe.toml")
     parser.add_argument("--init", type=Path, help="weights.pt to warm-start PPO from")
-    # PPO after cloning only where it raises the sweep (POLICY.md): none unless asked for.
-    parser.add_argument("--ppo-minutes", type=float, default=0.0)
+    parser.add_argument("--ppo-minutes", type=float, default=30.0)
     parser.add_argument("--ppo-steps", type=int, default=20_000_000)
     parser.add_argument("--export", type=Path, help="write the runtime's files here")
     parser.add_argument("--threads", type=int, default=2, help="torch's CPU threads")
