@@ -6,8 +6,9 @@
     state (10)          ---------------------------------/
 
 The actor's head gives the 6 action means in [-1, 1] (tanh; with ``camera_bins`` the camera's two
-are the likeliest of a grid of angles); the critic is the same network with a 1-value head. The depth encoder is the encoder half of an autoencoder trained on rendered
-depth (``depth_ae``) and then frozen, standing in for the paper's pretrained DCE.
+are the likeliest of a grid of angles); the critic is the same network with a 1-value head. The
+depth encoder is the encoder half of an autoencoder trained on rendered depth (``depth_ae``) and
+then frozen, standing in for the paper's pretrained DCE.
 """
 
 from __future__ import annotations
