@@ -128,10 +128,9 @@ def actor_loss_of(
     """The actor's loss on its GRU outputs (..., gru) against the expert's actions (..., 6): the
     weighted squared error of each value, averaged; with ``camera_bins`` the camera's two are
     the weighted cross-entropy of the expert's nearest angle instead."""
-    out = actor.head(hiddens)
     if actor.config.camera_bins is None:
-        return ((torch.tanh(out) - expert).square() * weights).mean()
-    body, pitch, yaw = actor.split_head(out)
+        return ((actor.output(hiddens) - expert).square() * weights).mean()
+    body, pitch, yaw = actor.split_head(actor.head(hiddens))
     terms = (torch.tanh(body) - expert[..., :BODY_DIM]).square() * weights[:BODY_DIM]
     loss = terms.sum(-1).mean()
     for k, logits in ((BODY_DIM, pitch), (BODY_DIM + 1, yaw)):

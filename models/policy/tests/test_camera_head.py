@@ -12,6 +12,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+from onnx_parity import worst_difference
 
 from gazepilot_policy import bc, ppo
 from gazepilot_policy.export import export
@@ -118,16 +119,8 @@ def test_a_binned_export_picks_the_same_angles_in_onnxruntime(tmp_path: Path) ->
     ]
     export(actor, tmp_path, parity, trained={"stages": []}, camera_limits_deg=(60.0, 45.0))
     session = ort.InferenceSession(str(tmp_path / "policy.onnx"))
+    assert worst_difference(tmp_path / "parity.json", session) < 1e-4
     for step in json.loads((tmp_path / "parity.json").read_text())["steps"]:
-        feeds = {
-            "heatmap": np.array(step["heatmap"], np.float32).reshape(1, 54, 96),
-            "depth": np.array(step["depth"], np.float32).reshape(1, 54, 96),
-            "occupancy": np.array(step["occupancy"], np.float32).reshape(1, 2, 64, 64),
-            "state": np.array(step["state"], np.float32).reshape(1, 10),
-            "hidden": np.array(step["hidden"], np.float32).reshape(1, -1),
-        }
-        action, _ = session.run(None, feeds)
-        assert np.abs(action.ravel() - step["action"]).max() < 1e-4
         # The camera picks angles of the grid: pitch one of 5 (halves), yaw one of 9 (quarters).
         assert step["action"][4] * 2 == round(step["action"][4] * 2)
         assert step["action"][5] * 4 == round(step["action"][5] * 4)

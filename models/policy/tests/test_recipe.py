@@ -10,6 +10,7 @@ import onnxruntime as ort
 import pytest
 import torch
 from gazepilot_env import GazepilotVectorEnv
+from onnx_parity import worst_difference
 
 from gazepilot_policy import bc, dagger, expert, ppo
 from gazepilot_policy.envsettings import EnvSettings
@@ -204,22 +205,6 @@ def test_depth_codes_stand_for_the_depth_images_the_networks_would_encode() -> N
     assert not np.allclose(stepped["depth_code"], coded["depth_code"])
 
 
-def _parity(path: Path, session: ort.InferenceSession) -> float:
-    worst = 0.0
-    for step in json.loads(path.read_text())["steps"]:
-        feeds = {
-            "heatmap": np.array(step["heatmap"], np.float32).reshape(1, 54, 96),
-            "depth": np.array(step["depth"], np.float32).reshape(1, 54, 96),
-            "occupancy": np.array(step["occupancy"], np.float32).reshape(1, 2, 64, 64),
-            "state": np.array(step["state"], np.float32).reshape(1, 10),
-            "hidden": np.array(step["hidden"], np.float32).reshape(1, -1),
-        }
-        action, hidden = session.run(None, feeds)
-        worst = max(worst, np.abs(action.ravel() - step["action"]).max())
-        worst = max(worst, np.abs(hidden.ravel() - step["hidden_out"]).max())
-    return worst
-
-
 def test_an_export_runs_in_onnxruntime_as_in_pytorch(tmp_path: Path) -> None:
     actor, _ = nets(seed=4)
     obs = observations(1, 2)
@@ -232,7 +217,7 @@ def test_an_export_runs_in_onnxruntime_as_in_pytorch(tmp_path: Path) -> None:
     limits = {"camera_pitch_limit_deg": 60.0, "camera_yaw_limit_deg": 45.0}
     assert json.loads(meta["gazepilot.camera_limits"]) == limits
     assert json.loads(meta["gazepilot.layout"])["hidden"] == [1, 64]
-    assert _parity(tmp_path / "parity.json", session) < 1e-4
+    assert worst_difference(tmp_path / "parity.json", session) < 1e-4
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     import hashlib
 
@@ -244,7 +229,7 @@ def test_the_committed_policy_is_pytorch_equals_onnxruntime() -> None:
     """weights.pt in PyTorch, policy.onnx in onnxruntime and the actions recorded at export
     agree within 1e-4 (tract is held to the same file by the runtime's own test)."""
     session = ort.InferenceSession(str(EXPORT / "policy.onnx"))
-    assert _parity(EXPORT / "parity.json", session) < 1e-4
+    assert worst_difference(EXPORT / "parity.json", session) < 1e-4
     weights = torch.load(EXPORT / "weights.pt", weights_only=False)
     actor, _ = from_weights(weights)
     actor.eval()
